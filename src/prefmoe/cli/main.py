@@ -1,0 +1,50 @@
+"""`prefmoe`: the entry point. Each command group lives in its own module with a `register(subparsers)`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from prefmoe import __version__
+from prefmoe.errors import PrefMoEError
+
+# Command-group modules under prefmoe.cli, in the order `--help` lists them.
+GROUPS = ("tasks", "data", "labels", "reward", "demo")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="prefmoe",
+        description="Robust preference-based reward learning for offline RL (PrefMoE and baselines).",
+    )
+    parser.add_argument("--version", action="version", version=f"prefmoe {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in GROUPS:
+        importlib.import_module(f"prefmoe.cli.{name}").register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except PrefMoEError as exc:
+        print(f"prefmoe: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115  (output piped into `head`)
+        return 0
+    except KeyboardInterrupt:
+        print("prefmoe: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""D4RL-layout HDF5: the D4RL keys, `infos/*` datasets, `metadata/*` datasets and file attributes."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from prefmoe.atomic import atomic_path
+from prefmoe.data.dataset import FIELDS, OfflineDataset
+from prefmoe.errors import PrefMoEError
+
+
+def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
+    """Read a D4RL-layout file. Missing, truncated or corrupt files and missing keys raise PrefMoEError."""
+    path = Path(path)
+    if not path.exists():
+        raise PrefMoEError(f"{path}: no such file")
+    if not path.is_file():
+        raise PrefMoEError(f"{path}: not a file")
+    try:
+        with h5py.File(path, "r") as f:
+            missing = [k for k in FIELDS if k not in f]
+            if missing:
+                raise PrefMoEError(f"{path}: missing D4RL key(s) {', '.join(missing)}")
+            arrays = {k: _read(f, k, path) for k in FIELDS}
+            infos = {}
+            if "infos" in f:
+                for k, v in f["infos"].items():
+                    if isinstance(v, h5py.Dataset):
+                        infos[k] = _read(f, f"infos/{k}", path)
+            metadata: dict[str, Any] = {k: _attr(v) for k, v in f.attrs.items()}
+            if "metadata" in f:
+                for k, v in f["metadata"].items():
+                    if isinstance(v, h5py.Dataset):
+                        metadata.setdefault(k, _attr(v[()]))
+    except PrefMoEError:
+        raise
+    except (OSError, KeyError, ValueError) as exc:
+        raise PrefMoEError(f"{path}: not a readable HDF5 file ({_short(exc)})") from None
+    return OfflineDataset(**arrays, infos=infos, metadata=metadata, source=str(path))
+
+
+def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression: str | None = "gzip") -> Path:
+    """Write `dataset` atomically in D4RL's layout; metadata goes to file attributes (JSON for non-scalars)."""
+    path = Path(path)
+    with atomic_path(path, suffix=".hdf5") as tmp:
+        with h5py.File(tmp, "w") as f:
+            for name in FIELDS:
+                f.create_dataset(name, data=getattr(dataset, name), compression=compression)
+            for key, arr in dataset.infos.items():
+                f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression)
+            for key, value in dataset.metadata.items():
+                f.attrs[key] = _to_attr(value)
+    return path
+
+
+def _read(f: h5py.File, key: str, path: Path) -> np.ndarray:
+    try:
+        return f[key][()]
+    except (OSError, ValueError) as exc:
+        raise PrefMoEError(f"{path}: field '{key}' cannot be read, the file is truncated or corrupt ({_short(exc)})"
+                           ) from None
+
+
+def _attr(value: Any) -> Any:
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, str) and value[:1] in "[{":
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError:
+            return value
+    return value
+
+
+def _to_attr(value: Any) -> Any:
+    if isinstance(value, str | int | float | bool | np.generic):
+        return value
+    return json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
+
+
+def _short(exc: BaseException) -> str:
+    return str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__

@@ -1,0 +1,26 @@
+"""Environment factories: one gymnasium environment per task, seeded."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, TaskSpec
+from prefmoe.errors import PrefMoEError
+
+
+def make_env(task: TaskSpec, seed: int | None = None, **kwargs: Any) -> gym.Env:
+    """A fresh environment for `task`. `seed` seeds MetaWorld's task sampling; reset(seed=...) seeds episodes."""
+    if task.domain == LOCOMOTION:
+        return gym.make(task.env_id, **kwargs)
+    if task.domain == METAWORLD:
+        import metaworld  # noqa: F401  (registers Meta-World/*)
+
+        return gym.make("Meta-World/MT1", env_name=task.env_id, seed=seed, **kwargs)
+    if task.domain == ANTMAZE:
+        import gymnasium_robotics
+
+        gym.register_envs(gymnasium_robotics)
+        return gym.make(task.env_id, continuing_task=False, max_episode_steps=task.horizon, **kwargs)
+    raise PrefMoEError(f"task {task.name}: no environment factory for domain {task.domain!r}")

@@ -1,0 +1,53 @@
+"""Shared fixtures: small datasets the tests write themselves (the shared benchmark data is optional)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prefmoe.data.dataset import OfflineDataset
+
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def make_dataset(n_episodes: int = 6, length: int = 40, obs_dim: int = 5, act_dim: int = 2, seed: int = 0,
+                 terminate_every: int = 3) -> OfflineDataset:
+    """Random transitions in episodes of `length` steps; every `terminate_every`-th episode terminates."""
+    rng = np.random.default_rng(seed)
+    n = n_episodes * length
+    obs = rng.normal(size=(n + 1, obs_dim)).astype(np.float32)
+    terminals = np.zeros(n, bool)
+    timeouts = np.zeros(n, bool)
+    for e in range(n_episodes):
+        end = (e + 1) * length - 1
+        if e % terminate_every == terminate_every - 1:
+            terminals[end] = True
+        else:
+            timeouts[end] = True
+    return OfflineDataset(
+        observations=obs[:-1], actions=rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32),
+        rewards=rng.normal(size=n).astype(np.float32), next_observations=obs[1:], terminals=terminals,
+        timeouts=timeouts, metadata={"env_id": "Toy-v0"}, source="toy",
+    )
+
+
+@pytest.fixture
+def toy_dataset() -> OfflineDataset:
+    return make_dataset()
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not (SHARED_DATA / "hopper-medium-replay.hdf5").exists():
+        pytest.skip("shared benchmark data not present")
+    return SHARED_DATA
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("PREFMOE_DATA", raising=False)
+    os.environ.setdefault("MUJOCO_GL", "egl")
