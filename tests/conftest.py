@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -39,15 +38,13 @@ def toy_dataset() -> OfflineDataset:
     return make_dataset()
 
 
-@pytest.fixture
-def shared_data() -> Path:
-    if not (SHARED_DATA / "hopper-medium-replay.hdf5").exists():
-        pytest.skip("shared benchmark data not present")
-    return SHARED_DATA
+# Tests that read ../shared/data carry this marker; without the data they are reported as skipped, never passed.
+requires_shared_data = pytest.mark.skipif(
+    not (SHARED_DATA / "hopper-medium-replay.hdf5").exists(), reason="../shared/data is not present"
+)
 
 
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))
     monkeypatch.delenv("PREFMOE_DATA", raising=False)
-    os.environ.setdefault("MUJOCO_GL", "egl")

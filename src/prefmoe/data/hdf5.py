@@ -48,14 +48,13 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
 def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression: str | None = "gzip") -> Path:
     """Write `dataset` atomically in D4RL's layout; metadata goes to file attributes (JSON for non-scalars)."""
     path = Path(path)
-    with atomic_path(path, suffix=".hdf5") as tmp:
-        with h5py.File(tmp, "w") as f:
-            for name in FIELDS:
-                f.create_dataset(name, data=getattr(dataset, name), compression=compression)
-            for key, arr in dataset.infos.items():
-                f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression)
-            for key, value in dataset.metadata.items():
-                f.attrs[key] = _to_attr(value)
+    with atomic_path(path, suffix=".hdf5") as tmp, h5py.File(tmp, "w") as f:
+        for name in FIELDS:
+            f.create_dataset(name, data=getattr(dataset, name), compression=compression)
+        for key, arr in dataset.infos.items():
+            f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression)
+        for key, value in dataset.metadata.items():
+            f.attrs[key] = _to_attr(value)
     return path
 
 
