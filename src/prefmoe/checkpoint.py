@@ -1,0 +1,101 @@
+"""Checkpoints without pickle: tensors in safetensors, everything else in JSON.
+
+`flatten_state` splits a nested state (model and optimizer state dicts, RNG states, counters) into a flat dict of
+tensors and a JSON skeleton that points at them; `unflatten_state` puts it back together.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from prefmoe.atomic import atomic_path, write_json
+from prefmoe.errors import PrefMoEError
+
+_TENSOR = "__tensor__"
+
+
+def flatten_state(state: Any, prefix: str = "") -> tuple[dict[str, torch.Tensor], Any]:
+    """(tensors, skeleton): every tensor or ndarray in `state` replaced by {"__tensor__": key}."""
+    tensors: dict[str, torch.Tensor] = {}
+
+    def walk(obj: Any, path: str) -> Any:
+        if isinstance(obj, torch.Tensor | np.ndarray):
+            t = torch.as_tensor(obj).detach().cpu().contiguous()
+            tensors[path] = t.clone() if t.data_ptr() in {v.data_ptr() for v in tensors.values()} else t
+            return {_TENSOR: path, "numpy": isinstance(obj, np.ndarray)}
+        if isinstance(obj, dict):
+            keys = list(obj)
+            return {"__dict__": [[_key_json(k), walk(obj[k], f"{path}.{k}" if path else str(k))] for k in keys]}
+        if isinstance(obj, list | tuple):
+            return {"__list__": [walk(v, f"{path}.{i}") for i, v in enumerate(obj)], "tuple": isinstance(obj, tuple)}
+        if isinstance(obj, np.generic):
+            return obj.item()
+        if obj is None or isinstance(obj, bool | int | float | str):
+            return obj
+        raise TypeError(f"cannot checkpoint a {type(obj).__name__} at {path!r}")
+
+    return tensors, walk(state, prefix)
+
+
+def unflatten_state(tensors: dict[str, torch.Tensor], skeleton: Any) -> Any:
+    def walk(node: Any) -> Any:
+        if isinstance(node, dict):
+            if _TENSOR in node:
+                t = tensors[node[_TENSOR]]
+                return t.numpy() if node.get("numpy") else t
+            if "__dict__" in node:
+                return {_key_from_json(k): walk(v) for k, v in node["__dict__"]}
+            if "__list__" in node:
+                items = [walk(v) for v in node["__list__"]]
+                return tuple(items) if node.get("tuple") else items
+        return node
+
+    return walk(skeleton)
+
+
+def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, Any] | None = None) -> Path:
+    """Write `<path>.safetensors` and `<path>.json` atomically (the JSON last: it marks the pair complete)."""
+    base = Path(path)
+    tensors, skeleton = flatten_state(state)
+    st_path = base.with_name(base.name + ".safetensors")
+    with atomic_path(st_path, suffix=".safetensors") as tmp:
+        save_file(tensors, str(tmp))
+    write_json(base.with_name(base.name + ".json"), {"skeleton": skeleton, "meta": meta or {}})
+    return base
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
+    """(state, meta) from a pair written by save_checkpoint; a missing or broken pair raises PrefMoEError."""
+    base = Path(path)
+    js, st = base.with_name(base.name + ".json"), base.with_name(base.name + ".safetensors")
+    if not js.exists() or not st.exists():
+        raise PrefMoEError(f"{base}: checkpoint not found (expected {js.name} and {st.name})")
+    try:
+        doc = json.loads(js.read_text())
+        tensors = load_file(str(st))
+        return unflatten_state(tensors, doc["skeleton"]), doc.get("meta", {})
+    except (OSError, ValueError, KeyError) as exc:
+        raise PrefMoEError(f"{base}: corrupt checkpoint ({str(exc).splitlines()[0][:120]})") from None
+
+
+def checkpoint_exists(path: str | os.PathLike[str]) -> bool:
+    base = Path(path)
+    return base.with_name(base.name + ".json").exists() and base.with_name(base.name + ".safetensors").exists()
+
+
+def _key_json(key: Any) -> Any:
+    if isinstance(key, bool | int | float | str) or key is None:
+        return [type(key).__name__, key]
+    raise TypeError(f"cannot checkpoint a dict key of type {type(key).__name__}")
+
+
+def _key_from_json(key: Any) -> Any:
+    kind, value = key
+    return {"int": int, "float": float, "str": str, "bool": bool}.get(kind, lambda v: v)(value)
