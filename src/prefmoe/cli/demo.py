@@ -1,4 +1,4 @@
-"""`prefmoe demo`: placeholder while the group is written."""
+"""`prefmoe demo`: the main job on its embedded default."""
 
 from __future__ import annotations
 

@@ -66,6 +66,8 @@ class OfflineDataset:
             fail(f"field 'actions' must be 2-D (N, act_dim), got shape {self.actions.shape}")
         for name in FIELDS:
             arr = getattr(self, name)
+            if arr.ndim == 0:
+                fail(f"field '{name}' is a scalar, expected one row per transition ({n})")
             if arr.shape[0] != n:
                 fail(f"field '{name}' has {arr.shape[0]} rows, 'observations' has {n}")
         if self.next_observations.shape != self.observations.shape:
@@ -92,9 +94,12 @@ class OfflineDataset:
                 if not (np.issubdtype(arr.dtype, np.number) and np.isin(arr, (0, 1)).all()):
                     fail(f"field '{name}' must be boolean (0/1), got dtype {arr.dtype}")
                 setattr(self, name, arr.astype(bool))
-        for key, arr in self.infos.items():
-            if len(arr) != n:
-                fail(f"field 'infos/{key}' has {len(arr)} rows, 'observations' has {n}")
+        for key, value in self.infos.items():
+            arr = np.asarray(value)
+            if arr.ndim == 0 or arr.shape[0] != n:
+                rows = "no" if arr.ndim == 0 else arr.shape[0]
+                fail(f"field 'infos/{key}' has {rows} rows, 'observations' has {n}")
+            self.infos[key] = arr
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -173,7 +178,9 @@ class OfflineDataset:
 
     def check_segments(self, starts: np.ndarray, length: int, what: str = "segment") -> None:
         """Raise unless every segment [start, start + length) lies inside the dataset and inside one episode."""
-        starts = np.asarray(starts, dtype=np.int64)
+        if length < 1:
+            raise PrefMoEError(f"{self.source}: {what} length must be positive, got {length}")
+        starts = np.asarray(starts, dtype=np.int64).reshape(-1)
         bad = (starts < 0) | (starts + length > self.n_transitions)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])

@@ -34,13 +34,12 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
                     if isinstance(v, h5py.Dataset):
                         infos[k] = _read(f, f"infos/{k}", path)
             metadata: dict[str, Any] = {k: _attr(v) for k, v in f.attrs.items()}
-            if "metadata" in f:
-                for k, v in f["metadata"].items():
-                    if isinstance(v, h5py.Dataset):
-                        metadata.setdefault(k, _attr(v[()]))
+            if isinstance(f.get("metadata"), h5py.Group):
+                for k, v in _small_datasets(f["metadata"]):
+                    metadata.setdefault(k, _attr(v))
     except PrefMoEError:
         raise
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise PrefMoEError(f"{path}: not a readable HDF5 file ({_short(exc)})") from None
     return OfflineDataset(**arrays, infos=infos, metadata=metadata, source=str(path))
 
@@ -48,20 +47,41 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
 def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression: str | None = "gzip") -> Path:
     """Write `dataset` atomically in D4RL's layout; metadata goes to file attributes (JSON for non-scalars)."""
     path = Path(path)
-    with atomic_path(path, suffix=".hdf5") as tmp, h5py.File(tmp, "w") as f:
-        for name in FIELDS:
-            f.create_dataset(name, data=getattr(dataset, name), compression=compression)
-        for key, arr in dataset.infos.items():
-            f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression)
-        for key, value in dataset.metadata.items():
-            f.attrs[key] = _to_attr(value)
+    try:
+        with atomic_path(path, suffix=".hdf5") as tmp, h5py.File(tmp, "w") as f:
+            for name in FIELDS:
+                f.create_dataset(name, data=getattr(dataset, name), compression=compression)
+            for key, arr in dataset.infos.items():
+                f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression)
+            for key, value in dataset.metadata.items():
+                f.attrs[key] = _to_attr(value)
+    except (OSError, TypeError) as exc:
+        raise PrefMoEError(f"{path}: cannot write the dataset ({_short(exc)})") from None
     return path
 
 
+# D4RL's `metadata/` group also holds the behaviour policy's weights; only small values are metadata.
+_MAX_METADATA_SIZE = 64
+
+
+def _small_datasets(group: h5py.Group) -> list[tuple[str, Any]]:
+    """(relative path, value) of every dataset under `group` with at most _MAX_METADATA_SIZE elements."""
+    found: list[tuple[str, Any]] = []
+
+    def visit(name: str, obj: Any) -> None:
+        if isinstance(obj, h5py.Dataset) and obj.size <= _MAX_METADATA_SIZE:
+            found.append((name, obj[()]))
+
+    group.visititems(visit)
+    return found
+
+
 def _read(f: h5py.File, key: str, path: Path) -> np.ndarray:
+    if not isinstance(f[key], h5py.Dataset):
+        raise PrefMoEError(f"{path}: '{key}' is a group, expected a dataset of one row per transition")
     try:
         return f[key][()]
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, RuntimeError) as exc:
         raise PrefMoEError(f"{path}: field '{key}' cannot be read, the file is truncated or corrupt ({_short(exc)})"
                            ) from None
 
@@ -72,8 +92,10 @@ def _attr(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, str) and value[:1] in "[{":
+        return [_attr(v) for v in value] if value.dtype.kind in "SOU" else value.tolist()
+    if isinstance(value, str) and value == "null":
+        return None
+    if isinstance(value, str) and value[:1] in ("[", "{"):
         try:
             return json.loads(value)
         except json.JSONDecodeError:
@@ -84,7 +106,15 @@ def _attr(value: Any) -> Any:
 def _to_attr(value: Any) -> Any:
     if isinstance(value, str | int | float | bool | np.generic):
         return value
-    return json.dumps(value, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
+    return json.dumps(value, default=_json_value)
+
+
+def _json_value(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, set | frozenset):
+        return sorted(value, key=str)
+    return str(value)
 
 
 def _short(exc: BaseException) -> str:
