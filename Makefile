@@ -19,8 +19,10 @@ test: install
 test-all: install
 	$(PY) -m pytest -q -m ""
 
+# The main job on its embedded default (button-press, 10-annotator crowd, PrefMoE) at the smoke budget, so a new
+# machine shows the whole pipeline in minutes; `prefmoe run` alone is the same job at the cpu preset.
 demo: install
-	$(VENV)/bin/prefmoe demo
+	$(VENV)/bin/prefmoe run --preset smoke --out runs/demo
 
 lint: install
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -1,9 +1,121 @@
-"""`prefmoe data`: placeholder while the group is written."""
+"""`prefmoe data`: list the datasets found, summarize one, and (cli/data_build.py) build one."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+from typing import Any
+
+from prefmoe.data.locate import DataLocator, load_dataset
+from prefmoe.data.summary import summarize
+from prefmoe.envs.tasks import get_task
+from prefmoe.errors import PrefMoEError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    del sub
+    p = sub.add_parser("data", help="offline datasets: list, info, build")
+    data_sub = p.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
+    p.set_defaults(func=lambda args: p.print_help() or 0)
+
+    ls = data_sub.add_parser("list", help="datasets found in PREFMOE_DATA folders and the cache (PREFMOE_CACHE)")
+    ls.add_argument("--json", action="store_true", help="print a JSON list of {task, path, where}")
+    ls.set_defaults(func=run_list)
+
+    info = data_sub.add_parser("info", help="transitions, episodes, returns, scores and recipe of a dataset")
+    info.add_argument("name", nargs="?", metavar="PATH|TASK", help="a dataset file, or a task name to look up")
+    info.add_argument("--dataset", metavar="PATH", help="read this file (NAME, if given, is then the task)")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(func=run_info)
+
+    from prefmoe.cli import data_build
+
+    data_build.register(data_sub)
+
+
+def run_list(args: argparse.Namespace) -> int:
+    locator = DataLocator.from_env(os.environ)
+    rows = locator.list()
+    if args.json:
+        print(json.dumps([{"task": t, "path": str(p), "where": w} for t, p, w in rows], indent=2))
+        return 0
+    if not rows:
+        folders = ", ".join(str(f) for f in locator.search_path) or "none (PREFMOE_DATA is unset)"
+        print(f"no datasets found; data folders: {folders}; cache: {locator.datasets_dir}")
+        return 0
+    width = max(len(t or "-") for t, _, _ in rows)
+    where_width = max(len(w) for _, _, w in rows)
+    print(f"{'task':{width}s}  {'where':{where_width}s}  path")
+    for task, path, where in rows:
+        print(f"{task or '-':{width}s}  {where:{where_width}s}  {path}")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    if args.name is None and args.dataset is None:
+        raise PrefMoEError("data info: give a dataset PATH or a TASK name (or --dataset PATH)")
+    locator = DataLocator.from_env(os.environ)
+    task = None
+    if args.dataset is not None:
+        path = locator.resolve(args.dataset)
+        task = get_task(args.name) if args.name is not None else None
+    else:
+        path = locator.resolve(args.name)
+        if not _is_path(args.name):
+            task = get_task(args.name)
+    summary = summarize(load_dataset(path), task)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(_table(summary))
+    return 0
+
+
+def _is_path(text: str) -> bool:
+    try:
+        get_task(text)
+    except PrefMoEError:
+        return True
+    return False
+
+
+def _fmt(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:,.{digits}f}"
+    if isinstance(value, int):
+        return f"{value:,}"
+    return str(value)
+
+
+def _table(s: dict[str, Any]) -> str:
+    rows = [
+        ("file", s["source"]),
+        ("task", f"{_fmt(s['task'])} ({_fmt(s['domain'])}, env {_fmt(s['env_id'])})"),
+        ("transitions", f"{_fmt(s['n_transitions'])} in {_fmt(s['n_episodes'])} episodes "
+                        f"(length mean {_fmt(s['episode_length_mean'])}, min {_fmt(s['episode_length_min'])}, "
+                        f"max {_fmt(s['episode_length_max'])})"),
+        ("dims", f"obs {s['obs_dim']}, act {s['act_dim']}"),
+        ("episode return", f"mean {_fmt(s['return_mean'])} +- {_fmt(s['return_std'])} "
+                           f"(min {_fmt(s['return_min'])}, max {_fmt(s['return_max'])})"),
+        ("episode ends", f"{_fmt(s['terminal_fraction'] * 100)}% terminal, {_fmt(s['n_timeouts'])} timeouts"),
+    ]
+    if s["normalized_score_mean"] is not None:
+        rows.append(("normalized score", f"mean {_fmt(s['normalized_score_mean'])} "
+                                         f"(min {_fmt(s['normalized_score_min'])}, "
+                                         f"max {_fmt(s['normalized_score_max'])})"))
+    if s["success_rate"] is not None:
+        rows.append(("success rate", f"{_fmt(s['success_rate'] * 100)}% of episodes "
+                                     f"({_fmt(s['n_successful_episodes'])})"))
+    if s["infos"]:
+        rows.append(("infos", ", ".join(s["infos"])))
+    shown = {"env_id", "task"}
+    for key, value in s["metadata"].items():
+        if key in shown:
+            continue
+        text = json.dumps(value) if isinstance(value, list | dict) else str(value)
+        rows.append((key, text if len(text) <= 100 else text[:97] + "..."))
+    rows.append(("fingerprint", s["fingerprint"]))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:{width}s}  {v}" for k, v in rows)

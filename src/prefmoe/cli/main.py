@@ -11,24 +11,26 @@ from collections.abc import Sequence
 from prefmoe import __version__
 from prefmoe.errors import PrefMoEError
 
-# Command-group modules under prefmoe.cli, in the order `--help` lists them.
-GROUPS = ("tasks", "data", "labels", "reward", "demo")
+# Command-group modules under prefmoe.cli, in the order `--help` lists them; each registers the command of its name.
+GROUPS = ("tasks", "data", "labels", "reward", "relabel", "policy", "run")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser; with `only`, just that group is imported (a command need not pay for torch it never uses)."""
     parser = argparse.ArgumentParser(
         prog="prefmoe",
         description="Robust preference-based reward learning for offline RL (PrefMoE and baselines).",
     )
     parser.add_argument("--version", action="version", version=f"prefmoe {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in GROUPS:
+    for name in GROUPS if only is None else (only,):
         importlib.import_module(f"prefmoe.cli.{name}").register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv and argv[0] in GROUPS else None)
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()

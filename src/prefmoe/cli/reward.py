@@ -1,9 +1,150 @@
-"""`prefmoe reward`: placeholder while the group is written."""
+"""`prefmoe reward`: train a reward model on a preference pool into a run directory, and evaluate one."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import sys
+from typing import Any
+
+from prefmoe.errors import PrefMoEError
+
+PRESETS = ("smoke", "cpu", "paper")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    del sub
+    p = sub.add_parser("reward", help="reward models: train on a preference pool, evaluate a run")
+    reward_sub = p.add_subparsers(dest="reward_command", metavar="SUBCOMMAND")
+    p.set_defaults(func=lambda args: p.print_help() or 0)
+
+    tr = reward_sub.add_parser(
+        "train", help="train a reward model (rerunning on an existing RUN resumes it or reports it finished)")
+    tr.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the offline dataset the pool indexes")
+    tr.add_argument("--labels", required=True, metavar="POOL", help="preference pool file")
+    tr.add_argument("--model", required=True,
+                    help="registered reward model: mr, pt, prefmmt, prefmoe, prefmoe-uniform or prefmmt-wide")
+    tr.add_argument("--out", required=True, metavar="RUN", help="run directory (created; an existing one resumes)")
+    tr.add_argument("--preset", default="cpu", choices=PRESETS, help="model and training preset (default cpu)")
+    tr.add_argument("--experts", type=int, metavar="K", help="number of experts K (PrefMoE and prefmoe-uniform)")
+    tr.add_argument("--balance-coef", type=float, metavar="L", help="load-balance weight lambda (PrefMoE)")
+    tr.add_argument("--epochs", type=int, metavar="N", help="override the preset's epochs")
+    tr.add_argument("--batch-size", type=int, metavar="B", help="override the preset's pairs per step")
+    tr.add_argument("--lr", type=float, help="override the preset's peak learning rate")
+    tr.add_argument("--early-stopping", type=int, metavar="N", help="stop after N epochs without a better val loss")
+    tr.add_argument("--seed", type=int, default=0, help="seed of initialization, split and shuffling (default 0)")
+    tr.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
+    tr.add_argument("--threads", type=int, metavar="N",
+                    help="CPU threads for torch (default: torch's choice; recorded in config.json)")
+    tr.add_argument("--tensorboard", action="store_true", help="also log to RUN/tensorboard (needs tensorboard)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--json", action="store_true", help="print the summary as JSON")
+    tr.set_defaults(func=run_train)
+
+    ev = reward_sub.add_parser("eval", help="accuracy, ground-truth accuracy, return correlation, routing of a run")
+    ev.add_argument("run", metavar="RUN", help="a run directory written by `reward train`")
+    ev.add_argument("--labels", required=True, metavar="POOL",
+                    help="pool to evaluate on (the run's own pool: its validation split only)")
+    ev.add_argument("--dataset", metavar="PATH|TASK", help="dataset (default: the one the run trained on)")
+    ev.add_argument("--checkpoint", default="best", choices=("best", "last"), help="which checkpoint (default best)")
+    ev.add_argument("--shuffles", type=int, default=200, help="permutations of the AMI null (default 200)")
+    ev.add_argument("--device", default="cpu", help="auto, cpu or cuda (default cpu)")
+    ev.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    ev.set_defaults(func=run_eval)
+
+    from prefmoe.cli import reward_inspect
+
+    reward_inspect.register(reward_sub)
+
+
+def _resolve_dataset(name_or_path: str) -> Any:
+    from prefmoe.data.locate import DataLocator, load_dataset
+
+    return load_dataset(DataLocator.from_env(os.environ).resolve(name_or_path))
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from prefmoe.models.registry import model_names
+    from prefmoe.training.run import train_reward_model
+
+    names = model_names()
+    if args.model not in names:
+        raise PrefMoEError(f"unknown reward model {args.model!r} (choose from {', '.join(names)})")
+    for flag in ("experts", "epochs", "batch_size", "threads"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            raise PrefMoEError(f"--{flag.replace('_', '-')} must be at least 1, got {value}")
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise PrefMoEError(f"{args.out}: exists and is not a run directory")
+    dataset = _resolve_dataset(args.dataset)
+    result = train_reward_model(
+        dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
+        model_overrides={"experts": args.experts, "balance_coef": args.balance_coef},
+        train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+                         "early_stopping": args.early_stopping},
+        device=args.device, progress=not args.quiet and sys.stderr.isatty(), tensorboard=args.tensorboard,
+    )
+    s = result.summary
+    if args.json:
+        print(json.dumps({"run": str(result.path), "already_finished": result.already_finished,
+                          "resumed": result.resumed, **s}, indent=2, default=str))
+        return 0
+    state = "already finished" if result.already_finished else ("resumed and finished" if result.resumed
+                                                                 else "finished")
+    print(f"{result.path}: {state} after {s['epochs_completed']} epochs"
+          f"{' (early stop)' if s['stopped_early'] else ''}; best epoch {s['best_epoch']}: "
+          f"val loss {_fmt(s['best_val_loss'])}, val accuracy {_fmt(s['best_val_accuracy'])}")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    from prefmoe.prefs.pool import PreferencePool
+    from prefmoe.training.metrics import evaluate_reward_model
+    from prefmoe.training.run import load_reward_model
+
+    if args.shuffles < 0:
+        raise PrefMoEError(f"--shuffles must be non-negative, got {args.shuffles}")
+    model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
+    dataset = _resolve_dataset(args.dataset if args.dataset is not None else config["dataset"])
+    if dataset.fingerprint() != config.get("dataset_fingerprint") or dataset.obs_dim != config.get("obs_dim"):
+        raise PrefMoEError(f"{dataset.source}: not the dataset run {args.run} trained on "
+                           f"(fingerprint {dataset.fingerprint()}, the run's {config.get('dataset_fingerprint')})")
+    pool = PreferencePool.load(args.labels, dataset)
+    metrics = evaluate_reward_model(model, config, dataset, pool, n_shuffles=args.shuffles)
+    metrics["run"] = str(args.run)
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+        return 0
+    print(format_metrics(metrics))
+    return 0
+
+
+def _fmt(v: Any) -> str:
+    return "n/a" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v))
+
+
+def format_metrics(m: dict[str, Any]) -> str:
+    f = _fmt
+
+    lines = [
+        f"run {m['run']} ({m['model']}) on {m['pool']} [{m['split']}: {m['n_labels']} labels, "
+        f"{m['n_non_tie']} non-tie]",
+        f"  val loss {f(m['val_loss'])}   val accuracy {f(m['val_accuracy'])}   "
+        f"Bayes ceiling {f(m['bayes_ceiling'])}",
+        f"  gt accuracy {f(m['gt_accuracy'])} (n={m['n_gt']})   return Spearman {f(m['return_spearman'])} "
+        f"(n={m['n_segments']} segments)",
+    ]
+    r = m.get("routing")
+    if r is not None:
+        lines.append(f"  routing: utilization {' '.join(f'{u:.3f}' for u in r['utilization'])}   "
+                     f"entropy {r['entropy']:.4f}   mutual information {r['mutual_information']:.4f}")
+        for name in ("type", "annotator", "corrupted"):
+            null = r.get(f"ami_{name}_null")
+            extra = "" if null is None else (f" (null mean {null['null_mean']:.4f}, p95 {null['null_p95']:.4f}, "
+                                             f"p={null['p_value']:.3f})")
+            lines.append(f"  AMI(expert, {name}) {f(r.get(f'ami_{name}'))}{extra}")
+    return "\n".join(lines)

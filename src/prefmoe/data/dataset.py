@@ -199,7 +199,11 @@ class OfflineDataset:
 
     def segments(self, starts: np.ndarray, length: int, fields: tuple[str, ...] = ("observations", "actions")
                  ) -> dict[str, np.ndarray]:
-        """Gather segments: each field as (B, length, ...) arrays; `timesteps` (B, length) counts 1..length."""
+        """Gather segments: each field as (B, length, ...) arrays; `timesteps` (B, length) counts 1..length.
+
+        The starts are not checked here (this runs per batch); starts from `segment_starts` or checked once with
+        `check_segments` never cross an episode end.
+        """
         starts = np.asarray(starts, dtype=np.int64)
         idx = starts[:, None] + np.arange(length)[None, :]  # (B, T)
         out: dict[str, np.ndarray] = {}

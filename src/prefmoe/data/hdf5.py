@@ -49,10 +49,11 @@ def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression
     path = Path(path)
     try:
         with atomic_path(path, suffix=".hdf5") as tmp, h5py.File(tmp, "w") as f:
+            # fletcher32: a checksum per chunk, so a flipped byte is a read error rather than a silently wrong value
             for name in FIELDS:
-                f.create_dataset(name, data=getattr(dataset, name), compression=compression)
+                f.create_dataset(name, data=getattr(dataset, name), compression=compression, fletcher32=True)
             for key, arr in dataset.infos.items():
-                f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression)
+                f.create_dataset(f"infos/{key}", data=np.asarray(arr), compression=compression, fletcher32=True)
             for key, value in dataset.metadata.items():
                 f.attrs[key] = _to_attr(value)
     except (OSError, TypeError) as exc:
@@ -106,10 +107,11 @@ def _attr(value: Any) -> Any:
 def _to_attr(value: Any) -> Any:
     if isinstance(value, str | int | float | bool | np.generic):
         return value
-    return json.dumps(value, default=_json_value)
+    return json.dumps(value, default=json_default)
 
 
-def _json_value(value: Any) -> Any:
+def json_default(value: Any) -> Any:
+    """JSON for numpy values (lists), sets (sorted lists) and anything else (its str)."""
     if hasattr(value, "tolist"):
         return value.tolist()
     if isinstance(value, set | frozenset):

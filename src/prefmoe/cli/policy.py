@@ -1,0 +1,100 @@
+"""`prefmoe policy`: train IQL or behaviour cloning on a (relabeled) dataset, and evaluate a run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import torch
+
+from prefmoe.data.locate import DataLocator, load_dataset
+from prefmoe.errors import PrefMoEError
+from prefmoe.rl.algorithm import ALGORITHMS
+from prefmoe.rl.config import PRESETS, preset_config
+from prefmoe.rl.policy_run import dataset_task, evaluate_run, run_status, train_policy
+from prefmoe.rl.reward_scaling import SCALINGS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("policy", help="offline RL on a dataset: IQL or behaviour cloning, and evaluation")
+    psub = p.add_subparsers(dest="policy_command", metavar="SUBCOMMAND", required=True)
+
+    t = psub.add_parser("train", help="train (or resume) a policy run; a finished run is reported")
+    t.add_argument("--dataset", required=True, help="a dataset file (HDF5, Minari folder) or a task name")
+    t.add_argument("--out", required=True, help="the run directory (created; an interrupted run resumes)")
+    t.add_argument("--preset", choices=list(PRESETS), default="cpu",
+                   help="smoke: 500 updates; cpu: 100k, 10 episodes every 10k, 50 at the end; paper: 1M (default cpu)")
+    t.add_argument("--steps", type=int, help="gradient updates (default: the preset's)")
+    t.add_argument("--algo", choices=list(ALGORITHMS), default="iql", help="iql (default) or bc")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--task", help="the task, where the dataset's metadata does not name it")
+    t.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    t.add_argument("--reward-scaling", choices=SCALINGS, default="corl",
+                   help="corl (default): r * horizon / return range, AntMaze r - 1; pt: plus 0.5 on locomotion")
+    t.add_argument("--no-normalize-states", action="store_true", help="train on raw observations")
+    t.add_argument("--eval-episodes", type=int, help="episodes per periodic evaluation (default: the preset's)")
+    t.add_argument("--final-episodes", type=int, help="episodes of the final evaluation (default: the preset's)")
+    t.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's; 1 on a busy machine)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--json", action="store_true", help="print the result JSON")
+    t.set_defaults(func=run_train)
+
+    e = psub.add_parser("eval", help="evaluate a finished run's policy (policy mean, fixed evaluation seeds)")
+    e.add_argument("run", help="the run directory")
+    e.add_argument("--episodes", type=int, help="episodes (default: the run's final-evaluation count)")
+    e.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+    e.add_argument("--json", action="store_true", help="print the evaluation JSON")
+    e.set_defaults(func=run_eval)
+
+
+def _set_threads(threads: int | None) -> None:
+    if threads is not None:
+        if threads < 1:
+            raise PrefMoEError(f"--threads must be positive, got {threads}")
+        torch.set_num_threads(threads)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    _set_threads(args.threads)
+    path = DataLocator.from_env(os.environ).resolve(args.dataset)
+    dataset = load_dataset(path)
+    task = dataset_task(dataset, args.task)
+    config = preset_config(
+        args.preset, steps=args.steps, algo=args.algo, seed=args.seed, device=args.device,
+        reward_scaling=args.reward_scaling, normalize_states=False if args.no_normalize_states else None,
+        eval_episodes=args.eval_episodes, final_eval_episodes=args.final_episodes,
+    )
+    before = run_status(args.out)
+    if before["state"] == "interrupted":
+        print(f"{args.out}: resuming at step {before['step']} of {before['steps']}")
+    result = train_policy(dataset, args.out, config, task, progress=not args.quiet)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        prefix = "already finished" if before["state"] == "finished" else "finished"
+        print(f"{args.out}: {prefix}; {_summary(result)}")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    _set_threads(args.threads)
+    result = evaluate_run(args.run, args.episodes)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{args.run}: {_summary(result)}")
+    return 0
+
+
+def _summary(result: dict) -> str:
+    if result.get("score") is None:
+        return f"{result['algo']} on {result['task']}, {result['step']} updates, no final evaluation"
+    lo, hi = result["ci95"]
+    text = (f"{result['algo']} on {result['task']} after {result['step']} updates: {result['metric']} "
+            f"{result['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {result['episodes']} episodes, "
+            f"return mean {result['return_mean']:.1f}")
+    best = result.get("best")
+    if best:
+        text += f"; best evaluation (optimistic) {best['score']:.1f} at step {best['step']}"
+    return text

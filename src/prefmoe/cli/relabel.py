@@ -1,0 +1,102 @@
+"""`prefmoe relabel`: write a copy of a dataset whose rewards are a trained reward model's."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from prefmoe.errors import PrefMoEError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "relabel", help="relabel a dataset's rewards with a trained reward model (true rewards kept)",
+        description="Markovian models score each transition; sequence models the causal window of the last H "
+                    "transitions (H = the run's segment length), reading the per-step output at its last position. "
+                    "The true rewards go to infos/true_reward; provenance and fidelity to the 'relabel' metadata.",
+    )
+    p.add_argument("run", metavar="RUN", help="a reward-model run directory written by `reward train`")
+    p.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the dataset to relabel")
+    p.add_argument("--out", required=True, metavar="PATH", help="the relabeled dataset file (HDF5) to write")
+    p.add_argument("--batch-size", type=int, default=256, metavar="B", help="windows per forward pass (default 256)")
+    p.add_argument("--stride", type=int, default=1, metavar="S",
+                   help="approximate, sequence models only: one window per S steps gives its last S rewards "
+                        "(default 1 = exact)")
+    p.add_argument("--checkpoint", default="best", choices=("best", "last"), help="which checkpoint (default best)")
+    p.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
+    p.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default: torch's choice)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the relabel metadata as JSON")
+    p.set_defaults(func=run_relabel)
+
+
+def _progress(total: int, quiet: bool) -> Any:
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="relabel", unit="tr", unit_scale=True, file=sys.stderr, leave=False)
+
+
+def _same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:
+        return False
+
+
+def run_relabel(args: argparse.Namespace) -> int:
+    from prefmoe.data.hdf5 import save_hdf5
+    from prefmoe.data.locate import DataLocator, load_dataset
+    from prefmoe.relabel.relabel import relabel_dataset
+    from prefmoe.training.run import load_reward_model
+
+    for flag in ("batch_size", "stride", "threads"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            raise PrefMoEError(f"--{flag.replace('_', '-')} must be at least 1, got {value}")
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    if not Path(args.run).is_dir():
+        raise PrefMoEError(f"{args.run}: not a run directory")
+    if Path(args.out).is_dir():
+        raise PrefMoEError(f"{args.out}: is a folder, give a file name for the relabeled dataset")
+    model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
+    dataset = load_dataset(DataLocator.from_env(os.environ).resolve(args.dataset))
+    if _same_file(dataset.source, args.out):
+        raise PrefMoEError(f"{args.out}: is the input dataset; write the relabeled copy to another file")
+    bar = _progress(dataset.n_transitions, args.quiet)
+    t0 = time.perf_counter()
+    try:
+        out = relabel_dataset(model, config, dataset, run_dir=args.run, batch_size=args.batch_size,
+                              stride=args.stride, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds = time.perf_counter() - t0
+    meta = {**out.metadata["relabel"], "seconds": round(seconds, 3),
+            "transitions_per_s": round(dataset.n_transitions / max(seconds, 1e-9), 1)}
+    out.metadata["relabel"] = meta
+    path = save_hdf5(out, args.out)
+    if args.json:
+        print(json.dumps({"out": str(path), **meta}, indent=2))
+        return 0
+    fid = meta["fidelity"]
+    how = "exact" if meta["exact"] else f"stride {meta['stride']} (approximate)"
+    print(f"{path}: {dataset.n_transitions} transitions in {dataset.n_episodes} episodes relabeled by "
+          f"{meta['model']} (window {meta['horizon']}, {how}) in {seconds:.1f} s "
+          f"({meta['transitions_per_s']:.0f} transitions/s)")
+    print(f"  fidelity vs true rewards: Spearman per step {_fmt(fid['spearman_step'])}, "
+          f"per episode return {_fmt(fid['spearman_return'])}")
+    return 0
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4f}"

@@ -1,0 +1,42 @@
+"""`prefmoe reward inspect`: a PNG of one episode, learned vs true reward and PrefMoE's routing along it."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from prefmoe.errors import PrefMoEError
+
+
+def register(reward_sub: argparse._SubParsersAction) -> None:
+    """Add `inspect` to the `prefmoe reward` subcommands."""
+    p = reward_sub.add_parser(
+        "inspect", help="plot one episode: learned vs true per-step reward, and the routing weights (PrefMoE)")
+    p.add_argument("run", metavar="RUN", help="a run directory written by `reward train`")
+    p.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the dataset whose episode to plot")
+    p.add_argument("--episode", type=int, default=0, metavar="I", help="episode index (default 0)")
+    p.add_argument("--out", metavar="PNG", help="the image to write (default RUN/inspect_episode<I>.png)")
+    p.add_argument("--checkpoint", default="best", choices=("best", "last"), help="which checkpoint (default best)")
+    p.add_argument("--device", default="cpu", help="auto, cpu or cuda (default cpu)")
+    p.set_defaults(func=run_inspect)
+
+
+def run_inspect(args: argparse.Namespace) -> int:
+    from prefmoe.data.locate import DataLocator, load_dataset
+    from prefmoe.relabel.inspect_plot import episode_trace, plot_episode
+    from prefmoe.relabel.relabel import relabel_horizon
+    from prefmoe.training.run import load_reward_model
+
+    if not Path(args.run).is_dir():
+        raise PrefMoEError(f"{args.run}: not a run directory")
+    model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
+    dataset = load_dataset(DataLocator.from_env(os.environ).resolve(args.dataset))
+    trace = episode_trace(model, dataset, args.episode, relabel_horizon(config))
+    out = Path(args.out) if args.out else Path(args.run) / f"inspect_episode{args.episode}.png"
+    title = f"{config.get('model', '?')} on {Path(str(dataset.source)).name}, episode {args.episode}"
+    plot_episode(trace, out, title=title)
+    gates = "" if trace.gates is None else f", routing weights of {trace.gates.shape[1]} experts"
+    print(f"{out}: episode {args.episode} ({trace.learned.size} steps), learned vs "
+          f"{'true' if trace.true is not None else 'no true'} reward{gates}")
+    return 0

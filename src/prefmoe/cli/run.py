@@ -1,0 +1,114 @@
+"""`prefmoe run`: the whole pipeline for one task and model; with no arguments, the main job on its default."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+from typing import Any
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from prefmoe.experiments.pipeline import PipelineConfig
+
+    p = sub.add_parser(
+        "run", help="dataset -> preference pool -> reward model -> relabel -> IQL -> evaluation, resumable",
+        description="Run the offline PbRL pipeline for one cell; rerunning the same command resumes it. With no "
+                    "arguments: button-press, a simulated 10-annotator crowd, PrefMoE, the cpu preset.",
+    )
+    defaults = PipelineConfig()
+    p.add_argument("task", nargs="?", default=defaults.task, help=f"task name (default {defaults.task})")
+    for field in dataclasses.fields(PipelineConfig):
+        if field.name == "task":
+            continue
+        flag = "--" + field.name.replace("_", "-")
+        kind = {"int": int, "float": float}.get(str(field.type).split(" ")[0], str)
+        p.add_argument(flag, type=kind, default=getattr(defaults, field.name), help=_doc(field.name))
+    p.add_argument("--out", default=None, help="run folder (default runs/<task>-<model>-<preset>-s<seed>)")
+    p.add_argument("--json", action="store_true", help="print result.json instead of the summary")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _doc(name: str) -> str:
+    import inspect
+
+    from prefmoe.experiments.pipeline import PipelineConfig
+
+    source = inspect.getsource(PipelineConfig)
+    marker = f"    {name}:"
+    if marker not in source:
+        return ""
+    after = source.split(marker, 1)[1].split('"""')
+    return after[1].strip() if len(after) > 1 else ""
+
+
+def run(args: argparse.Namespace) -> int:
+    from prefmoe.data.locate import DataLocator
+    from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
+
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(PipelineConfig)}
+    config = PipelineConfig(**values)
+    out = args.out or os.path.join("runs", f"{config.task}-{config.model}-{config.preset}-s{config.seed}")
+    log = (lambda _msg: None) if args.json else (lambda msg: print(msg, flush=True))
+    result = run_pipeline(config, out, DataLocator.from_env(os.environ), log=log, progress=not args.quiet)
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    else:
+        print(format_summary(result, out))
+    return 0
+
+
+def format_summary(result: dict[str, Any], out: str) -> str:
+    """The one-screen summary of a pipeline run."""
+    cfg = result["config"]
+    lines = [f"prefmoe run: {cfg['task']}  model {cfg['model']}  preset {cfg['preset']}  seed {cfg['seed']}  -> {out}"]
+    ds = result["dataset"]
+    behaviour = ds.get("success_rate")
+    behaviour_text = (f"behaviour success rate {100 * behaviour:.1f}%" if behaviour is not None
+                      else f"behaviour normalized score {ds.get('normalized_score_mean') or float('nan'):.1f}")
+    lines.append(f"  dataset   {ds['n_transitions']:,} transitions, {ds['n_episodes']} episodes; {behaviour_text}")
+    if "pool" in result:
+        p = result["pool"]
+        lines.append(f"  labels    {p['n_pairs']} pairs from {p['n_annotators']} annotators; tie rate "
+                     f"{_pct(p['tie_rate'])}, agreement with the task reward {_pct(p['gt_agreement'])}, "
+                     f"Bayes ceiling {_pct(p['bayes_ceiling'])}")
+    if "reward" in result:
+        r = result["reward"]
+        lines.append(f"  reward    validation accuracy {_pct(r.get('val_accuracy'))} (ceiling "
+                     f"{_pct(r.get('bayes_ceiling'))}), task-reward accuracy {_pct(r.get('gt_accuracy'))}, "
+                     f"return Spearman {_num(r.get('return_spearman'))}")
+        routing = r.get("routing")
+        if routing:
+            util = ", ".join(f"{u:.2f}" for u in routing.get("utilization") or [])
+            mi = _num(routing.get("mutual_information"))
+            lines.append(f"  routing   expert load [{util}], mutual information {mi}, AMI with annotator type "
+                         f"{_num(routing.get('ami_type'))}")
+    if result.get("relabel"):
+        f = result["relabel"]
+        lines.append(f"  relabel   Spearman with the true reward: per step {_num(f.get('spearman_step'))}, "
+                     f"per episode return {_num(f.get('spearman_return'))}")
+    if "eval" in result:
+        e = result["eval"]
+        lo, hi = e.get("ci95", [float("nan"), float("nan")])
+        name = "success rate" if e["metric"] == "success_rate" else "normalized score"
+        lines.append(f"  policy    {name} {e['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {e['episodes']} episodes"
+                     f" [final evaluation]")
+        best = e.get("best")
+        if best:
+            lines.append(f"            best periodic evaluation {best.get('score', float('nan')):.1f} at step "
+                         f"{best.get('step')} (optimistic: chosen after the fact)")
+    if "stages" in result:
+        total = sum(s["seconds"] for s in result["stages"].values())
+        lines.append(f"  time      {total / 60:.1f} min in stages " +
+                     ", ".join(f"{k} {v['seconds']:.0f}s" for k, v in result["stages"].items()))
+    return "\n".join(lines)
+
+
+def _pct(v: Any) -> str:
+    return "-" if v is None else f"{100 * float(v):.1f}%"
+
+
+def _num(v: Any) -> str:
+    return "-" if v is None else f"{float(v):.3f}"

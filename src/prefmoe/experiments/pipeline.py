@@ -1,0 +1,240 @@
+"""The whole offline PbRL pipeline for one cell: dataset -> preference pool -> reward model -> relabel -> IQL -> eval.
+
+Every stage writes its output into the run folder (atomically) and is skipped when that output is already there,
+so a killed run resumes at the stage it was in (the reward trainer and IQL also resume inside their stage). The
+pool is simulated from a fixed pool seed: the run seed varies the reward model and the policy, never the labels.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from prefmoe import __version__
+from prefmoe.atomic import write_json
+from prefmoe.config_base import ConfigDict
+from prefmoe.data.build_metaworld import build_metaworld
+from prefmoe.data.build_metaworld import default_config as metaworld_config
+from prefmoe.data.dataset import OfflineDataset
+from prefmoe.data.hdf5 import save_hdf5
+from prefmoe.data.locate import DataLocator, cache_path, load_dataset
+from prefmoe.data.summary import summarize
+from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
+from prefmoe.errors import PrefMoEError
+from prefmoe.models.registry import model_names
+from prefmoe.prefs.corruption import flip_labels
+from prefmoe.prefs.crowd import crowd_config, simulate_pool, subsample
+from prefmoe.prefs.pool import PreferencePool
+from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
+from prefmoe.prefs.stats import pool_stats
+from prefmoe.relabel.relabel import relabel_dataset
+from prefmoe.rl.config import preset_config
+from prefmoe.rl.policy_run import train_policy
+from prefmoe.training.metrics import evaluate_reward_model
+from prefmoe.training.run import train_reward_model
+
+ORACLE = "oracle"  # IQL on the dataset's true reward
+BC = "bc"  # behaviour cloning: no reward at all
+REFERENCE_METHODS = (ORACLE, BC)
+
+
+@dataclass(frozen=True)
+class PipelineConfig(ConfigDict):
+    """One cell of an experiment: a task, a reward model (or a reference method), a budget and a seed."""
+
+    task: str = "button-press"
+    """Registry name of the task."""
+    model: str = "prefmoe"
+    """A reward model name (`prefmoe reward train --help` lists them), `oracle` (true reward) or `bc`."""
+    preset: str = "cpu"
+    """Budget of every stage: `smoke`, `cpu` or `paper` (reward model, segment length and IQL schedule)."""
+    seed: int = 0
+    """Seed of the reward model and the policy."""
+    pool_seed: int = 0
+    """Seed of the simulated crowd (pairs, annotators, labels); fixed across seeds."""
+    crowd: str = "mixed"
+    """Simulated-crowd preset (see `prefmoe labels simulate --help`)."""
+    annotators: int | None = None
+    """Crowd size; None: 10 on MetaWorld, 100 elsewhere (the paper's pools)."""
+    pairs: int = 2000
+    """Labeled pairs in the simulated pool."""
+    segment_len: int | None = None
+    """Segment length of the pool; None: the preset's (paper 200, MetaWorld 100; cpu 50; smoke 20)."""
+    assignment: str = "random"
+    """How pairs are assigned to annotators: `random` or `by-content`."""
+    flip_rate: float = 0.0
+    """Extra label flips on non-tie labels (the noise ablation), seeded by the pool seed."""
+    subsample: int | None = None
+    """Relabel the same pairs by the crowd's first N annotators (the annotator-pool ablation)."""
+    experts: int | None = None
+    """PrefMoE's K; None: the model preset's."""
+    balance_coef: float | None = None
+    """PrefMoE's load-balance lambda; None: the model preset's."""
+    reward_epochs: int | None = None
+    """Override of the reward training epochs."""
+    policy_steps: int | None = None
+    """Override of the IQL / BC update count."""
+    stage: str = "all"
+    """`all`, or `reward` to stop after the reward model's metrics."""
+    device: str = "auto"
+    threads: int | None = None
+    """torch threads; None: torch's default. Recorded because results depend on it."""
+    labels: str | None = None
+    """A pool file to use instead of the simulated crowd."""
+    dataset: str | None = None
+    """A dataset path to use instead of the task's (found or built) dataset."""
+
+    def validate(self) -> TaskSpec:
+        task = get_task(self.task)
+        known = set(model_names()) | set(REFERENCE_METHODS)
+        if self.model not in known:
+            raise PrefMoEError(f"unknown model {self.model!r} (choose from {', '.join(sorted(known))})")
+        if self.preset not in SEGMENT_LEN_PRESETS:
+            raise PrefMoEError(f"unknown preset {self.preset!r} (choose from {', '.join(SEGMENT_LEN_PRESETS)})")
+        if self.stage not in ("all", "reward"):
+            raise PrefMoEError(f"unknown stage {self.stage!r} (choose `all` or `reward`)")
+        return task
+
+    def pool_segment_len(self, task: TaskSpec) -> int:
+        if self.segment_len is not None:
+            return self.segment_len
+        if self.preset == "paper" and task.domain == METAWORLD:
+            return 100
+        return SEGMENT_LEN_PRESETS[self.preset]
+
+    def crowd_size(self, task: TaskSpec) -> int:
+        return self.annotators if self.annotators is not None else (10 if task.domain == METAWORLD else 100)
+
+
+def find_or_build_dataset(task: TaskSpec, locator: DataLocator, explicit: str | None = None,
+                          progress: bool = True) -> Path:
+    """The task's dataset file: an explicit path, a file found by the locator, or a fresh build in the cache."""
+    if explicit is not None:
+        return locator.resolve(explicit)
+    try:
+        return locator.resolve(task.name)
+    except PrefMoEError:
+        if task.builder != "metaworld":
+            raise
+    config = metaworld_config(task.name)
+    out = cache_path(locator.cache_dir, task.name, config.recipe_id(), 0)
+    if not out.exists():
+        build_metaworld(task.name, out, config, seed=0, progress=progress)
+    return out
+
+
+def make_pool(config: PipelineConfig, task: TaskSpec, dataset: OfflineDataset) -> PreferencePool:
+    """The cell's preference pool: a given file, or the task's default crowd at the fixed pool seed."""
+    if config.labels is not None:
+        pool = PreferencePool.load(config.labels, dataset)
+    else:
+        crowd = crowd_config(config.crowd, n_annotators=config.crowd_size(task), seed=config.pool_seed,
+                             assignment=config.assignment)
+        pool = simulate_pool(dataset, crowd, config.pairs, config.pool_segment_len(task), domain=task.domain,
+                             preset=config.crowd)
+    if config.subsample is not None:
+        pool = subsample(pool, dataset, config.subsample)
+    if config.flip_rate > 0:
+        pool = flip_labels(pool, config.flip_rate, seed=config.pool_seed)
+    return pool
+
+
+class Stages:
+    """Runs named stages once: a stage whose marker file exists is skipped; timings go to stages.json."""
+
+    def __init__(self, root: Path, log: Callable[[str], None]) -> None:
+        self.root = root
+        self.log = log
+        self.path = root / "stages.json"
+        self.done: dict[str, Any] = json.loads(self.path.read_text()) if self.path.exists() else {}
+
+    def run(self, name: str, marker: Path, fn: Callable[[], Any]) -> None:
+        if marker.exists() and name in self.done:
+            self.log(f"[{name}] reused {marker.relative_to(self.root)}")
+            return
+        self.log(f"[{name}] running")
+        t0 = time.perf_counter()
+        fn()
+        self.done[name] = {"seconds": round(time.perf_counter() - t0, 2)}
+        write_json(self.path, self.done)
+        self.log(f"[{name}] done in {self.done[name]['seconds']:.1f} s")
+
+
+def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
+                 log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) one cell into `out`; returns result.json's content."""
+    task = config.validate()
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    resolved = {**config.to_dict(), "prefmoe_version": __version__,
+                "threads": config.threads or torch.get_num_threads()}
+    config_path = root / "config.json"
+    if config_path.exists():
+        previous = json.loads(config_path.read_text())
+        changed = sorted(k for k in resolved if k != "prefmoe_version" and previous.get(k) != resolved[k])
+        if changed:
+            raise PrefMoEError(f"{root}: holds a run with other settings ({', '.join(changed)}); use another --out")
+    else:
+        write_json(config_path, resolved)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    stages = Stages(root, log)
+
+    data_path = find_or_build_dataset(task, locator, config.dataset, progress=progress)
+    dataset = load_dataset(data_path)
+    behaviour = summarize(dataset, task)
+    result: dict[str, Any] = {"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}}
+
+    policy_data = dataset
+    if config.model not in REFERENCE_METHODS:
+        pool_path, reward_dir, relabeled = root / "pool.safetensors", root / "reward", root / "relabeled.hdf5"
+        stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))
+        pool = PreferencePool.load(pool_path, dataset)
+        result["pool"] = {k: v for k, v in pool_stats(pool).items()
+                          if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling")}
+        model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
+        train_overrides = {"epochs": config.reward_epochs}
+        metrics_path = root / "reward_metrics.json"
+
+        def reward_stage() -> None:
+            run = train_reward_model(dataset, pool, model=config.model, preset=config.preset, out=reward_dir,
+                                     seed=config.seed, model_overrides=model_overrides,
+                                     train_overrides=train_overrides, device=config.device, progress=progress)
+            write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
+
+        stages.run("reward", metrics_path, reward_stage)
+        result["reward"] = json.loads(metrics_path.read_text())
+        if config.stage == "reward":
+            write_json(root / "result.json", result)
+            return result
+
+        def relabel_stage() -> None:
+            from prefmoe.training.run import load_reward_model
+
+            model, model_config = load_reward_model(reward_dir, device=config.device)
+            save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir), relabeled)
+
+        stages.run("relabel", relabeled, relabel_stage)
+        policy_data = load_dataset(relabeled)
+        result["relabel"] = policy_data.metadata.get("relabel", {}).get("fidelity")
+
+    iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
+                        seed=config.seed, device=config.device)
+    policy_dir = root / "policy"
+    stages.run("policy", policy_dir / "result.json",
+               lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress))
+    result["eval"] = json.loads((policy_dir / "result.json").read_text())
+    result["stages"] = stages.done
+    write_json(root / "result.json", result)
+    return result
+
+
+def _behaviour(summary: dict[str, Any]) -> dict[str, Any]:
+    keys = ("n_transitions", "n_episodes", "return_mean", "success_rate", "normalized_score_mean")
+    return {k: summary[k] for k in keys if k in summary}

@@ -1,0 +1,167 @@
+"""FLOP-accounted speed benchmarks (`prefmoe bench speed`): the machine's matmul peak, reward-model training
+throughput, relabeling and IQL updates, all measured in one process so the fractions of peak are comparable.
+
+Model FLOPs are counted with torch's FLOP counter over one forward + backward with attention forced onto its math
+formulation (`q k^T` and `p v` as batched matmuls), so the count is the model's and does not depend on which fused
+kernel ran; elementwise work (softmax, LayerNorm, dropout, AdamW) is not counted, as is usual for "model FLOPs".
+"""
+
+from __future__ import annotations
+
+import resource
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+from torch.nn.attention import SDPBackend, sdpa_kernel
+from torch.utils.flop_counter import FlopCounterMode
+
+from prefmoe.models.base import RewardModel
+from prefmoe.models.config import model_preset
+from prefmoe.models.registry import build_model
+from prefmoe.training.batches import SegmentBatch
+from prefmoe.training.config import train_preset
+from prefmoe.training.loss import preference_loss
+from prefmoe.training.trainer import training_step
+
+REWARD_MODELS = ("mr", "pt", "prefmmt", "prefmoe")
+# Pairs per timed step: the cpu preset's own batch; at the paper preset (segment 200, width 256) a smaller batch
+# keeps a step around a second on 2 cores. Rates are per pair, which depends little on the batch at these sizes.
+TIMING_BATCH = {"smoke": 64, "cpu": 256, "paper": 32}
+
+
+def peak_rss_mb() -> float:
+    """The process's peak resident set so far (MB): ru_maxrss is KiB on Linux, bytes on macOS."""
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 2**20 if sys.platform == "darwin" else rss / 1024
+
+
+def matmul_peak(dtype: torch.dtype = torch.float32, n: int = 2048, repeats: int = 5, min_s: float = 0.3) -> float:
+    """Sustained GFLOP/s of n x n matmuls in `dtype` (median over `repeats` timings of at least `min_s` each)."""
+    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    out = torch.empty(n, n, dtype=dtype)
+    torch.mm(a, b, out=out)  # warm-up: thread pool, packing buffers
+    rates = []
+    for _ in range(repeats):
+        count, t0 = 0, time.perf_counter()
+        while True:
+            torch.mm(a, b, out=out)
+            count += 1
+            elapsed = time.perf_counter() - t0
+            if elapsed >= min_s:
+                break
+        rates.append(2.0 * n**3 * count / elapsed / 1e9)
+    return statistics.median(rates)
+
+
+def random_pair_batch(pairs: int, segment: int, obs_dim: int, act_dim: int, seed: int = 0) -> SegmentBatch:
+    """2 * pairs full-length segments of Gaussian observations and uniform actions, with their labels' layout."""
+    g = torch.Generator().manual_seed(seed)
+    n = 2 * pairs
+    return SegmentBatch(
+        observations=torch.randn(n, segment, obs_dim, generator=g),
+        actions=torch.rand(n, segment, act_dim, generator=g) * 2 - 1,
+        timesteps=torch.arange(1, segment + 1).expand(n, segment).clone(),
+        mask=torch.ones(n, segment, dtype=torch.bool),
+    )
+
+
+def step_flops(model: RewardModel, batch: SegmentBatch, labels: torch.Tensor) -> float:
+    """Model FLOPs of one forward + backward on `batch` (attention counted in its math form)."""
+    counter = FlopCounterMode(display=False)
+    with sdpa_kernel(SDPBackend.MATH), counter:
+        out = model(batch.observations, batch.actions, batch.timesteps, batch.mask)
+        preference_loss(out, labels).backward()
+    model.zero_grad(set_to_none=True)
+    return float(counter.get_total_flops())
+
+
+class RewardWorkload:
+    """One reward model training on a fixed random pair batch: `run(steps)` times `steps` optimizer steps."""
+
+    def __init__(self, model: RewardModel, batch: SegmentBatch, labels: torch.Tensor, precision: str = "fp32",
+                 lr: float = 1e-4) -> None:
+        self.model = model.train()
+        self.batch, self.labels, self.precision = batch, labels, precision
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=lr)
+        self.pairs = labels.shape[0]
+        self.flops = step_flops(model, batch, labels)
+
+    def run(self, steps: int) -> float:
+        """Seconds per step over `steps` steps."""
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            training_step(self.model, self.optimizer, self.batch, self.labels, preference_loss,
+                          precision=self.precision)
+        return (time.perf_counter() - t0) / steps
+
+
+def reward_workload(name: str, preset: str = "cpu", pairs: int | None = None, precision: str = "fp32",
+                    obs_dim: int = 17, act_dim: int = 6, seed: int = 0,
+                    build: Callable[..., RewardModel] = build_model, **model_overrides: Any) -> RewardWorkload:
+    """The training workload of model `name` at `preset` (hopper's dims by default); `build` swaps the model code
+    (a before/after comparison passes an older registry's build_model)."""
+    config = model_preset(preset).replace(**model_overrides)
+    pairs = pairs or TIMING_BATCH.get(preset, train_preset(preset).batch_size)
+    torch.manual_seed(seed)
+    model = build(name, config, obs_dim, act_dim)
+    batch = random_pair_batch(pairs, config.max_timestep, obs_dim, act_dim, seed)
+    model.fit_normalizer(batch.observations.reshape(-1, obs_dim))
+    labels = (torch.rand(pairs, generator=torch.Generator().manual_seed(seed + 1)) > 0.5).float()
+    return RewardWorkload(model, batch, labels, precision=precision)
+
+
+def time_workloads(workloads: dict[str, RewardWorkload], repeats: int = 5, steps: int = 3, warmup: int = 1
+                   ) -> dict[str, list[float]]:
+    """Seconds per step of each workload, `repeats` timings each, interleaved round-robin so that a change in the
+    machine's load hits every workload alike."""
+    for w in workloads.values():
+        w.run(warmup)
+    times: dict[str, list[float]] = {key: [] for key in workloads}
+    for _ in range(repeats):
+        for key, w in workloads.items():
+            times[key].append(w.run(steps))
+    return times
+
+
+def reward_row(w: RewardWorkload, seconds: Sequence[float], fp32_peak: float) -> dict[str, Any]:
+    s = statistics.median(seconds)
+    gflops = w.flops / s / 1e9
+    return {
+        "pairs_per_s": w.pairs / s,
+        "step_s": s,
+        "step_s_all": list(seconds),
+        "gflops": gflops,
+        "fraction_of_peak": gflops / fp32_peak,
+        "gflop_per_pair": w.flops / w.pairs / 1e9,
+        "pairs_per_step": w.pairs,
+        "precision": w.precision,
+        "parameters": w.model.n_parameters(),
+        "peak_rss_mb": peak_rss_mb(),
+    }
+
+
+def bench_reward(models: Sequence[str] = REWARD_MODELS, preset: str = "cpu", repeats: int = 5, steps: int = 3,
+                 precisions: Sequence[str] = ("fp32",), pairs: int | None = None) -> dict[str, Any]:
+    """{"peak": {fp32_gflops, bf16_gflops}, model: {pairs_per_s, gflops, fraction_of_peak, peak_rss_mb, ...}}.
+
+    With several precisions the keys are "model" for fp32 and "model@bf16" for the others. peak_rss_mb is the
+    process peak after building that model's workload (models are built in the order given).
+    """
+    peak = {"fp32_gflops": matmul_peak(torch.float32), "bf16_gflops": matmul_peak(torch.bfloat16)}
+    workloads: dict[str, RewardWorkload] = {}
+    rss: dict[str, float] = {}
+    for name in models:
+        for precision in precisions:
+            key = name if precision == "fp32" else f"{name}@{precision}"
+            workloads[key] = reward_workload(name, preset, pairs=pairs, precision=precision)
+            workloads[key].run(1)
+            rss[key] = peak_rss_mb()
+    times = time_workloads(workloads, repeats=repeats, steps=steps)
+    result: dict[str, Any] = {"peak": peak}
+    for key, w in workloads.items():
+        result[key] = reward_row(w, times[key], peak["fp32_gflops"]) | {"peak_rss_mb": rss[key]}
+    return result

@@ -1,0 +1,118 @@
+"""GPT-2-style pre-LN attention blocks: causal self-attention and causal cross-attention between two streams.
+
+Masks are boolean (B, 1, T, T), True where query i may attend key j: key j is a real step, j <= i when causal, and
+i always attends itself, so that a padded query (whose keys may all be padding) stays finite; its output is
+garbage that the models zero out, and no real step ever attends a padded one.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from prefmoe.models.experts import layer_norm, linear
+
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "gelu": nn.GELU, "leaky_relu": nn.LeakyReLU}
+
+
+def activation_layer(name: str) -> nn.Module:
+    return _ACTIVATIONS[name]()
+
+
+def attention_mask(mask: torch.Tensor, causal: bool) -> torch.Tensor:
+    """(B, T) bool real-step mask -> (B, 1, T, T) bool attention mask."""
+    t = mask.shape[1]
+    eye = torch.eye(t, dtype=torch.bool, device=mask.device)
+    allowed = mask[:, None, None, :]  # (B, 1, 1, T): the key is a real step
+    if causal:
+        allowed = allowed & torch.ones(t, t, dtype=torch.bool, device=mask.device).tril()
+    return allowed | eye
+
+
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, mask: torch.Tensor,
+           dropout: float = 0.0) -> torch.Tensor:
+    """Multi-head softmax(q k^T / sqrt(d_h) + M) v.
+
+    q (*, Tq, d), k (*, Tk, d), v (*, Tk, d_v) with any leading dims (B, or K experts by B); mask broadcastable
+    to (*, 1, Tq, Tk). Leading dims are flattened into one batch dim so the fused kernels apply.
+    """
+    lead, tq, tk = q.shape[:-2], q.shape[-2], k.shape[-2]
+    mask = mask.expand(*lead, 1, tq, tk).reshape(-1, 1, tq, tk)
+
+    def split(x: torch.Tensor) -> torch.Tensor:  # (*, T, d) -> (N, h, T, d / h)
+        return x.reshape(-1, x.shape[-2], heads, x.shape[-1] // heads).transpose(1, 2)
+
+    y = F.scaled_dot_product_attention(split(q), split(k), split(v), attn_mask=mask, dropout_p=dropout)
+    y = y.transpose(1, 2)  # (N, Tq, h, d_v / h)
+    return y.reshape(*lead, tq, -1)  # (*, Tq, d_v)
+
+
+class FeedForward(nn.Module):
+    def __init__(self, width: int, hidden: int, activation: str, dropout: float, experts: int | None = None) -> None:
+        super().__init__()
+        self.fc = linear(width, hidden, experts)
+        self.act = activation_layer(activation)
+        self.proj = linear(hidden, width, experts)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.drop(self.proj(self.act(self.fc(x))))
+
+
+class AttentionOutput(nn.Module):
+    """Heads -> softmax attention -> output projection -> residual dropout (shared by both block kinds)."""
+
+    def __init__(self, width: int, heads: int, dropout: float, experts: int | None = None) -> None:
+        super().__init__()
+        self.heads = heads
+        self.dropout = dropout
+        self.proj = linear(width, width, experts)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        y = attend(q, k, v, self.heads, mask, self.dropout if self.training else 0.0)
+        return self.drop(self.proj(y))
+
+
+class SelfAttentionBlock(nn.Module):
+    """x <- x + Attn(LN(x)); x <- x + FFN(LN(x)), with a causal mask (GPT-2 / nanoGPT Block)."""
+
+    def __init__(self, width: int, heads: int, hidden: int, activation: str, dropout: float) -> None:
+        super().__init__()
+        self.ln_1 = nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.attn = AttentionOutput(width, heads, dropout)
+        self.ln_2 = nn.LayerNorm(width)
+        self.mlp = FeedForward(width, hidden, activation, dropout)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:  # x (B, T, d), mask (B, 1, T, T)
+        q, k, v = self.qkv(self.ln_1(x)).chunk(3, dim=-1)  # (B, T, d) each
+        x = x + self.attn(q, k, v, mask)
+        return x + self.mlp(self.ln_2(x))
+
+
+class CrossAttentionBlock(nn.Module):
+    """x <- x + Attn(Q = LN(x), K/V = LN(y)); x <- x + FFN(LN(x)): stream x reads stream y.
+
+    With experts=K every parameter gets a leading K dim and x, y are (K, B, T, d), or (1, B, T, d) when shared by
+    all experts: K blocks in one batched op.
+    """
+
+    def __init__(self, width: int, heads: int, hidden: int, activation: str, dropout: float,
+                 experts: int | None = None) -> None:
+        super().__init__()
+        self.ln_q = layer_norm(width, experts)
+        self.ln_kv = layer_norm(width, experts)
+        self.q = linear(width, width, experts)
+        self.kv = linear(width, 2 * width, experts)
+        self.attn = AttentionOutput(width, heads, dropout, experts)
+        self.ln_2 = layer_norm(width, experts)
+        self.mlp = FeedForward(width, hidden, activation, dropout, experts)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        # x, y (*, B, T, d) with * = () or (K,); mask (B, 1, T, T)
+        q = self.q(self.ln_q(x))  # (*, B, T, d)
+        k, v = self.kv(self.ln_kv(y)).chunk(2, dim=-1)  # (*, B, T, d) each
+        x = x + self.attn(q, k, v, mask)
+        return x + self.mlp(self.ln_2(x))

@@ -1,0 +1,87 @@
+"""ModelConfig: the architecture of a reward model; MODEL_PRESETS are data, not code branches."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from prefmoe.config_base import ConfigDict
+from prefmoe.errors import PrefMoEError
+
+ACTIVATIONS = ("relu", "gelu", "leaky_relu")
+
+
+@dataclass(frozen=True)
+class ModelConfig(ConfigDict):
+    width: int = 64
+    """Token width d of the transformer models (state, action and interleaved tokens)."""
+    heads: int = 4
+    """Attention heads of every self- and cross-attention block (width must be divisible by it)."""
+    intra_layers: int = 1
+    """L_intra: causal self-attention blocks of each intra-modal encoder (PrefMMT, PrefMoE)."""
+    inter_layers: int = 1
+    """L_inter: layers of the inter-modal encoder, each with both cross-attention pathways (PrefMMT, PrefMoE)."""
+    pt_layers: int = 1
+    """Causal self-attention blocks of the Preference Transformer (its official run uses 1)."""
+    mlp_ratio: int = 4
+    """Feed-forward hidden width of every block, as a multiple of `width` (GPT-2: 4)."""
+    inter_ffn_hidden: int = 0
+    """Feed-forward hidden width of the inter-modal blocks; 0 means mlp_ratio * width (prefmmt-wide sets it)."""
+    dropout: float = 0.1
+    """Dropout on attention weights and residual branches (PT's official run: 0.1)."""
+    activation: str = "relu"
+    """Feed-forward activation of the transformer blocks: relu (as in PT), gelu (GPT-2) or leaky_relu."""
+    experts: int = 4
+    """K, the number of expert inter-modal encoders (PrefMoE and prefmoe-uniform)."""
+    router_dim: int = 128
+    """d_r, the width of the router's context vector c(sigma) and of its hidden layer."""
+    balance_coef: float = 1e-2
+    """lambda, the weight of the load-balance loss L_bal in PrefMoE's aux_loss."""
+    weighted_sum: bool = True
+    """PT: score by the preference attention layer's weighted sum z_t (the paper); False scores by mean r_t."""
+    max_timestep: int = 50
+    """Largest timestep the learned timestep embedding holds: the segment (and relabeling window) length."""
+    mr_hidden: int = 256
+    """Hidden width of the Markovian MLP reward model."""
+    mr_layers: int = 3
+    """Hidden layers of the Markovian MLP reward model."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "width": self.width >= 1,
+            "heads": self.heads >= 1 and self.width % max(self.heads, 1) == 0,
+            "intra_layers": self.intra_layers >= 0,
+            "inter_layers": self.inter_layers >= 1,
+            "pt_layers": self.pt_layers >= 1,
+            "mlp_ratio": self.mlp_ratio >= 1,
+            "inter_ffn_hidden": self.inter_ffn_hidden >= 0,
+            "dropout": 0 <= self.dropout < 1,
+            "activation": self.activation in ACTIVATIONS,
+            "experts": self.experts >= 1,
+            "router_dim": self.router_dim >= 1,
+            "balance_coef": self.balance_coef >= 0,
+            "max_timestep": self.max_timestep >= 1,
+            "mr_hidden": self.mr_hidden >= 1,
+            "mr_layers": self.mr_layers >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise PrefMoEError(f"ModelConfig: invalid {name} = {getattr(self, name)!r}")
+
+    @property
+    def inter_hidden(self) -> int:
+        """Feed-forward hidden width of the inter-modal blocks."""
+        return self.inter_ffn_hidden or self.mlp_ratio * self.width
+
+
+# max_timestep is the segment length of the preset; the paper uses 200 (MetaWorld 100, which fits in 200).
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    "smoke": ModelConfig(width=32, heads=2, intra_layers=1, inter_layers=1, pt_layers=1, max_timestep=20),
+    "cpu": ModelConfig(width=64, heads=4, intra_layers=1, inter_layers=1, pt_layers=1, max_timestep=50),
+    "paper": ModelConfig(width=256, heads=4, intra_layers=3, inter_layers=3, pt_layers=1, max_timestep=200),
+}
+
+
+def model_preset(name: str) -> ModelConfig:
+    if name not in MODEL_PRESETS:
+        raise PrefMoEError(f"unknown model preset {name!r} (choose from {', '.join(MODEL_PRESETS)})")
+    return MODEL_PRESETS[name]

@@ -1,0 +1,30 @@
+"""build_model and model_names: every model module of this package registers itself on import."""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+
+import prefmoe.models as _package
+from prefmoe.errors import PrefMoEError
+from prefmoe.models.base import MODELS, RewardModel
+from prefmoe.models.config import ModelConfig
+
+
+def _import_model_modules() -> None:
+    # Importing each module runs its @register_model decorators; a new model file needs no edit here.
+    for info in pkgutil.iter_modules(_package.__path__):
+        importlib.import_module(f"{_package.__name__}.{info.name}")
+
+
+def model_names() -> list[str]:
+    _import_model_modules()
+    return sorted(MODELS)
+
+
+def build_model(name: str, config: ModelConfig, obs_dim: int, act_dim: int) -> RewardModel:
+    """The registered model `name` for observations of obs_dim and actions of act_dim; unknown names raise."""
+    _import_model_modules()
+    if name not in MODELS:
+        raise PrefMoEError(f"unknown reward model {name!r} (choose from {', '.join(sorted(MODELS))})")
+    return MODELS[name](config, obs_dim, act_dim)

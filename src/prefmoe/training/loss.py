@@ -1,0 +1,28 @@
+"""The Bradley-Terry preference loss with soft targets."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from prefmoe.models.base import RewardOutput
+
+
+def pair_logits(score: torch.Tensor) -> torch.Tensor:
+    """(B,) log-odds that the second segment is preferred, from the (2B,) scores of [first..., second...]."""
+    b = score.shape[0] // 2
+    return score[b:] - score[:b]
+
+
+def bradley_terry_loss(score: torch.Tensor, labels: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Cross-entropy of P[second preferred] = sigmoid(rho_1 - rho_0) against soft targets (a tie is 0.5/0.5).
+
+    `score` is (2B,) with the first segments then the second segments; `labels` (B,) in [0, 1], 1 = second.
+    binary_cross_entropy_with_logits is the log-sum-exp form, finite for any score gap.
+    """
+    return F.binary_cross_entropy_with_logits(pair_logits(score), labels.to(score.dtype), reduction=reduction)
+
+
+def preference_loss(output: RewardOutput, labels: torch.Tensor) -> torch.Tensor:
+    """The training objective of a single reward model: BT loss plus the model's own auxiliary term."""
+    return bradley_terry_loss(output.score, labels) + output.aux_loss

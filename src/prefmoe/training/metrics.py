@@ -1,0 +1,94 @@
+"""Evaluation of a trained reward model on a preference pool (`prefmoe reward eval`).
+
+- `val_loss`, `val_accuracy`: BT loss on all evaluated labels and accuracy on the non-tie ones; the pool's
+  `bayes_ceiling` (the best accuracy any model can reach given the crowd's randomness) is reported beside it.
+- `gt_accuracy`: accuracy against the task-reward teacher's label, on pairs where that label is not a tie.
+- `return_spearman`: rank correlation between the model's score and the true return of each distinct evaluated
+  segment (held out from training when the pool is the run's own).
+- `routing` (models with gates): see routing.routing_report.
+When the pool is the one the run trained on, only its validation split (the run's seed) is evaluated.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.stats import spearmanr
+
+from prefmoe.data.dataset import OfflineDataset
+from prefmoe.models.base import RewardModel
+from prefmoe.prefs.pool import TIE, PreferencePool
+from prefmoe.prefs.stats import pool_stats
+from prefmoe.training.batches import SegmentBank
+from prefmoe.training.routing import routing_report
+from prefmoe.training.run import pool_fingerprint
+from prefmoe.training.trainer import evaluate_pairs
+
+
+@torch.no_grad()
+def segment_scores(model: RewardModel, bank: SegmentBank, batch_size: int = 1024) -> np.ndarray:
+    """(U,) the model's score of every segment of `bank`."""
+    model.eval()
+    out = []
+    for i in range(0, bank.starts.shape[0], batch_size):
+        b = bank.segments(torch.arange(i, min(i + batch_size, bank.starts.shape[0]), device=bank.device))
+        out.append(model(b.observations, b.actions, b.timesteps, b.mask).score.float().cpu())
+    return torch.cat(out).numpy().astype(np.float64) if out else np.zeros(0)
+
+
+def gt_accuracy(logits: np.ndarray, gt_label: np.ndarray | None) -> tuple[float | None, int]:
+    """(accuracy, n) of sign(logits) against the ground-truth labels that exist and are not ties."""
+    if gt_label is None:
+        return None, 0
+    gt = np.asarray(gt_label, dtype=np.float64)
+    keep = np.isfinite(gt) & (gt != TIE)
+    if not keep.any():
+        return None, 0
+    return float(np.mean((logits[keep] > 0) == (gt[keep] == 1.0))), int(keep.sum())
+
+
+def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: OfflineDataset, pool: PreferencePool,
+                          n_shuffles: int = 200, batch_size: int = 512, seed: int = 0) -> dict[str, Any]:
+    """All metrics of module docstring, JSON-ready (None where the pool lacks the truth a metric needs)."""
+    own = pool_fingerprint(pool) == config.get("pool_fingerprint")
+    if own:
+        _, pool = pool.split(float(config["train_config"]["val_fraction"]), int(config["seed"]))
+    device = next(model.parameters()).device
+    bank = SegmentBank(dataset, pool, device)
+    labels = torch.as_tensor(pool.label, dtype=torch.float32)
+    pe = evaluate_pairs(model, bank, labels, batch_size)
+    gt_acc, n_gt = gt_accuracy(pe.logits, pool.gt_label)
+    scores = segment_scores(model, bank, batch_size)
+    spearman = None
+    if scores.size >= 3 and np.ptp(bank.returns) > 0 and np.ptp(scores) > 0:
+        spearman = float(spearmanr(scores, bank.returns).statistic)
+    ceiling = pool_stats(pool).get("bayes_ceiling")
+    result: dict[str, Any] = {
+        "model": config.get("model"),
+        "pool": pool.source,
+        "split": "validation" if own else "all",
+        "n_labels": pool.n_labels,
+        "n_non_tie": int(np.sum(pool.label != TIE)),
+        "val_loss": _num(pe.loss),
+        "val_accuracy": _num(pe.accuracy),
+        "bayes_ceiling": _num(ceiling),
+        "gt_accuracy": gt_acc,
+        "n_gt": n_gt,
+        "return_spearman": spearman,
+        "n_segments": int(bank.starts.shape[0]),
+        "routing": None,
+    }
+    if pe.gates is not None:
+        truths = {"type": pool.annotator_type, "annotator": pool.annotator, "corrupted": pool.corrupted}
+        result["routing"] = routing_report(pe.gates, truths, n_shuffles=n_shuffles, seed=seed)
+    return result
+
+
+def _num(value: Any) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return None if math.isnan(value) else value

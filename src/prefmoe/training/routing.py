@@ -1,0 +1,76 @@
+"""Routing analysis of a mixture of experts: how the load is spread and what the router's choice tells apart."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sklearn.metrics import adjusted_mutual_info_score
+
+
+def entropy(p: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Shannon entropy in nats along `axis` (0 log 0 = 0)."""
+    p = np.asarray(p, dtype=np.float64)
+    return -np.sum(np.where(p > 0, p * np.log(np.where(p > 0, p, 1.0)), 0.0), axis=axis)
+
+
+def routing_mutual_information(gates: np.ndarray) -> float:
+    """I(segment; expert) = H(mean_i g_i) - mean_i H(g_i) for gates (N, K).
+
+    Zero when the router outputs the same weights for every segment (balanced or not); log K at most, reached
+    by one-hot gates spread evenly over the experts.
+    """
+    g = np.asarray(gates, dtype=np.float64)
+    return float(entropy(g.mean(axis=0)) - entropy(g).mean())
+
+
+def pair_experts(pair_gates: np.ndarray) -> np.ndarray:
+    """(M,) the argmax expert of the mean of each pair's two segments' weights; pair_gates is (M, 2, K)."""
+    return np.asarray(pair_gates).mean(axis=1).argmax(axis=1)
+
+
+def ami_with_null(assign: np.ndarray, truth: np.ndarray, n_shuffles: int = 200, seed: int = 0) -> dict[str, float]:
+    """AMI between two labelings, against a permutation null (`truth` shuffled `n_shuffles` times).
+
+    p_value = (1 + #null >= observed) / (1 + n_shuffles): the chance of an AMI this high with no association.
+    """
+    assign, truth = np.asarray(assign), np.asarray(truth)
+    observed = float(adjusted_mutual_info_score(truth, assign))
+    rng = np.random.default_rng(seed)
+    null = np.array([adjusted_mutual_info_score(rng.permutation(truth), assign) for _ in range(n_shuffles)])
+    return {
+        "ami": observed,
+        "null_mean": float(null.mean()) if null.size else float("nan"),
+        "null_p95": float(np.quantile(null, 0.95)) if null.size else float("nan"),
+        "p_value": float((1 + np.sum(null >= observed - 1e-12)) / (1 + n_shuffles)),
+    }
+
+
+def routing_report(pair_gates: np.ndarray, truths: dict[str, np.ndarray | None], n_shuffles: int = 200,
+                   seed: int = 0) -> dict[str, Any]:
+    """Utilization, entropy, mutual information and, per truth (e.g. `type`), the AMI of the pair's expert with it.
+
+    `pair_gates` (M, 2, K). A truth is an (M,) array (integer: negative = unknown; float: NaN = unknown; bool);
+    rows with unknown truth are left out of its AMI. A truth that is None or takes a single known value carries no
+    information about routing and reports None.
+    """
+    g = np.asarray(pair_gates, dtype=np.float64)
+    seg = g.reshape(-1, g.shape[-1])  # (2M, K) every segment's weights
+    experts = pair_experts(g)
+    out: dict[str, Any] = {
+        "experts": int(g.shape[-1]),
+        "utilization": seg.mean(axis=0).tolist(),
+        "entropy": float(entropy(seg).mean()),
+        "mutual_information": float(routing_mutual_information(seg)),
+        "pair_expert_counts": np.bincount(experts, minlength=g.shape[-1]).tolist(),
+    }
+    for name, truth in truths.items():
+        stats = None
+        if truth is not None:
+            t = np.asarray(truth)
+            known = t >= 0 if np.issubdtype(t.dtype, np.integer) else np.isfinite(t.astype(np.float64))
+            if known.sum() >= 2 and np.unique(t[known]).size >= 2:
+                stats = ami_with_null(experts[known], t[known].astype(np.int64), n_shuffles, seed)
+        out[f"ami_{name}"] = None if stats is None else stats["ami"]
+        out[f"ami_{name}_null"] = None if stats is None else {k: v for k, v in stats.items() if k != "ami"}
+    return out

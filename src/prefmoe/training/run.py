@@ -1,0 +1,171 @@
+"""train_reward_model / load_reward_model: a whole training run, into and out of a run directory, in one call."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from prefmoe import __version__
+from prefmoe.data.dataset import OfflineDataset
+from prefmoe.data.locate import load_dataset
+from prefmoe.device import resolve_device
+from prefmoe.errors import PrefMoEError
+from prefmoe.models.base import MODELS, RewardModel
+from prefmoe.models.config import ModelConfig, model_preset
+from prefmoe.models.registry import build_model, model_names
+from prefmoe.prefs.pool import PreferencePool
+from prefmoe.training.batches import SegmentBank
+from prefmoe.training.config import TrainConfig, train_preset
+from prefmoe.training.rime import label_filter_hooks, model_train_config
+from prefmoe.training.run_dir import RunDir
+from prefmoe.training.trainer import Trainer, TrainerHook
+
+
+@dataclass
+class RunResult:
+    path: Path
+    config: dict[str, Any]  # the resolved config.json
+    summary: dict[str, Any]  # summary.json
+    model: RewardModel  # the best-on-validation model, in eval mode
+    resumed: bool  # continued an interrupted run
+    already_finished: bool  # the run directory held a finished run; nothing was trained
+
+
+def pool_fingerprint(pool: PreferencePool) -> str:
+    """A content hash of the pairs and labels a run trains on."""
+    h = hashlib.sha256(f"segment_len:{int(pool.segment_len)}".encode())
+    for name in ("start0", "start1", "label", "pair_id"):
+        arr = getattr(pool, name)
+        if arr is not None:
+            arr = np.ascontiguousarray(arr)
+            h.update(f"{name}:{arr.dtype.str}:{arr.shape}".encode())
+            h.update(arr.tobytes())
+    return h.hexdigest()[:16]
+
+
+def open_inputs(dataset: OfflineDataset | str | os.PathLike[str], pool: PreferencePool | str | os.PathLike[str]
+                ) -> tuple[OfflineDataset, PreferencePool]:
+    """Load a dataset and a pool given as objects or paths, and check the pool indexes the dataset."""
+    ds = dataset if isinstance(dataset, OfflineDataset) else load_dataset(dataset)
+    if isinstance(pool, PreferencePool):
+        pool.validate(ds)
+        return ds, pool
+    return ds, PreferencePool.load(pool, ds)
+
+
+def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrides: dict[str, Any] | None,
+                    train_overrides: dict[str, Any] | None) -> tuple[ModelConfig, TrainConfig]:
+    """The preset's configs with overrides; the model's window (max_timestep) defaults to the pool's segments.
+
+    A model class may carry `train_defaults` (TrainConfig fields it needs, e.g. an ensemble's optimizer); they
+    replace the preset's values and the user's overrides replace them.
+    """
+    names = model_names()
+    if model not in names:
+        raise PrefMoEError(f"unknown reward model {model!r} (choose from {', '.join(names)})")
+    overrides = {"max_timestep": int(pool.segment_len), **(model_overrides or {})}
+    mcfg = model_preset(preset).replace(**overrides)
+    if mcfg.max_timestep < int(pool.segment_len):
+        raise PrefMoEError(f"max_timestep {mcfg.max_timestep} is shorter than the pool's {pool.segment_len}-step "
+                           f"segments ({pool.source})")
+    return mcfg, model_train_config(MODELS[model], train_preset(preset), train_overrides)
+
+
+def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: PreferencePool | str | os.PathLike[str],
+                       model: str = "prefmoe", preset: str = "cpu", out: str | os.PathLike[str] = "runs/reward",
+                       seed: int = 0, model_overrides: dict[str, Any] | None = None,
+                       train_overrides: dict[str, Any] | None = None, device: str = "auto", progress: bool = False,
+                       hooks: tuple[TrainerHook, ...] = (), tensorboard: bool = False) -> RunResult:
+    """Train reward model `model` on `pool` into run directory `out`; rerunning resumes or returns the finished run.
+
+    `model_overrides` / `train_overrides` replace ModelConfig / TrainConfig fields of the preset, e.g.
+    {"experts": 2} or {"epochs": 10}.
+    """
+    ds, pl = open_inputs(dataset, pool)
+    mcfg, tcfg = resolve_configs(model, preset, pl, model_overrides, train_overrides)
+    dev = resolve_device(device)
+    train_pool, val_pool = pl.split(tcfg.val_fraction, seed)
+    if train_pool.n_labels == 0 or val_pool.n_labels == 0:
+        raise PrefMoEError(f"{pl.source}: {pl.n_labels} labels are too few to hold out a validation split")
+    config = {
+        "model": model,
+        "preset": preset,
+        "model_config": mcfg.to_dict(),
+        "train_config": tcfg.to_dict(),
+        "dataset": str(ds.source),
+        "dataset_fingerprint": ds.fingerprint(),
+        "obs_dim": ds.obs_dim,
+        "act_dim": ds.act_dim,
+        "pool": str(pl.source),
+        "pool_fingerprint": pool_fingerprint(pl),
+        "segment_len": int(pl.segment_len),
+        "n_labels": {"train": train_pool.n_labels, "val": val_pool.n_labels},
+        "seed": seed,
+        "threads": torch.get_num_threads(),
+        "device": str(dev),
+        "prefmoe_version": __version__,
+    }
+    run = RunDir(out)
+    if run.config_path.exists():
+        run.check_same_run(config)
+        if run.is_finished():
+            net, _ = load_reward_model(run.path, device=str(dev))
+            return RunResult(run.path, run.read_config(), run.read_summary(), net, False, True)
+    run.write_config(config)
+
+    torch.manual_seed(seed)
+    net = build_model(model, mcfg, ds.obs_dim, ds.act_dim)
+    net.fit_normalizer(ds.observations)
+    net.to(dev)
+    # A model that asks for a label filter (RIME's ensemble: `label_filter = "rime"`) gets its per-epoch hook.
+    hooks = (*hooks, *label_filter_hooks(net, train_pool, given=tuple(hooks)))
+    writer = _tensorboard_writer(run) if tensorboard else None
+    trainer = Trainer(
+        net, tcfg, SegmentBank(ds, train_pool, dev), torch.as_tensor(train_pool.label),
+        SegmentBank(ds, val_pool, dev), torch.as_tensor(val_pool.label), seed=seed, run=run, hooks=hooks,
+        progress=progress, tensorboard=writer,
+    )
+    resumed = trainer.resume()
+    try:
+        summary = trainer.fit()
+    finally:
+        if writer is not None:
+            writer.close()
+    best, _ = load_reward_model(run.path, device=str(dev))
+    return RunResult(run.path, config, summary, best, resumed, False)
+
+
+def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best", device: str = "cpu"
+                      ) -> tuple[RewardModel, dict[str, Any]]:
+    """(model in eval mode, resolved config) from a run directory's `best` (or `last`) checkpoint; no pickle."""
+    run = RunDir(run_dir)
+    config = run.read_config()
+    if checkpoint not in ("best", "last"):
+        raise PrefMoEError(f"unknown checkpoint {checkpoint!r} (best or last)")
+    if not (run.has_best() if checkpoint == "best" else run.has_last()):
+        raise PrefMoEError(f"{run.path}: no {checkpoint} checkpoint yet (has training run one epoch?)")
+    state, _ = run.load_best() if checkpoint == "best" else run.load_last()
+    try:
+        net = build_model(config["model"], ModelConfig.from_dict(config["model_config"]), int(config["obs_dim"]),
+                          int(config["act_dim"]))
+        net.load_state_dict(state["model"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise PrefMoEError(f"{run.config_path}: does not match its checkpoint ({str(exc).splitlines()[0][:120]})"
+                           ) from None
+    net.to(resolve_device(device)).eval()
+    return net, config
+
+
+def _tensorboard_writer(run: RunDir) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise PrefMoEError("TensorBoard logging needs the tensorboard package (pip install prefmoe[tensorboard])"
+                           ) from None
+    return SummaryWriter(log_dir=str(run.path / "tensorboard"))

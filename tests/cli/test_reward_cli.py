@@ -1,0 +1,98 @@
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from prefmoe.cli.main import main
+from prefmoe.data.hdf5 import load_hdf5, save_hdf5
+from prefmoe.prefs.pool import dataset_metadata
+from tests.conftest import make_dataset
+from tests.training.planted import action_sum_pool
+
+
+@pytest.fixture
+def files(tmp_path):
+    torch.set_num_threads(1)
+    data = save_hdf5(make_dataset(n_episodes=8, length=40), tmp_path / "toy.hdf5")
+    ds = load_hdf5(data)
+    pool = action_sum_pool(ds, n_pairs=120, seg=10, noise=0.1)
+    pool.metadata = dataset_metadata(ds)
+    pool.save(tmp_path / "p.pool")
+    return data, tmp_path / "p.pool"
+
+
+def _train_args(data, pool, out, *extra):
+    return ["reward", "train", "--dataset", str(data), "--labels", str(pool), "--out", str(out), "--preset", "smoke",
+            "--device", "cpu", "--quiet", *extra]
+
+
+def test_reward_train_then_eval_json_reports_accuracy_and_routing(files, tmp_path, capsys) -> None:
+    data, pool = files
+    run = tmp_path / "run"
+    assert main(_train_args(data, pool, run, "--model", "prefmoe", "--experts", "2", "--epochs", "2")) == 0
+    assert "finished after 2 epochs" in capsys.readouterr().out
+    config = json.loads((run / "config.json").read_text())
+    assert config["model_config"]["experts"] == 2 and config["train_config"]["epochs"] == 2
+    assert main(["reward", "eval", str(run), "--labels", str(pool), "--json", "--shuffles", "10"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["split"] == "validation" and m["model"] == "prefmoe"
+    assert {"val_accuracy", "gt_accuracy", "return_spearman", "bayes_ceiling"} <= set(m)
+    assert len(m["routing"]["utilization"]) == 2
+    assert {"entropy", "mutual_information", "ami_type", "ami_annotator", "ami_corrupted"} <= set(m["routing"])
+    assert main(["reward", "eval", str(run), "--labels", str(pool), "--shuffles", "10"]) == 0
+    assert "AMI(expert, type)" in capsys.readouterr().out
+
+
+def test_rerunning_reward_train_on_a_finished_run_reports_it_finished(files, tmp_path, capsys) -> None:
+    data, pool = files
+    args = _train_args(data, pool, tmp_path / "run", "--model", "mr", "--balance-coef", "0")
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "already finished" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--model", "nosuch"], "unknown reward model 'nosuch'"),
+    (["--model", "mr", "--epochs", "0"], "--epochs must be at least 1"),
+    (["--model", "mr", "--device", "tpu"], "unknown device 'tpu'"),
+    (["--model", "mr", "--threads", "0"], "--threads must be at least 1"),
+    (["--model", "mr", "--preset", "smoke", "--lr", "-1"], "invalid lr"),
+])
+def test_reward_train_bad_arguments_exit_2_with_one_line(files, tmp_path, capsys, extra, message) -> None:
+    data, pool = files
+    assert main(_train_args(data, pool, tmp_path / "run", *extra)) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_reward_train_with_a_missing_pool_exits_2_and_writes_nothing(files, tmp_path, capsys) -> None:
+    data, _ = files
+    assert main(_train_args(data, tmp_path / "none.pool", tmp_path / "run", "--model", "mr")) == 2
+    assert "none.pool" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_reward_train_with_a_pool_of_another_dataset_exits_2(files, tmp_path, capsys) -> None:
+    _, pool = files
+    other = save_hdf5(make_dataset(n_episodes=8, length=40, seed=5), tmp_path / "other.hdf5")
+    assert main(_train_args(other, pool, tmp_path / "run", "--model", "mr")) == 2
+    assert "was built for dataset" in capsys.readouterr().err
+
+
+def test_reward_eval_of_a_folder_that_is_no_run_exits_2(files, tmp_path, capsys) -> None:
+    _, pool = files
+    assert main(["reward", "eval", str(tmp_path), "--labels", str(pool)]) == 2
+    assert "config.json" in capsys.readouterr().err
+
+
+def test_reward_eval_on_a_different_dataset_exits_2(files, tmp_path, capsys) -> None:
+    data, pool = files
+    assert main(_train_args(data, pool, tmp_path / "run", "--model", "mr")) == 0
+    other = save_hdf5(make_dataset(n_episodes=8, length=40, seed=5), tmp_path / "other.hdf5")
+    capsys.readouterr()
+    assert main(["reward", "eval", str(tmp_path / "run"), "--labels", str(pool), "--dataset", str(other)]) == 2
+    assert "not the dataset" in capsys.readouterr().err

@@ -1,0 +1,86 @@
+"""The pipeline as one command: every stage runs, its outputs stay in the run folder and a rerun reuses them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from prefmoe.cli.main import main
+from prefmoe.data.build_metaworld import build_metaworld, default_config
+from prefmoe.data.locate import DataLocator
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
+
+
+@pytest.fixture(scope="module")
+def button_press(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("data") / "button-press.hdf5"
+    build_metaworld("button-press", path, default_config("button-press", episodes=4), seed=0, progress=False)
+    return path
+
+
+def _config(dataset: Path, **changes: object) -> PipelineConfig:
+    values = dict(preset="smoke", dataset=str(dataset), pairs=60, annotators=4, reward_epochs=1, policy_steps=20,
+                  threads=1, device="cpu")
+    values.update(changes)
+    return PipelineConfig(**values)
+
+
+def _locator(tmp_path: Path) -> DataLocator:
+    return DataLocator(search_path=(), cache_dir=tmp_path / "cache")
+
+
+def test_pipeline_runs_every_stage_and_writes_a_result_with_eval_reward_metrics_and_config(button_press, tmp_path):
+    result = run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+                          progress=False)
+    on_disk = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert on_disk["eval"]["metric"] == "success_rate"
+    assert 0.0 <= on_disk["eval"]["score"] <= 100.0
+    assert on_disk["reward"]["val_accuracy"] is not None
+    assert on_disk["config"]["model"] == "prefmoe" and on_disk["config"]["threads"] == 1
+    assert set(result["stages"]) == {"pool", "reward", "relabel", "policy"}
+    for name in ("pool.safetensors", "reward/config.json", "relabeled.hdf5", "policy/result.json"):
+        assert (tmp_path / "run" / name).exists(), name
+
+
+def test_rerunning_a_finished_run_reuses_every_stage_and_gives_the_same_result(button_press, tmp_path):
+    messages: list[str] = []
+    first = run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+                         progress=False)
+    second = run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=messages.append,
+                          progress=False)
+    assert [m for m in messages if "running" in m] == []
+    assert second["eval"] == first["eval"] and second["reward"] == first["reward"]
+
+
+def test_seeds_vary_the_reward_model_but_not_the_pool(button_press, tmp_path):
+    run_pipeline(_config(button_press, seed=0, stage="reward"), tmp_path / "a", _locator(tmp_path),
+                 log=lambda _m: None, progress=False)
+    run_pipeline(_config(button_press, seed=1, stage="reward"), tmp_path / "b", _locator(tmp_path),
+                 log=lambda _m: None, progress=False)
+    assert (tmp_path / "a" / "pool.safetensors").read_bytes() == (tmp_path / "b" / "pool.safetensors").read_bytes()
+    assert not (tmp_path / "a" / "relabeled.hdf5").exists()
+
+
+def test_oracle_and_bc_skip_the_reward_stages(button_press, tmp_path):
+    for model in ("oracle", "bc"):
+        result = run_pipeline(_config(button_press, model=model), tmp_path / model, _locator(tmp_path),
+                              log=lambda _m: None, progress=False)
+        assert set(result["stages"]) == {"policy"}
+        assert result["eval"]["algo"] == ("bc" if model == "bc" else "iql")
+
+
+def test_a_run_folder_with_other_settings_is_refused(button_press, tmp_path):
+    run_pipeline(_config(button_press, stage="reward"), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+                 progress=False)
+    with pytest.raises(PrefMoEError, match="other settings"):
+        run_pipeline(_config(button_press, stage="reward", pairs=50), tmp_path / "run", _locator(tmp_path),
+                     log=lambda _m: None, progress=False)
+
+
+def test_cli_run_with_an_unknown_model_exits_2_with_one_line(capsys):
+    assert main(["run", "button-press", "--model", "nope", "--out", "unused"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown model 'nope'" in err[0]

@@ -1,0 +1,63 @@
+import torch
+
+from prefmoe.models.attention import CrossAttentionBlock, attention_mask
+from prefmoe.models.experts import ExpertLayerNorm, ExpertLinear
+
+
+def test_attention_mask_is_causal_ignores_padded_keys_and_keeps_the_diagonal() -> None:
+    mask = torch.tensor([[False, True, True]])
+    m = attention_mask(mask, causal=True)[0, 0]
+    assert m.tolist() == [[True, False, False], [False, True, False], [False, True, True]]
+    assert attention_mask(mask, causal=False)[0, 0, 1].tolist() == [False, True, True]
+
+
+def test_expert_linear_applies_each_experts_own_weights() -> None:
+    layer = ExpertLinear(3, 4, 5)
+    x = torch.randn(3, 2, 7, 4)
+    y = layer(x)  # (K, B, T, out)
+    for k in range(3):
+        assert torch.allclose(y[k], torch.nn.functional.linear(x[k], layer.weight[k], layer.bias[k]), atol=1e-6)
+
+
+def test_expert_layers_broadcast_an_input_shared_by_all_experts() -> None:
+    layer, ln = ExpertLinear(3, 4, 5), ExpertLayerNorm(3, 4)
+    x = torch.randn(1, 2, 6, 4)
+    assert torch.allclose(layer(x), layer(x.expand(3, -1, -1, -1)))
+    assert torch.allclose(ln(x), ln(x.expand(3, -1, -1, -1)))
+
+
+def test_expert_layer_norm_applies_each_experts_own_affine() -> None:
+    ln = ExpertLayerNorm(2, 6)
+    with torch.no_grad():
+        ln.weight.normal_()
+        ln.bias.normal_()
+    x = torch.randn(2, 3, 4, 6)
+    y = ln(x)
+    for k in range(2):
+        ref = torch.nn.functional.layer_norm(x[k], (6,), ln.weight[k], ln.bias[k])
+        assert torch.allclose(y[k], ref, atol=1e-6)
+
+
+def test_batched_cross_attention_block_equals_k_separate_blocks() -> None:
+    torch.manual_seed(0)
+    k, width = 3, 8
+    batched = CrossAttentionBlock(width, 2, 16, "relu", 0.0, experts=k)
+    mask = attention_mask(torch.tensor([[True] * 5, [False, False, True, True, True]]), causal=True)
+    x, y = torch.randn(k, 2, 5, width), torch.randn(k, 2, 5, width)
+    out = batched(x, y, mask)
+    for e in range(k):
+        single = CrossAttentionBlock(width, 2, 16, "relu", 0.0)
+        single.load_state_dict({n: p[e] for n, p in batched.state_dict().items()})
+        assert torch.allclose(out[e], single(x[e], y[e], mask), atol=1e-5)
+
+
+def test_cross_attention_query_reads_only_earlier_context_steps() -> None:
+    torch.manual_seed(0)
+    block = CrossAttentionBlock(8, 2, 16, "gelu", 0.0)
+    mask = attention_mask(torch.ones(1, 6, dtype=torch.bool), causal=True)
+    x, y = torch.randn(1, 6, 8), torch.randn(1, 6, 8)
+    y2 = y.clone()
+    y2[:, 4:] = torch.randn(1, 2, 8)
+    a, b = block(x, y, mask), block(x, y2, mask)
+    assert torch.allclose(a[:, :4], b[:, :4], atol=1e-6)
+    assert not torch.allclose(a[:, 4:], b[:, 4:])

@@ -1,0 +1,68 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prefmoe.errors import PrefMoEError
+from prefmoe.prefs.csv_io import export_csv, import_csv
+from prefmoe.prefs.pool import OPTIONAL_ARRAYS
+from tests.prefs.pool_fixtures import make_pool
+
+
+def test_csv_round_trip_keeps_every_column(toy_dataset, tmp_path):
+    pool = make_pool(toy_dataset, redundancy=2)
+    export_csv(pool, tmp_path / "p.csv")
+    back = import_csv(tmp_path / "p.csv", toy_dataset)
+    for name in ("start0", "start1", "label", *OPTIONAL_ARRAYS):
+        np.testing.assert_array_equal(getattr(back, name), getattr(pool, name))
+    assert back.segment_len == pool.segment_len
+    assert back.metadata["dataset_fingerprint"] == toy_dataset.fingerprint()
+
+
+def test_csv_header_names_the_documented_columns(toy_dataset, tmp_path):
+    export_csv(make_pool(toy_dataset, ground_truth=False), tmp_path / "p.csv")
+    header = (tmp_path / "p.csv").read_text().splitlines()[0]
+    assert header == "pair_id,start0,start1,segment_len,label,annotator,query_order"
+
+
+def test_hand_written_csv_with_minimal_columns(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1\n50,130,0.5\n")
+    pool = import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+    np.testing.assert_array_equal(pool.label, [1, 0.5])
+    assert pool.annotator is None and pool.gt_label is None
+
+
+def test_csv_label_outside_the_set_is_refused(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,2\n")
+    with pytest.raises(PrefMoEError, match="labels must be 0"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_csv_non_number_names_the_line(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1\n0,x,1\n")
+    with pytest.raises(PrefMoEError, match="h.csv: line 3: column start1 is 'x'"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_csv_segment_crossing_an_episode_is_refused(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n35,45,1\n")
+    with pytest.raises(PrefMoEError, match="crosses the end of episode 0"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_csv_without_length_needs_the_option(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1\n")
+    with pytest.raises(PrefMoEError, match="no segment_len column"):
+        import_csv(tmp_path / "h.csv", toy_dataset)
+
+
+def test_csv_length_disagreeing_with_option_is_refused(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,segment_len,label\n0,45,10,1\n")
+    with pytest.raises(PrefMoEError, match="segment_len is 10, but 20 was given"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=20)
+
+
+def test_csv_missing_column_is_named(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,label\n0,1\n")
+    with pytest.raises(PrefMoEError, match="missing column.*start1"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)

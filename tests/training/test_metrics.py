@@ -1,0 +1,62 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from prefmoe.prefs.stats import pool_stats
+from prefmoe.training.metrics import evaluate_reward_model, gt_accuracy
+from prefmoe.training.run import train_reward_model
+from tests.conftest import make_dataset
+from tests.training.planted import action_sum_pool
+
+
+@pytest.fixture(scope="module")
+def prefmoe_run(tmp_path_factory):
+    torch.set_num_threads(1)
+    ds = make_dataset(n_episodes=8, length=40)
+    pool = action_sum_pool(ds, n_pairs=200, seg=10, noise=0.1)
+    run = train_reward_model(ds, pool, model="prefmoe", preset="smoke", out=tmp_path_factory.mktemp("run"),
+                             device="cpu", model_overrides={"experts": 3}, train_overrides={"epochs": 3, "lr": 1e-3})
+    return ds, pool, run
+
+
+def test_gt_accuracy_ignores_unknown_and_tied_ground_truth() -> None:
+    logits = np.array([1.0, -1.0, 2.0, 3.0, -0.5])
+    gt = np.array([1.0, 1.0, 0.5, np.nan, 0.0], dtype=np.float32)
+    assert gt_accuracy(logits, gt) == (pytest.approx(2 / 3), 3)
+    assert gt_accuracy(logits, None) == (None, 0)
+
+
+def test_eval_on_the_runs_own_pool_scores_its_validation_split_with_all_metrics(prefmoe_run) -> None:
+    ds, pool, run = prefmoe_run
+    m = evaluate_reward_model(run.model, run.config, ds, pool, n_shuffles=20)
+    _, val = pool.split(0.1, 0)
+    assert m["split"] == "validation" and m["n_labels"] == val.n_labels
+    assert m["val_loss"] == pytest.approx(run.summary["best_val_loss"], rel=1e-5)
+    for key in ("val_accuracy", "gt_accuracy", "return_spearman", "bayes_ceiling"):
+        assert m[key] is not None and np.isfinite(m[key]), key
+    assert m["bayes_ceiling"] == pytest.approx(pool_stats(val)["bayes_ceiling"])
+    r = m["routing"]
+    assert len(r["utilization"]) == 3 and sum(r["utilization"]) == pytest.approx(1.0)
+    assert 0 <= r["mutual_information"] <= np.log(3) + 1e-9 and 0 <= r["entropy"] <= np.log(3) + 1e-9
+    for key in ("ami_type", "ami_annotator", "ami_corrupted"):
+        assert key in r
+
+
+def test_eval_on_another_pool_scores_all_of_it_and_reports_null_for_truth_it_lacks(prefmoe_run) -> None:
+    ds, _, run = prefmoe_run
+    other = action_sum_pool(ds, n_pairs=50, seg=10, seed=7)
+    other.annotator_type = None
+    m = evaluate_reward_model(run.model, run.config, ds, other, n_shuffles=20)
+    assert m["split"] == "all" and m["n_labels"] == 50
+    assert m["routing"]["ami_type"] is None
+    assert m["routing"]["ami_corrupted"] is None  # no label was corrupted: nothing to tell apart
+
+
+def test_models_without_gates_report_no_routing(tmp_path) -> None:
+    ds = make_dataset(n_episodes=8, length=40)
+    pool = action_sum_pool(ds, n_pairs=100, seg=10)
+    run = train_reward_model(ds, pool, model="mr", preset="smoke", out=tmp_path / "mr", device="cpu")
+    m = evaluate_reward_model(run.model, run.config, ds, pool)
+    assert m["routing"] is None and m["gt_accuracy"] is not None

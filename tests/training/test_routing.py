@@ -1,0 +1,52 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from prefmoe.training.routing import ami_with_null, entropy, pair_experts, routing_mutual_information, routing_report
+
+
+def test_a_constant_router_has_zero_mutual_information_balanced_or_not() -> None:
+    assert routing_mutual_information(np.full((50, 4), 0.25)) == pytest.approx(0.0, abs=1e-12)
+    assert routing_mutual_information(np.tile([0.7, 0.1, 0.1, 0.1], (50, 1))) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_one_hot_gates_spread_evenly_reach_log_k_mutual_information() -> None:
+    gates = np.eye(4)[np.arange(40) % 4]
+    assert routing_mutual_information(gates) == pytest.approx(math.log(4))
+    assert entropy(gates).mean() == pytest.approx(0.0)
+
+
+def test_pair_expert_is_the_argmax_of_the_mean_of_both_segments_weights() -> None:
+    pair_gates = np.array([[[0.9, 0.1], [0.0, 1.0]],  # mean (0.45, 0.55) -> expert 1
+                           [[0.6, 0.4], [0.6, 0.4]]])
+    assert pair_experts(pair_gates).tolist() == [1, 0]
+
+
+def test_ami_of_a_perfect_assignment_lies_far_above_its_permutation_null() -> None:
+    truth = np.arange(200) % 2
+    stats = ami_with_null(1 - truth, truth, n_shuffles=100, seed=0)
+    assert stats["ami"] == pytest.approx(1.0)
+    assert stats["null_p95"] < 0.05 and stats["p_value"] == pytest.approx(1 / 101)
+
+
+def test_ami_of_an_unrelated_assignment_is_not_significant() -> None:
+    rng = np.random.default_rng(1)
+    stats = ami_with_null(rng.integers(0, 2, 300), rng.integers(0, 3, 300), n_shuffles=100, seed=0)
+    assert abs(stats["ami"]) < 0.02 and stats["p_value"] > 0.05
+
+
+def test_routing_report_gives_none_for_missing_or_uninformative_truth_and_skips_unknown_rows() -> None:
+    truth = np.arange(60) % 2
+    gates = np.eye(2)[truth][:, None, :].repeat(2, axis=1)  # (60, 2, 2): each pair routed by its truth
+    annotator = truth.copy()
+    annotator[:10] = -1  # unknown annotators are left out, not a class of their own
+    report = routing_report(gates, {"type": truth, "annotator": annotator, "corrupted": np.zeros(60, bool),
+                                    "missing": None}, n_shuffles=20, seed=0)
+    assert report["utilization"] == pytest.approx([0.5, 0.5])
+    assert report["mutual_information"] == pytest.approx(math.log(2))
+    assert report["ami_type"] == pytest.approx(1.0) and report["ami_annotator"] == pytest.approx(1.0)
+    assert report["ami_corrupted"] is None and report["ami_missing"] is None
+    assert report["ami_type_null"]["p_value"] == pytest.approx(1 / 21)
