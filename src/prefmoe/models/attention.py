@@ -86,8 +86,11 @@ class SelfAttentionBlock(nn.Module):
         self.ln_2 = nn.LayerNorm(width)
         self.mlp = FeedForward(width, hidden, activation, dropout)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:  # x (B, T, d), mask (B, 1, T, T)
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        # x (B, T, d), mask (B, 1, T, T) -> (B, T, d), or (B, 1, d) at the last position only when last_only
         q, k, v = self.qkv(self.ln_1(x)).chunk(3, dim=-1)  # (B, T, d) each
+        if last_only:  # exact: the last query reads every key, and the rest of the block is per position
+            x, q, mask = x[..., -1:, :], q[..., -1:, :], mask[..., -1:, :]
         x = x + self.attn(q, k, v, mask)
         return x + self.mlp(self.ln_2(x))
 
@@ -110,8 +113,10 @@ class CrossAttentionBlock(nn.Module):
         self.ln_2 = layer_norm(width, experts)
         self.mlp = FeedForward(width, hidden, activation, dropout, experts)
 
-    def forward(self, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        # x, y (*, B, T, d) with * = () or (K,); mask (B, 1, T, T)
+    def forward(self, x: torch.Tensor, y: torch.Tensor, mask: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        # x, y (*, B, T, d) with * = () or (K,); mask (B, 1, T, T); last_only: output (*, B, 1, d) at the last step
+        if last_only:  # exact: only the last query is needed, keys/values still come from every step of y
+            x, mask = x[..., -1:, :], mask[..., -1:, :]
         q = self.q(self.ln_q(x))  # (*, B, T, d)
         k, v = self.kv(self.ln_kv(y)).chunk(2, dim=-1)  # (*, B, T, d) each
         x = x + self.attn(q, k, v, mask)

@@ -20,9 +20,11 @@ class InterModalLayer(nn.Module):
         self.state_from_action = CrossAttentionBlock(c.width, c.heads, hidden, c.activation, c.dropout, experts)
         self.action_from_state = CrossAttentionBlock(c.width, c.heads, hidden, c.activation, c.dropout, experts)
 
-    def forward(self, zs: torch.Tensor, za: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, zs: torch.Tensor, za: torch.Tensor, mask: torch.Tensor, last_only: bool = False
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         # Eqs. 7-8: state queries over action keys/values, action queries over state keys/values (causal M)
-        return self.state_from_action(zs, za, mask), self.action_from_state(za, zs, mask)
+        return (self.state_from_action(zs, za, mask, last_only=last_only),
+                self.action_from_state(za, zs, mask, last_only=last_only))
 
 
 class InterModalEncoder(nn.Module):
@@ -43,9 +45,11 @@ class InterModalEncoder(nn.Module):
             linear(2 * c.width, c.width, experts), activation_layer(c.activation), linear(c.width, 1, experts)
         )
 
-    def forward(self, xs: torch.Tensor, xa: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, xs: torch.Tensor, xa: torch.Tensor, mask: torch.Tensor, last_only: bool = False
+                ) -> torch.Tensor:
+        """r (*, B, T); with last_only, r (*, B, 1) at the last step only (the final layer computes only its query)."""
         zs, za = xs, xa  # (*, B, T, d)
-        for layer in self.layers:
-            zs, za = layer(zs, za, mask)
+        for i, layer in enumerate(self.layers):
+            zs, za = layer(zs, za, mask, last_only=last_only and i == len(self.layers) - 1)
         z = torch.cat([self.ln_s(zs), self.ln_a(za)], dim=-1)  # (*, B, T, 2d)
         return self.head(z).squeeze(-1)  # (*, B, T)

@@ -34,3 +34,11 @@ class PrefMMT(RewardModel):
         xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
         rewards = self.inter(xs, xa, attn_mask) * mask  # (B, T), 0 at padding
         return RewardOutput(rewards=rewards, score=rewards.sum(dim=1), aux_loss=rewards.new_zeros(()))
+
+    def last_step_rewards(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                          mask: torch.Tensor) -> torch.Tensor:
+        """(B,) r at the last position, equal to forward's: the final inter-modal layer computes only that query."""
+        self.check_inputs(observations, actions, timesteps, mask)
+        attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
+        xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
+        return self.inter(xs, xa, attn_mask, last_only=True)[:, -1] * mask[:, -1]  # (B,)

@@ -44,6 +44,17 @@ class PrefMoE(RewardModel):
         aux = self.config.balance_coef * balance_loss(g)  # ()  Eqs. 12-13
         return RewardOutput(rewards=rewards, score=score, aux_loss=aux, gates=g)
 
+    def last_step_rewards(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                          mask: torch.Tensor) -> torch.Tensor:
+        """(B,) r at the last position, equal to forward's: the router runs once over the window, and the experts'
+        final layer computes only the last query."""
+        self.check_inputs(observations, actions, timesteps, mask)
+        attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
+        xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
+        g = self.router(xs, xa, mask)  # (B, K)
+        r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask, last_only=True)[..., -1]  # (K, B)
+        return torch.einsum("bk,kb->b", g, r_k) * mask[:, -1]  # (B,)
+
 
 def load_prefmmt_state(moe: PrefMoE, state: Mapping[str, torch.Tensor]) -> None:
     """Copy a PrefMMT state dict into `moe`: backbone and normalizer as they are, the inter-modal encoder into every

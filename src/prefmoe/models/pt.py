@@ -36,19 +36,30 @@ class PreferenceTransformer(RewardModel):
         self.ln_f = nn.LayerNorm(c.width)
         self.pref = nn.Linear(c.width, 2 * c.width + 1)  # each output -> (q_t, k_t, r_t)
 
-    def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
-                mask: torch.Tensor) -> RewardOutput:
+    def _tokens(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                mask: torch.Tensor, last_only: bool = False) -> torch.Tensor:
+        """(B, 2T, d) final token states (s_1, a_1, ..., s_T, a_T); with last_only (B, 1, d): a_T's only."""
         self.check_inputs(observations, actions, timesteps, mask)
         b, t = mask.shape
-        d = self.config.width
         xs, xa = self.embed(self.normalizer(observations), actions, timesteps)  # (B, T, d) each
-        h = torch.stack([xs, xa], dim=2).reshape(b, 2 * t, d)  # (B, 2T, d): s_1, a_1, s_2, a_2, ...
+        h = torch.stack([xs, xa], dim=2).reshape(b, 2 * t, self.config.width)  # (B, 2T, d): s_1, a_1, s_2, ...
         token_mask = mask.repeat_interleave(2, dim=1)  # (B, 2T)
         h = self.drop(self.embed_ln(h))
         causal = attention_mask(token_mask, causal=True)  # (B, 1, 2T, 2T)
-        for block in self.blocks:
-            h = block(h, causal)
-        h = self.ln_f(h)[:, 1::2]  # (B, T, d): the action token of step t has seen s<=t, a<=t
+        for i, block in enumerate(self.blocks):
+            h = block(h, causal, last_only=last_only and i == len(self.blocks) - 1)
+        return self.ln_f(h)
+
+    def last_step_rewards(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                          mask: torch.Tensor) -> torch.Tensor:
+        """(B,) r at the last step, equal to forward's: the last block computes only the a_T token."""
+        h = self._tokens(observations, actions, timesteps, mask, last_only=True)  # (B, 1, d)
+        return self.pref(h)[:, -1, -1] * mask[:, -1]  # (B,): the r output of pref
+
+    def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                mask: torch.Tensor) -> RewardOutput:
+        d = self.config.width
+        h = self._tokens(observations, actions, timesteps, mask)[:, 1::2]  # (B, T, d): a_t has seen s<=t, a<=t
         q, k, r = self.pref(h).split([d, d, 1], dim=-1)  # (B, T, d), (B, T, d), (B, T, 1)
         # z_t = sum_i softmax_i(q_t . k_i / sqrt(d)) r_i, single head, bidirectional over the real steps
         z = attend(q, k, r, heads=1, mask=attention_mask(mask, causal=False)).squeeze(-1)  # (B, T)
