@@ -3,6 +3,10 @@
 Masks are boolean (B, 1, T, T), True where query i may attend key j: key j is a real step, j <= i when causal, and
 i always attends itself, so that a padded query (whose keys may all be padding) stays finite; its output is
 garbage that the models zero out, and no real step ever attends a padded one.
+
+Speed (torch 2.13, CPU): scaled_dot_product_attention runs its fused flash kernel only when the attention dropout
+is 0; attention dropout > 0 falls back to the math path (two bmm, a materialized (N, h, Tq, Tk) softmax and a
+Bernoulli mask of that size), 2-3x slower. Attention dropout is therefore its own setting (`attn_dropout`).
 """
 
 from __future__ import annotations
@@ -61,28 +65,33 @@ class FeedForward(nn.Module):
 
 
 class AttentionOutput(nn.Module):
-    """Heads -> softmax attention -> output projection -> residual dropout (shared by both block kinds)."""
+    """Heads -> softmax attention (dropout `attn_dropout`) -> output projection -> residual dropout `dropout`.
 
-    def __init__(self, width: int, heads: int, dropout: float, experts: int | None = None) -> None:
+    Shared by both block kinds; `attn_dropout` None means the residual `dropout`.
+    """
+
+    def __init__(self, width: int, heads: int, dropout: float, experts: int | None = None,
+                 attn_dropout: float | None = None) -> None:
         super().__init__()
         self.heads = heads
-        self.dropout = dropout
+        self.attn_dropout = dropout if attn_dropout is None else attn_dropout
         self.proj = linear(width, width, experts)
         self.drop = nn.Dropout(dropout)
 
     def forward(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        y = attend(q, k, v, self.heads, mask, self.dropout if self.training else 0.0)
+        y = attend(q, k, v, self.heads, mask, self.attn_dropout if self.training else 0.0)
         return self.drop(self.proj(y))
 
 
 class SelfAttentionBlock(nn.Module):
     """x <- x + Attn(LN(x)); x <- x + FFN(LN(x)), with a causal mask (GPT-2 / nanoGPT Block)."""
 
-    def __init__(self, width: int, heads: int, hidden: int, activation: str, dropout: float) -> None:
+    def __init__(self, width: int, heads: int, hidden: int, activation: str, dropout: float,
+                 attn_dropout: float | None = None) -> None:
         super().__init__()
         self.ln_1 = nn.LayerNorm(width)
         self.qkv = nn.Linear(width, 3 * width)
-        self.attn = AttentionOutput(width, heads, dropout)
+        self.attn = AttentionOutput(width, heads, dropout, attn_dropout=attn_dropout)
         self.ln_2 = nn.LayerNorm(width)
         self.mlp = FeedForward(width, hidden, activation, dropout)
 
@@ -103,13 +112,13 @@ class CrossAttentionBlock(nn.Module):
     """
 
     def __init__(self, width: int, heads: int, hidden: int, activation: str, dropout: float,
-                 experts: int | None = None) -> None:
+                 experts: int | None = None, attn_dropout: float | None = None) -> None:
         super().__init__()
         self.ln_q = layer_norm(width, experts)
         self.ln_kv = layer_norm(width, experts)
         self.q = linear(width, width, experts)
         self.kv = linear(width, 2 * width, experts)
-        self.attn = AttentionOutput(width, heads, dropout, experts)
+        self.attn = AttentionOutput(width, heads, dropout, experts, attn_dropout)
         self.ln_2 = layer_norm(width, experts)
         self.mlp = FeedForward(width, hidden, activation, dropout, experts)
 

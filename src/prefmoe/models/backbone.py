@@ -23,7 +23,7 @@ class IntraModalBackbone(nn.Module):
 
         def encoder() -> nn.ModuleList:
             return nn.ModuleList(
-                SelfAttentionBlock(c.width, c.heads, c.mlp_ratio * c.width, c.activation, c.dropout)
+                SelfAttentionBlock(c.width, c.heads, c.mlp_ratio * c.width, c.activation, c.dropout, c.attn_dropout)
                 for _ in range(c.intra_layers)
             )
 

@@ -27,7 +27,11 @@ class ModelConfig(ConfigDict):
     inter_ffn_hidden: int = 0
     """Feed-forward hidden width of the inter-modal blocks; 0 means mlp_ratio * width (prefmmt-wide sets it)."""
     dropout: float = 0.1
-    """Dropout on attention weights and residual branches (PT's official run: 0.1)."""
+    """Dropout on the embeddings and residual branches (PT's official run: 0.1)."""
+    attn_dropout: float | None = None
+    """Dropout on the attention weights; None means `dropout` (PT's official run: 0.1 for both). Above 0 it costs
+    far more than its share on a CPU: torch's fused attention kernel needs it 0, else training runs the unfused
+    math path (docs/performance.md)."""
     activation: str = "relu"
     """Feed-forward activation of the transformer blocks: relu (as in PT), gelu (GPT-2) or leaky_relu."""
     experts: int = 4
@@ -55,6 +59,7 @@ class ModelConfig(ConfigDict):
             "mlp_ratio": self.mlp_ratio >= 1,
             "inter_ffn_hidden": self.inter_ffn_hidden >= 0,
             "dropout": 0 <= self.dropout < 1,
+            "attn_dropout": self.attn_dropout is None or 0 <= self.attn_dropout < 1,
             "activation": self.activation in ACTIVATIONS,
             "experts": self.experts >= 1,
             "router_dim": self.router_dim >= 1,

@@ -17,8 +17,9 @@ class InterModalLayer(nn.Module):
     def __init__(self, config: ModelConfig, hidden: int, experts: int | None) -> None:
         super().__init__()
         c = config
-        self.state_from_action = CrossAttentionBlock(c.width, c.heads, hidden, c.activation, c.dropout, experts)
-        self.action_from_state = CrossAttentionBlock(c.width, c.heads, hidden, c.activation, c.dropout, experts)
+        args = (c.width, c.heads, hidden, c.activation, c.dropout, experts, c.attn_dropout)
+        self.state_from_action = CrossAttentionBlock(*args)
+        self.action_from_state = CrossAttentionBlock(*args)
 
     def forward(self, zs: torch.Tensor, za: torch.Tensor, mask: torch.Tensor, last_only: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -30,7 +30,7 @@ class PreferenceTransformer(RewardModel):
         self.embed_ln = nn.LayerNorm(c.width)  # as in PT and Decision Transformer, before the first block
         self.drop = nn.Dropout(c.dropout)
         self.blocks = nn.ModuleList(
-            SelfAttentionBlock(c.width, c.heads, c.mlp_ratio * c.width, c.activation, c.dropout)
+            SelfAttentionBlock(c.width, c.heads, c.mlp_ratio * c.width, c.activation, c.dropout, c.attn_dropout)
             for _ in range(c.pt_layers)
         )
         self.ln_f = nn.LayerNorm(c.width)
