@@ -3,8 +3,9 @@
 The "before" code is a copy of the package renamed `prefmoe_base` (every `prefmoe.` import rewritten), e.g.:
 
     cp -r <old checkout>/src/prefmoe /tmp/perf_baseline/prefmoe_base
-    grep -rl "prefmoe\\." /tmp/perf_baseline/prefmoe_base | xargs sed -i -E 's/(from|import) prefmoe\\./\\1 prefmoe_base./g'
-    .venv/bin/python benchmarks/reward_speed_before_after.py --baseline /tmp/perf_baseline --preset cpu --threads 2
+    grep -rl "prefmoe\\." /tmp/perf_baseline/prefmoe_base \\
+        | xargs sed -i -E 's/(from|import) prefmoe\\./\\1 prefmoe_base./g'
+    .venv/bin/python benchmarks/reward_speed_before_after.py --baseline /tmp/perf_baseline --preset cpu --threads 1
 
 Both versions train through the current `training_step` on the same random batch; only the model code differs.
 """

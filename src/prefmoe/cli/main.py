@@ -12,7 +12,7 @@ from prefmoe import __version__
 from prefmoe.errors import PrefMoEError
 
 # Command-group modules under prefmoe.cli, in the order `--help` lists them; each registers the command of its name.
-GROUPS = ("tasks", "data", "labels", "reward", "relabel", "policy", "run")
+GROUPS = ("tasks", "data", "labels", "reward", "relabel", "policy", "run", "report", "bench")
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

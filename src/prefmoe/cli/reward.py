@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--batch-size", type=int, metavar="B", help="override the preset's pairs per step")
     tr.add_argument("--lr", type=float, help="override the preset's peak learning rate")
     tr.add_argument("--early-stopping", type=int, metavar="N", help="stop after N epochs without a better val loss")
+    tr.add_argument("--precision", choices=("fp32", "bf16"),
+                    help="fp32 (default), or bf16 autocast for forward and loss with fp32 master weights")
     tr.add_argument("--seed", type=int, default=0, help="seed of initialization, split and shuffling (default 0)")
     tr.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
     tr.add_argument("--threads", type=int, metavar="N",
@@ -85,7 +87,7 @@ def run_train(args: argparse.Namespace) -> int:
         dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
         model_overrides={"experts": args.experts, "balance_coef": args.balance_coef},
         train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
-                         "early_stopping": args.early_stopping},
+                         "early_stopping": args.early_stopping, "precision": args.precision},
         device=args.device, progress=not args.quiet and sys.stderr.isatty(), tensorboard=args.tensorboard,
     )
     s = result.summary

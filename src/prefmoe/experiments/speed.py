@@ -165,3 +165,71 @@ def bench_reward(models: Sequence[str] = REWARD_MODELS, preset: str = "cpu", rep
     for key, w in workloads.items():
         result[key] = reward_row(w, times[key], peak["fp32_gflops"]) | {"peak_rss_mb": rss[key]}
     return result
+
+
+def iql_flops(agent: Any, batch: Any) -> float:
+    """Model FLOPs of one IQL update (its forward and backward; the Adam step is elementwise)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        agent.update(batch, 0)
+    return float(counter.get_total_flops())
+
+
+def bench_iql(obs_dim: int = 17, act_dim: int = 6, batch_size: int = 256, updates: int = 200, repeats: int = 5,
+              n_transitions: int = 100_000, seed: int = 0, fp32_peak: float | None = None) -> dict[str, Any]:
+    """{updates_per_s, gflops, fraction_of_peak, ...} of the project's IQL update (prefmoe.rl.iql) at the reference
+    size (2 x 256 networks, batch 256) on random transitions, batches drawn from the replay tensor as in training."""
+    from prefmoe.rl.config import IQLConfig
+    from prefmoe.rl.iql import IQL
+    from prefmoe.rl.replay import TransitionBuffer
+
+    g = torch.Generator().manual_seed(seed)
+    config = IQLConfig(batch_size=batch_size, expectile=0.7, beta=3.0, steps=updates * (repeats + 1), seed=seed,
+                       device="cpu")
+    agent = IQL(obs_dim, act_dim, config, g, torch.device("cpu"))
+    buffer = TransitionBuffer(torch.randn(n_transitions, 2 * obs_dim + act_dim + 2, generator=g), obs_dim, act_dim)
+    flops = iql_flops(agent, buffer.sample(batch_size, g))
+    rates = []
+    for r in range(repeats + 1):
+        t0 = time.perf_counter()
+        for i in range(updates):
+            agent.update(buffer.sample(batch_size, g), r * updates + i)
+        if r:  # the first round warms up
+            rates.append(updates / (time.perf_counter() - t0))
+    rate = statistics.median(rates)
+    peak = fp32_peak or matmul_peak(torch.float32)
+    return {"updates_per_s": rate, "updates_per_s_all": rates, "gflops": flops * rate / 1e9,
+            "fraction_of_peak": flops * rate / 1e9 / peak, "batch_size": batch_size, "peak_rss_mb": peak_rss_mb()}
+
+
+WHATS = ("reward", "relabel", "iql", "all")
+
+
+def bench_speed(what: str = "reward", preset: str = "cpu", models: Sequence[str] = REWARD_MODELS, repeats: int = 5,
+                precisions: Sequence[str] = ("fp32",), relabel_transitions: int = 20_000) -> dict[str, Any]:
+    """The `prefmoe bench speed` report: {"peak": {...}, model: {pairs_per_s, ..., transitions_per_s}, "iql": {...}}.
+
+    reward: each model's training rate; relabel: adds `transitions_per_s` (and relabel_gflops) per model, from
+    prefmoe.relabel.speed.measure_relabel_speed; iql: adds an "iql" entry with `updates_per_s`; all: everything.
+    """
+    from prefmoe.errors import PrefMoEError
+
+    if what not in WHATS:
+        raise PrefMoEError(f"bench speed: unknown --what {what!r} (choose from {', '.join(WHATS)})")
+    if what in ("reward", "all"):
+        result = bench_reward(models, preset, repeats=repeats, precisions=precisions)
+    else:
+        result = {"peak": {"fp32_gflops": matmul_peak(torch.float32), "bf16_gflops": matmul_peak(torch.bfloat16)}}
+    peak = result["peak"]["fp32_gflops"]
+    if what in ("relabel", "all"):
+        from prefmoe.relabel.speed import measure_relabel_speed
+
+        for name, row in measure_relabel_speed(models, preset, n_transitions=relabel_transitions).items():
+            entry = result.setdefault(name, {})
+            entry.update({"transitions_per_s": row["transitions_per_s"], "relabel_gflops": row["gflops_per_s"],
+                          "relabel_fraction_of_peak": row["gflops_per_s"] / peak})
+            entry.setdefault("peak_rss_mb", peak_rss_mb())
+    if what in ("iql", "all"):
+        result["iql"] = bench_iql(repeats=repeats, fp32_peak=peak)
+    result["peak"]["peak_rss_mb"] = peak_rss_mb()
+    return result

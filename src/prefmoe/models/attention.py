@@ -47,7 +47,14 @@ def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, mask: 
     def split(x: torch.Tensor) -> torch.Tensor:  # (*, T, d) -> (N, h, T, d / h)
         return x.reshape(-1, x.shape[-2], heads, x.shape[-1] // heads).transpose(1, 2)
 
-    y = F.scaled_dot_product_attention(split(q), split(k), split(v), attn_mask=mask, dropout_p=dropout)
+    if q.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
+        # torch 2.13's CPU flash-attention backward is ~9x slower in bf16 than in fp32 (docs/performance.md):
+        # under autocast the attention itself stays fp32; the projections around it still run in bf16.
+        with torch.autocast("cpu", enabled=False):
+            y = F.scaled_dot_product_attention(split(q).float(), split(k).float(), split(v).float(), attn_mask=mask,
+                                               dropout_p=dropout)
+    else:
+        y = F.scaled_dot_product_attention(split(q), split(k), split(v), attn_mask=mask, dropout_p=dropout)
     y = y.transpose(1, 2)  # (N, Tq, h, d_v / h)
     return y.reshape(*lead, tq, -1)  # (*, Tq, d_v)
 

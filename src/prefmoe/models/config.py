@@ -79,9 +79,13 @@ class ModelConfig(ConfigDict):
 
 
 # max_timestep is the segment length of the preset; the paper uses 200 (MetaWorld 100, which fits in 200).
+# The cpu preset turns attention-weight dropout off (residual dropout stays 0.1), a modelling decision made for
+# speed: with it on, torch's CPU attention runs unfused and PrefMoE (K = 4) trains ~1.8x slower (53 vs 97 pairs/s,
+# 1 thread, same run; docs/performance.md), too slow for 2,000 pairs in 10 minutes on 2 cores.
 MODEL_PRESETS: dict[str, ModelConfig] = {
     "smoke": ModelConfig(width=32, heads=2, intra_layers=1, inter_layers=1, pt_layers=1, max_timestep=20),
-    "cpu": ModelConfig(width=64, heads=4, intra_layers=1, inter_layers=1, pt_layers=1, max_timestep=50),
+    "cpu": ModelConfig(width=64, heads=4, intra_layers=1, inter_layers=1, pt_layers=1, max_timestep=50,
+                       attn_dropout=0.0),
     "paper": ModelConfig(width=256, heads=4, intra_layers=3, inter_layers=3, pt_layers=1, max_timestep=200),
 }
 

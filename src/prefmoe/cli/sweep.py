@@ -1,0 +1,124 @@
+"""`prefmoe bench SPEC`: run an experiment spec (a packaged name or a JSON file) as a resumable sweep.
+
+`prefmoe bench` is shared with `prefmoe bench speed` (src/prefmoe/cli/bench.py). Two ways in: a `bench` command
+that takes its first word as a target hands any target other than `speed` to `run_spec_command(target, rest)`
+(spec names and spec paths alike); a `bench` built on subparsers calls `register_spec_runner(bench_sub)`, which
+adds `prefmoe bench <packaged spec>` and `prefmoe bench spec PATH`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+DESCRIPTION = ("Run every cell of an experiment spec into one folder: results/<cell>.json per finished run (skipped "
+               "on a rerun), failures/ and missing/ with their reasons. SPEC is a packaged spec (table1, experts, "
+               "noise, annotators) or a path to a JSON spec file.")
+
+
+def build_spec_parser(prog: str = "prefmoe bench SPEC") -> argparse.ArgumentParser:
+    """The parser of everything after `prefmoe bench SPEC`."""
+    p = argparse.ArgumentParser(prog=prog, description=DESCRIPTION)
+    add_spec_arguments(p)
+    return p
+
+
+def register_spec_runner(bench_sub: argparse._SubParsersAction) -> None:
+    """Add one `prefmoe bench <name>` subcommand per packaged spec and `prefmoe bench spec PATH` for spec files,
+    for a `bench` command built on subparsers (each sets `func`)."""
+    from prefmoe.experiments.spec import spec_names
+
+    for name in spec_names():
+        sp = bench_sub.add_parser(name, help=f"run the packaged `{name}` experiment spec as a resumable sweep",
+                                  description=DESCRIPTION)
+        add_spec_arguments(sp)
+        sp.set_defaults(func=lambda args, name=name: run_spec(name, args))
+    sp = bench_sub.add_parser("spec", help="run an experiment spec file (JSON) as a resumable sweep",
+                              description=DESCRIPTION)
+    sp.add_argument("path", help="the spec file (or a packaged spec name)")
+    add_spec_arguments(sp)
+    sp.set_defaults(func=lambda args: run_spec(args.path, args))
+
+
+def add_spec_arguments(p: argparse.ArgumentParser) -> None:
+    """The sweep options, on a standalone parser or on a `bench` subcommand."""
+    p.add_argument("--preset", default="cpu", help="budget of every cell: smoke, cpu or paper (default cpu)")
+    p.add_argument("--out", required=True, help="sweep folder (rerunning with the same folder resumes)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"), help="run cells here one at a time, "
+                   "or as Ray tasks (default local)")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    p.add_argument("--tasks", nargs="+", default=None, help="keep only these tasks of the spec")
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help="run these seeds instead of the spec's")
+    p.add_argument("--models", nargs="+", default=None, help="keep only these models of the spec")
+    p.add_argument("--stage", default=None, choices=("all", "reward"), help="`reward`: stop every cell after the "
+                   "reward model's metrics (default: the spec's, else all)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per cell, part of every cell's config "
+                   "(and its Ray CPU request; default 1)")
+    p.add_argument("--device", default="auto", help="cpu, cuda or auto (default: cuda where torch sees a GPU); "
+                   "resolved before cell ids are made, since CPU and GPU runs give different numbers")
+    p.add_argument("--gpus-per-cell", type=float, default=None, help="Ray GPU request per cell (default 1 for "
+                   "cells on cuda, else 0)")
+    p.add_argument("--set", dest="assignments", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a PipelineConfig field in every cell, e.g. --set pairs=500 (repeatable)")
+    p.add_argument("--list", action="store_true", help="print the resolved cells and their state; run nothing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar; one line per finished cell")
+
+
+def run_spec_command(target: str, argv: Sequence[str]) -> int:
+    """Parse the options after `prefmoe bench SPEC` and run the sweep; 1 when any cell failed."""
+    args = build_spec_parser().parse_args(list(argv))
+    return run_spec(target, args)
+
+
+def run_spec(target: str, args: argparse.Namespace) -> int:
+    from prefmoe.data.locate import DataLocator
+    from prefmoe.errors import PrefMoEError
+    from prefmoe.experiments.spec import load_spec, parse_assignment, resolve_cells
+    from prefmoe.experiments.sweep import SweepLayout, run_sweep
+
+    spec = load_spec(target)
+    from prefmoe.device import resolve_device
+
+    overrides: dict[str, object] = {"preset": args.preset, "threads": args.threads,
+                                    "device": str(resolve_device(args.device))}
+    if args.stage is not None:
+        overrides["stage"] = args.stage
+    overrides.update(dict(parse_assignment(a) for a in args.assignments))
+    cells = resolve_cells(spec, overrides, tasks=args.tasks, seeds=args.seeds, models=args.models)
+    if not cells:
+        raise PrefMoEError(f"{spec.source}: no cells left after --tasks/--models filters")
+    if args.list:
+        layout = SweepLayout(Path(args.out))
+        for cell in cells:
+            state = ("done" if layout.result(cell.cell_id).exists() else
+                     "failed" if layout.failure(cell.cell_id).exists() else "todo")
+            print(f"{state:6s} {cell.cell_id}")
+        return 0
+    show = not args.quiet and sys.stderr.isatty()
+    summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,
+                        address=args.address, gpus_per_cell=args.gpus_per_cell, progress=show,
+                        write=lambda m: print(m, file=sys.stderr, flush=True), overrides=overrides)
+    print(f"prefmoe bench {spec.name}: {summary.total} cells; {summary.skipped} already done, {len(summary.done)} "
+          f"run now, {len(summary.failed)} failed, {len(summary.missing)} missing a dataset -> {args.out}")
+    if summary.failed:
+        print(f"  failures (error in {args.out}/failures/<cell>.json): {', '.join(summary.failed)}")
+    if summary.missing:
+        print(f"  missing (reason in {args.out}/missing/<cell>.json): {len(summary.missing)} cells")
+    print(f"  report: prefmoe report {args.out}")
+    return 1 if summary.failed else 0
+
+
+if __name__ == "__main__":  # `python -m prefmoe.cli.sweep SPEC ...`, the same as `prefmoe bench SPEC ...`
+    from prefmoe.errors import PrefMoEError
+
+    if len(sys.argv) < 2 or sys.argv[1].startswith("-"):
+        build_spec_parser("python -m prefmoe.cli.sweep SPEC").print_help()
+        sys.exit(0)
+    try:
+        sys.exit(run_spec_command(sys.argv[1], sys.argv[2:]))
+    except PrefMoEError as exc:
+        print(f"prefmoe: error: {exc}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,202 @@
+"""The report's PNG figures (matplotlib, Agg): the metric against an ablated setting, noise retention, routing
+load and reward-model accuracy against the Bayes ceiling. Error bars are the std over seeds."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from prefmoe.atomic import atomic_path
+
+if TYPE_CHECKING:
+    from prefmoe.experiments.report import Row, SweepData
+
+AXIS_LABELS = {"experts": "number of experts K", "flip_rate": "extra label flip rate", "subsample":
+               "annotators in the pool (N_ann)", "annotators": "crowd size", "balance_coef": "load-balance lambda"}
+PLOTTED_FIELDS = ("experts", "flip_rate", "subsample")
+
+
+def write_plots(data: SweepData, out: Path) -> list[Path]:
+    """Every figure the sweep's cells support; returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    written = []
+    for name in PLOTTED_FIELDS:
+        if name in data.varying:
+            written.append(_save(plot_versus(data, name), out / f"score_vs_{name}.png"))
+            if name == "flip_rate":
+                written.append(_save(plot_versus(data, name, retention=True), out / "retention_vs_flip_rate.png"))
+    if any((r.reward.get("routing") or {}).get("utilization") for r in data.rows):
+        written.append(_save(plot_routing(data), out / "routing.png"))
+    if any(r.reward.get("val_accuracy") is not None for r in data.rows):
+        written.append(_save(plot_reward_metrics(data), out / "reward_metrics.png"))
+    return written
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
+    plt.close(fig)
+    return path
+
+
+def _series(data: SweepData, name: str) -> dict[tuple[str, str], dict[float, dict[int, list[float]]]]:
+    """(domain, line label) -> x -> seed -> scores of that seed's tasks."""
+    out: dict[tuple[str, str], dict[float, dict[int, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list)))
+    for row in data.rows:
+        x = row.config.get(name)
+        if row.score is None or x is None:
+            continue
+        label = " ".join(p for p in row.column.split(" ") if not p.startswith(_short(name) + "="))
+        out[(row.domain, label)][float(x)][row.seed].append(row.score)
+    return out
+
+
+def _short(name: str) -> str:
+    from prefmoe.experiments.report import _SHORT
+
+    return _SHORT.get(name, name)
+
+
+def plot_versus(data: SweepData, name: str, retention: bool = False) -> Any:
+    """The main metric (domain average over tasks, per seed) against `name`, one line per column family."""
+    import matplotlib.pyplot as plt
+
+    series = _series(data, name)
+    domains = sorted({d for d, _ in series})
+    fig, axes = plt.subplots(1, max(1, len(domains)), figsize=(5.2 * max(1, len(domains)), 3.8), squeeze=False)
+    for ax, domain in zip(axes[0], domains, strict=False):
+        n_tasks = len({r.task for r in data.rows if r.domain == domain})
+        all_x = [x for (d, _), by_x in series.items() if d == domain for x in by_x]
+        nudge, singles = 0.04 * ((max(all_x) - min(all_x)) or 1.0), 0
+        for (d, label), by_x in sorted(series.items()):
+            if d != domain:
+                continue
+            xs = sorted(by_x)
+            means, stds = [], []
+            base = None
+            if retention:
+                base_seeds = by_x.get(0.0)
+                if not base_seeds:
+                    continue
+                base = {s: float(np.mean(v)) for s, v in base_seeds.items()}
+            for x in xs:
+                per_seed = {s: float(np.mean(v)) for s, v in by_x[x].items()}
+                if base is not None:
+                    per_seed = {s: v / base[s] for s, v in per_seed.items() if s in base and base[s] != 0}
+                vals = np.array(list(per_seed.values()))
+                means.append(vals.mean() if vals.size else np.nan)
+                stds.append(vals.std(ddof=1) if vals.size > 1 else 0.0)
+            shown = xs
+            if len(xs) == 1:  # one-point controls at the same x would hide each other: nudge them apart
+                singles += 1
+                shown = [xs[0] + nudge * singles]
+            ax.errorbar(shown, means, yerr=stds, marker="o", capsize=3, label=label)
+        ax.set_xlabel(AXIS_LABELS.get(name, name))
+        if name == "experts" or name == "subsample":
+            ax.set_xticks(sorted({x for (d, _), by_x in series.items() if d == domain for x in by_x}))
+        ax.set_ylabel("retention (score / score at flip 0)" if retention else data.metric_name)
+        ax.set_title(f"{domain} ({n_tasks} task{'s' if n_tasks > 1 else ''})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{'retention' if retention else data.metric_name} vs {AXIS_LABELS.get(name, name)}; "
+                 "error bars: std over seeds", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_routing(data: SweepData) -> Any:
+    """Mean expert load per column (PrefMoE family) and, where recorded, load per annotator type."""
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[Row]] = defaultdict(list)
+    for row in data.rows:
+        if (row.reward.get("routing") or {}).get("utilization"):
+            groups[f"{row.task}\n{row.column}"].append(row)
+    by_type = any((r.reward["routing"].get("load_by_type")) for rows in groups.values() for r in rows)
+    n = len(groups)
+    fig, axes = plt.subplots(1 + by_type, 1, figsize=(max(5.0, 1.2 * n + 2), 3.6 * (1 + by_type)), squeeze=False)
+    ax = axes[0][0]
+    order = {c: i for i, c in enumerate(data.columns())}
+    labels = sorted(groups, key=lambda g: (g.split("\n")[0], order.get(g.split("\n")[1], 0)))
+    k_max = max(len(r.reward["routing"]["utilization"]) for rows in groups.values() for r in rows)
+    width = 0.8 / k_max
+    for k in range(k_max):
+        means, stds = [], []
+        for label in labels:
+            vals = [r.reward["routing"]["utilization"][k] for r in groups[label]
+                    if len(r.reward["routing"]["utilization"]) > k]
+            means.append(np.mean(vals) if vals else np.nan)
+            stds.append(np.std(vals, ddof=1) if len(vals) > 1 else 0.0)
+        ax.bar(np.arange(n) + (k - (k_max - 1) / 2) * width, means, width, yerr=stds, capsize=2, label=f"expert {k}")
+    ticks = []
+    for label in labels:
+        amis = [a for a in (r.reward["routing"].get("ami_type") for r in groups[label]) if a is not None]
+        ticks.append(label + (f"\nAMI(type) {round(float(np.mean(amis)), 2) or 0.0:.2f}" if amis else ""))
+    ax.set_xticks(np.arange(n), ticks, fontsize=7)
+    ax.set_ylabel("mean gate weight (load)")
+    ax.set_title("PrefMoE routing: expert load per run group (error bars: std over seeds)", fontsize=9)
+    ax.legend(fontsize=7)
+    if by_type:
+        _plot_load_by_type(axes[1][0], groups)
+    fig.tight_layout()
+    return fig
+
+
+def _plot_load_by_type(ax: Any, groups: dict[str, list[Row]]) -> None:
+    """Stacked expert load per annotator type, averaged over seeds (first run group that records it)."""
+    label, rows = next((k, v) for k, v in groups.items() if any(r.reward["routing"].get("load_by_type") for r in v))
+    tables = [r.reward["routing"]["load_by_type"] for r in rows if r.reward["routing"].get("load_by_type")]
+    types = sorted(tables[0])
+    load = np.array([[np.mean([t[ty][k] for t in tables if ty in t]) for k in range(len(tables[0][types[0]]))]
+                     for ty in types])  # (types, K)
+    bottom = np.zeros(len(types))
+    for k in range(load.shape[1]):
+        ax.bar(types, load[:, k], bottom=bottom, label=f"expert {k}")
+        bottom += load[:, k]
+    ax.set_ylabel("share of gate weight")
+    ax.set_title(f"expert load per annotator type: {label.replace(chr(10), ' ')}", fontsize=9)
+    ax.legend(fontsize=7)
+
+
+def plot_reward_metrics(data: SweepData) -> Any:
+    """Per cell: validation and task-reward accuracy against the pool's Bayes ceiling, and return Spearman."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    columns = data.columns()
+    colors = {c: plt.cm.tab10(i % 10) for i, c in enumerate(columns)}
+    for key, ax, title in (("val_accuracy", axes[0], "validation accuracy (crowd labels)"),
+                           ("gt_accuracy", axes[1], "accuracy on task-reward preferences")):
+        for c in columns:
+            pts = [(r.reward["bayes_ceiling"], r.reward[key]) for r in data.rows if r.column == c
+                   and r.reward.get(key) is not None and r.reward.get("bayes_ceiling") is not None]
+            if pts:
+                a = np.array(pts)
+                ax.scatter(a[:, 0], a[:, 1], s=18, color=colors[c], label=c)
+        lims = [0.4, 1.0]
+        ax.plot(lims, lims, "k--", lw=0.8, label="= ceiling")
+        ax.set_xlabel("Bayes ceiling of the pool")
+        ax.set_ylabel(title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    spear = [[r.reward["return_spearman"] for r in data.rows if r.column == c
+              and r.reward.get("return_spearman") is not None] for c in columns]
+    keep = [(c, s) for c, s in zip(columns, spear, strict=True) if s]
+    if keep:
+        axes[2].boxplot([s for _, s in keep])
+        axes[2].set_xticks(range(1, len(keep) + 1), [c for c, _ in keep], rotation=30, ha="right", fontsize=7)
+    axes[2].set_ylabel("Spearman(predicted, true segment return)")
+    axes[2].grid(alpha=0.3)
+    tasks = sorted({r.task for r in data.rows if r.reward})
+    fig.suptitle(f"reward-model metrics per run ({len(tasks)} task{'s' if len(tasks) > 1 else ''}: "
+                 f"{', '.join(tasks[:4])}{' ...' if len(tasks) > 4 else ''})", fontsize=9)
+    fig.tight_layout()
+    return fig

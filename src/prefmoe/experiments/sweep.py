@@ -1,0 +1,274 @@
+"""Run a sweep of pipeline cells into one folder, resumably, on this machine or on Ray.
+
+Layout of a sweep folder:
+
+    spec.json                 the spec and the run-time overrides of the latest call
+    cells/<cell_id>/          the cell's pipeline run folder (stages resume inside it) and its log.txt
+    results/<cell_id>.json    one finished run: config, result, timings (written atomically, never rewritten)
+    failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
+    missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
+
+A cell with a result file is skipped, so a killed sweep restarted with the same command redoes no finished run.
+A result holds nothing that depends on where or when it ran except `timings`; the local and Ray backends write
+the same bytes elsewhere.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from prefmoe.atomic import write_json
+from prefmoe.data.locate import DataLocator
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
+from prefmoe.experiments.spec import Cell, Spec
+
+BACKENDS = ("local", "ray")
+RESULTS, FAILURES, MISSING, CELLS = "results", "failures", "missing", "cells"
+
+
+@dataclass(frozen=True)
+class SweepLayout:
+    """The paths of a sweep folder."""
+
+    root: Path
+
+    def result(self, cell_id: str) -> Path:
+        return self.root / RESULTS / f"{cell_id}.json"
+
+    def failure(self, cell_id: str) -> Path:
+        return self.root / FAILURES / f"{cell_id}.json"
+
+    def missing(self, cell_id: str) -> Path:
+        return self.root / MISSING / f"{cell_id}.json"
+
+    def cell_dir(self, cell_id: str) -> Path:
+        return self.root / CELLS / cell_id
+
+
+@dataclass
+class SweepSummary:
+    """What one call of `run_sweep` did."""
+
+    total: int = 0
+    skipped: int = 0
+    """Cells whose result already existed."""
+    done: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"total": self.total, "skipped": self.skipped, "done": self.done, "failed": self.failed,
+                "missing": self.missing}
+
+
+def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
+    """Why the cell's task has no dataset here (None: a file is found, or the pipeline builds it on demand)."""
+    task = config.validate()
+    if config.dataset is not None:  # an explicit file: a wrong path is the cell's failure, not a gap
+        return None
+    try:
+        locator.resolve(task.name)
+    except PrefMoEError as exc:
+        if task.builder == "metaworld":  # the pipeline builds MetaWorld data itself in a minute or two
+            return None
+        return str(exc)
+    return None
+
+
+def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[str, Any]:
+    """Run one cell into its folder; returns the record to store (status `done` or `failed`), never raises."""
+    layout = SweepLayout(Path(sweep_dir))
+    out = layout.cell_dir(cell.cell_id)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    with (out / "log.txt").open("a") as log_file:
+        def log(message: str) -> None:
+            log_file.write(message + "\n")
+            log_file.flush()
+
+        log(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} cell {cell.cell_id}")
+        try:
+            result = run_pipeline(cell.config, out, locator, log=log, progress=False)
+        except Exception as exc:  # noqa: BLE001  (a failed cell is recorded; the sweep goes on)
+            log(traceback.format_exc())
+            return {"cell_id": cell.cell_id, "status": "failed", "config": cell.config.to_dict(),
+                    "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(),
+                    "timings": {"started": t0, "wall_s": round(time.time() - t0, 2)}}
+    result = _relative_to(dict(result), str(out) + "/")
+    stages = result.pop("stages", {})
+    return {"cell_id": cell.cell_id, "status": "done", "config": cell.config.to_dict(), "result": result,
+            "timings": {"started": t0, "wall_s": round(time.time() - t0, 2), "stages": stages}}
+
+
+def _relative_to(obj: Any, prefix: str) -> Any:
+    """Paths inside the cell folder written relative to it, so a record does not depend on where the sweep ran."""
+    if isinstance(obj, dict):
+        return {k: _relative_to(v, prefix) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_relative_to(v, prefix) for v in obj]
+    if isinstance(obj, str) and obj.startswith(prefix):
+        return obj.removeprefix(prefix)
+    return obj
+
+
+def store_record(layout: SweepLayout, record: dict[str, Any]) -> None:
+    """Write a cell's record where it belongs; a success clears an earlier failure."""
+    cell = record["cell_id"]
+    if record["status"] == "done":
+        write_json(layout.result(cell), record)
+        with contextlib.suppress(FileNotFoundError):
+            layout.failure(cell).unlink()
+    else:
+        write_json(layout.failure(cell), record)
+
+
+def load_records(sweep_dir: str | Path, kind: str = RESULTS) -> list[dict[str, Any]]:
+    """Every record of one kind (`results`, `failures`, `missing`) in a sweep folder, in cell-id order."""
+    folder = Path(sweep_dir) / kind
+    if not folder.is_dir():
+        return []
+    records = []
+    for path in sorted(folder.glob("*.json")):
+        try:
+            records.append(json.loads(path.read_text()))
+        except json.JSONDecodeError:
+            raise PrefMoEError(f"{path}: not valid JSON (delete it to rerun that cell)") from None
+    return records
+
+
+class Progress:
+    """A live status line: cells done / running / failed / missing and the time left at the current pace."""
+
+    def __init__(self, total: int, skipped: int, show: bool, write: Callable[[str], None]) -> None:
+        self.total, self.skipped, self.show, self.write = total, skipped, show, write
+        self.done = self.failed = self.missing = self.running = 0
+        self.t0 = time.time()
+        self.bar = None
+        if show:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=skipped, desc="sweep", unit="cell", dynamic_ncols=True)
+
+    def line(self) -> str:
+        finished = self.done + self.failed
+        todo = self.total - self.skipped - self.missing - finished
+        elapsed = time.time() - self.t0
+        left = f"{elapsed / finished * todo / 60:.1f} min left" if finished else "time left unknown"
+        return (f"{self.skipped + self.done}/{self.total} done ({self.skipped} reused), {self.running} running, "
+                f"{self.failed} failed, {self.missing} missing; {left}")
+
+    def update(self, event: str, cell_id: str = "") -> None:
+        if event in ("done", "failed", "missing"):
+            setattr(self, event, getattr(self, event) + 1)
+        if event == "start":
+            self.running += 1
+        if event in ("done", "failed"):
+            self.running -= 1
+        if self.bar is not None:
+            if event in ("done", "failed", "missing"):
+                self.bar.update(1)
+            self.bar.set_postfix_str(f"running {self.running}, failed {self.failed}, missing {self.missing}")
+        elif event != "start":
+            self.write(f"[sweep] {event} {cell_id}: {self.line()}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocator, backend: str = "local",
+              address: str | None = None, gpus_per_cell: float | None = None, progress: bool = True,
+              write: Callable[[str], None] = print, overrides: dict[str, Any] | None = None) -> SweepSummary:
+    """Run every cell without a result into `out`; failures and missing datasets are recorded, not raised."""
+    if backend not in BACKENDS:
+        raise PrefMoEError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
+    layout = SweepLayout(Path(out))
+    layout.root.mkdir(parents=True, exist_ok=True)
+    write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {},
+                                           "cells": [c.cell_id for c in cells]})
+    summary = SweepSummary(total=len(cells))
+    todo: list[Cell] = []
+    for cell in cells:
+        if layout.result(cell.cell_id).exists():
+            summary.skipped += 1
+            continue
+        reason = missing_reason(cell.config, locator)
+        if reason is not None:
+            write_json(layout.missing(cell.cell_id), {"cell_id": cell.cell_id, "status": "missing",
+                                                      "config": cell.config.to_dict(), "reason": reason})
+            summary.missing.append(cell.cell_id)
+            continue
+        with contextlib.suppress(FileNotFoundError):
+            layout.missing(cell.cell_id).unlink()
+        todo.append(cell)
+    bar = Progress(len(cells), summary.skipped, progress, write)
+    bar.missing = len(summary.missing)
+    if bar.bar is not None:
+        bar.bar.update(len(summary.missing))
+    if summary.missing:
+        write(f"[sweep] {len(summary.missing)} cells have no dataset here (reasons in {layout.root / MISSING})")
+    try:
+        run = _run_ray if backend == "ray" else _run_local
+        for record in run(todo, layout, locator, address, gpus_per_cell, bar):
+            store_record(layout, record)
+            (summary.done if record["status"] == "done" else summary.failed).append(record["cell_id"])
+            bar.update(record["status"], record["cell_id"])
+    finally:
+        bar.close()
+    return summary
+
+
+def _run_local(cells: list[Cell], layout: SweepLayout, locator: DataLocator, _address: str | None,
+               _gpus: float | None, bar: Progress) -> Iterator[dict[str, Any]]:
+    for cell in cells:
+        bar.update("start", cell.cell_id)
+        yield run_cell(cell, layout.root, locator)
+
+
+def _run_ray(cells: list[Cell], layout: SweepLayout, locator: DataLocator, address: str | None,
+             gpus_per_cell: float | None, bar: Progress) -> Iterator[dict[str, Any]]:
+    """Each cell a Ray task asking for its thread count in CPUs and, for cells on cuda, a GPU."""
+    try:
+        import ray
+    except ImportError:
+        raise PrefMoEError("--backend ray needs the `ray` package (pip install 'ray[default]')") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(run_cell)
+        pending = {}
+        for cell in cells:
+            gpus = gpus_per_cell if gpus_per_cell is not None else _default_gpus(cell.config.device)
+            options = {"num_cpus": cell.config.threads or 1, "num_gpus": gpus, "max_retries": 0}
+            pending[remote.options(**options).remote(cell, str(layout.root), locator)] = cell
+            bar.update("start", cell.cell_id)
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                cell = pending.pop(ref)
+                try:
+                    yield ray.get(ref)
+                except Exception as exc:  # noqa: BLE001  (a worker that died: recorded like any failure)
+                    yield {"cell_id": cell.cell_id, "status": "failed", "config": cell.config.to_dict(),
+                           "error": f"{type(exc).__name__}: {exc}", "timings": {}}
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _default_gpus(device: str) -> float:
+    """One GPU for a cell on cuda; for `auto`, one where torch sees a GPU here."""
+    if device == "auto":
+        import torch
+
+        return 1.0 if torch.cuda.is_available() else 0.0
+    return 1.0 if device.startswith("cuda") else 0.0

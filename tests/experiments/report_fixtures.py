@@ -1,0 +1,53 @@
+"""Synthetic sweep folders for report tests: records of the shape `run_sweep` writes, no runs needed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from prefmoe.atomic import write_json
+
+
+def _record(task: str, model: str, seed: int, score: float | None, extra: dict[str, Any] | None = None,
+            reward: dict[str, Any] | None = None) -> dict[str, Any]:
+    config = {"task": task, "model": model, "seed": seed, "preset": "cpu", "flip_rate": 0.0, "experts": None,
+              "stage": "all" if score is not None else "reward", "threads": 1, "dataset": None, **(extra or {})}
+    suffix = "-".join(f"{k}{v}" for k, v in sorted((extra or {}).items()))
+    result: dict[str, Any] = {"config": config}
+    if model not in ("oracle", "bc"):
+        result["reward"] = reward or {"val_accuracy": 0.7, "gt_accuracy": 0.8, "bayes_ceiling": 0.75,
+                                      "return_spearman": 0.5, "routing": None}
+    if score is not None:
+        result["eval"] = {"metric": "success_rate", "score": score}
+    return {"cell_id": f"{task}--{model}--s{seed}--{suffix}", "status": "done", "config": config, "result": result,
+            "timings": {"wall_s": 1.0}}
+
+
+def write_table_sweep(root: Path) -> Path:
+    """hopper-medium-replay and button-press x {mr, prefmoe, oracle} x 3 seeds; PrefMoE scores highest; one
+    AntMaze cell missing."""
+    base = {"mr": 40.0, "prefmoe": 50.0, "oracle": 70.0}
+    for task in ("hopper-medium-replay", "button-press"):
+        for model, score in base.items():
+            for seed in range(3):
+                routing = ({"utilization": [0.3, 0.7], "ami_type": 0.2} if model == "prefmoe" else None)
+                rec = _record(task, model, seed, score + seed, reward={"val_accuracy": 0.7, "gt_accuracy": 0.8,
+                                                                       "bayes_ceiling": 0.75, "return_spearman": 0.5,
+                                                                       "routing": routing})
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    missing = _record("antmaze-medium-play", "mr", 0, None, {"stage": "all"})
+    write_json(root / "missing" / "antmaze.json", {"cell_id": missing["cell_id"], "status": "missing",
+                                                  "config": missing["config"], "reason": "no AntMaze builder yet"})
+    write_json(root / "spec.json", {"name": "mini-table", "description": "test sweep"})
+    return root
+
+
+def write_noise_sweep(root: Path) -> Path:
+    """hopper-medium-replay x {mr, prefmoe} x flip 0, 0.2 x 2 seeds; scores fall with the flip rate."""
+    for model, top in (("mr", 40.0), ("prefmoe", 60.0)):
+        for flip in (0.0, 0.2):
+            for seed in range(2):
+                rec = _record("hopper-medium-replay", model, seed, top * (1 - flip) + seed, {"flip_rate": flip})
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-noise", "vary": "flip_rate"})
+    return root

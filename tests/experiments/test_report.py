@@ -1,0 +1,116 @@
+"""Reports: the Table 1 layout with best-per-task bold and domain averages, paired comparisons with bootstrap
+intervals, missing cells with their reason, and the plots an ablation supports."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from prefmoe.experiments.report import (
+    bootstrap_ci,
+    load_sweep,
+    main_table,
+    paired_comparisons,
+    table_latex,
+    table_markdown,
+    write_report,
+)
+from tests.experiments.report_fixtures import _record, write_noise_sweep, write_table_sweep
+
+
+def test_main_table_has_mean_std_over_seeds_bold_best_method_and_domain_averages(tmp_path):
+    table = main_table(load_sweep(write_table_sweep(tmp_path)))
+    cell = table.cells[("hopper-medium-replay", "prefmoe")]
+    assert (cell.mean, cell.std, cell.n) == (51.0, 1.0, 3)
+    assert cell.best and not table.cells[("hopper-medium-replay", "mr")].best
+    assert not table.cells[("hopper-medium-replay", "oracle")].best  # a reference, never bold
+    assert table.averages[("metaworld", "prefmoe")].mean == 51.0
+    md = table_markdown(table)
+    assert "**51.0 ± 1.0**" in md and "*locomotion average (1 task)*" in md
+    assert md.index("| mr |") < md.index("prefmoe") < md.index("oracle")
+
+
+def test_missing_cells_are_marked_with_their_reason(tmp_path):
+    data = load_sweep(write_table_sweep(tmp_path))
+    table = main_table(data)
+    assert table.cells[("antmaze-medium-play", "mr")].note == "missing"
+    assert "no AntMaze builder yet" in table.notes["antmaze-medium-play"]
+
+
+def test_paired_comparison_of_prefmoe_against_a_baseline_matches_seeds_and_tasks(tmp_path):
+    paired = paired_comparisons(load_sweep(write_table_sweep(tmp_path)))
+    assert [(p["prefmoe"], p["baseline"]) for p in paired] == [("prefmoe", "mr")]
+    p = paired[0]
+    assert p["n_pairs"] == 6 and p["mean_diff"] == 10.0 and p["tasks_won"] == 2
+    assert p["ci95"] == [10.0, 10.0]
+
+
+def test_bootstrap_interval_covers_the_mean_and_narrows_with_more_pairs():
+    rng = np.random.default_rng(0)
+    small, large = rng.normal(1.0, 1.0, 10), rng.normal(1.0, 1.0, 1000)
+    lo_s, hi_s = bootstrap_ci(small)
+    lo_l, hi_l = bootstrap_ci(large)
+    assert lo_s < small.mean() < hi_s and lo_l < large.mean() < hi_l
+    assert hi_l - lo_l < hi_s - lo_s
+
+
+def test_latex_table_bolds_the_best_and_carries_the_reference_column(tmp_path):
+    tex = table_latex(main_table(load_sweep(write_table_sweep(tmp_path))), "cap")
+    assert "\\textbf{51.0$\\pm$1.0}" in tex and "PrefMoE (paper)" in tex and "\\bottomrule" in tex
+
+
+def test_report_writes_markdown_latex_csv_and_png_plots_with_the_published_caveat(tmp_path):
+    written = write_report(write_table_sweep(tmp_path / "sw"))
+    md = written["report.md"].read_text()
+    assert "D4RL v2" in md and "What the numbers show" in md and "prefmoe minus mr: +10.0" in md
+    assert "| button-press | 66.4 ± 0.9 | 63.8 ± 4.2 | 78.6 ± 1.5 | 81.4 ± 2.3 |" in md  # published reference
+    rows = list(csv.DictReader(written["table.csv"].open()))
+    assert {"hopper-medium-replay", "button-press", "locomotion-average"} <= {r["task"] for r in rows}
+    assert written["plots/routing.png"].read_bytes()[:4] == b"\x89PNG"
+    assert "plots/reward_metrics.png" in written
+
+
+def test_noise_sweep_plots_score_and_retention_against_the_flip_rate(tmp_path):
+    data = load_sweep(write_noise_sweep(tmp_path / "sw"))
+    assert data.varying == ["flip_rate"]
+    assert {r.column for r in data.rows} == {"mr flip=0", "mr flip=0.2", "prefmoe flip=0", "prefmoe flip=0.2"}
+    written = write_report(tmp_path / "sw")
+    assert {"plots/score_vs_flip_rate.png", "plots/retention_vs_flip_rate.png"} <= set(written)
+    assert [p["baseline"] for p in paired_comparisons(data)] == ["mr flip=0", "mr flip=0.2"]
+
+
+def test_a_reward_stage_sweep_reports_task_reward_accuracy_as_the_main_metric(tmp_path):
+    from prefmoe.atomic import write_json
+
+    for seed, gt in ((0, 0.8), (1, 0.9)):
+        rec = _record("hopper-medium-replay", "mr", seed, None, reward={"val_accuracy": 0.7, "gt_accuracy": gt})
+        write_json(tmp_path / "results" / f"{rec['cell_id']}.json", rec)
+    data = load_sweep(tmp_path)
+    assert data.stage == "reward"
+    assert round(main_table(data).cells[("hopper-medium-replay", "mr")].mean, 6) == 85.0
+
+
+def test_experts_sweep_pairs_each_k_with_the_controls_and_plots_score_against_k(tmp_path):
+    from prefmoe.atomic import write_json
+
+    for model, k in (("prefmoe", 1), ("prefmoe", 2), ("prefmoe", 4), ("prefmoe-uniform", 4), ("prefmmt-wide", 4)):
+        for seed in range(2):
+            rec = _record("hopper-medium-replay", model, seed, 50.0 + k + seed, {"experts": k})
+            write_json(tmp_path / "sw" / "results" / f"{rec['cell_id']}.json", rec)
+    data = load_sweep(tmp_path / "sw")
+    assert data.columns() == ["prefmmt-wide K=4", "prefmoe-uniform K=4", "prefmoe K=1", "prefmoe K=2", "prefmoe K=4"]
+    pairs = {(p["prefmoe"], p["baseline"]): p["mean_diff"] for p in paired_comparisons(data)}
+    assert pairs[("prefmoe K=1", "prefmmt-wide K=4")] == -3.0 and len(pairs) == 6
+    assert "plots/score_vs_experts.png" in write_report(tmp_path / "sw")
+
+
+def test_runs_that_differ_only_in_thread_count_are_separate_columns_not_extra_seeds(tmp_path):
+    from prefmoe.atomic import write_json
+
+    for threads in (1, 2):
+        rec = _record("hopper-medium-replay", "mr", 0, 40.0 + threads, {"threads": threads})
+        write_json(tmp_path / "results" / f"{rec['cell_id']}.json", rec)
+    table = main_table(load_sweep(tmp_path))
+    assert table.columns == ["mr threads=1", "mr threads=2"]
+    assert table.cells[("hopper-medium-replay", "mr threads=1")].n == 1

@@ -1,0 +1,80 @@
+"""Experiment specs: packaged grids resolve to the paper's cells; cell ids are pure functions of the config."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.spec import load_spec, parse_assignment, parse_spec, resolve_cells, spec_names
+
+
+def test_packaged_specs_are_table1_experts_noise_and_annotators():
+    assert {"table1", "experts", "noise", "annotators"} <= set(spec_names())
+
+
+def test_table1_crosses_13_tasks_six_methods_and_five_seeds_with_the_papers_crowd_sizes():
+    cells = resolve_cells(load_spec("table1"), {"preset": "smoke", "threads": 1})
+    assert len(cells) == 13 * 6 * 5
+    assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe", "oracle", "bc"}
+    from prefmoe.envs.tasks import get_task
+
+    sizes = {get_task(c.config.task).domain: c.config.crowd_size(get_task(c.config.task)) for c in cells}
+    assert sizes == {"locomotion": 100, "antmaze": 100, "metaworld": 10}
+
+
+def test_experts_spec_varies_k_for_prefmoe_and_holds_both_controls():
+    cells = resolve_cells(load_spec("experts"), {"threads": 1})
+    assert sorted({c.config.experts for c in cells if c.config.model == "prefmoe"}) == [1, 2, 4]
+    assert {"prefmoe-uniform", "prefmmt-wide"} <= {c.config.model for c in cells}
+
+
+def test_cell_id_is_stable_and_changes_with_the_thread_count():
+    spec = load_spec("noise")
+    a = resolve_cells(spec, {"threads": 1}, tasks=["hopper-medium-replay"], seeds=[0])
+    b = resolve_cells(spec, {"threads": 1}, tasks=["hopper-medium-replay"], seeds=[0])
+    c = resolve_cells(spec, {"threads": 2}, tasks=["hopper-medium-replay"], seeds=[0])
+    assert [x.cell_id for x in a] == [x.cell_id for x in b]
+    assert set(x.cell_id for x in a).isdisjoint(x.cell_id for x in c)
+    assert len(a) == 4 * 4 and len({x.cell_id for x in a}) == 16
+
+
+def test_task_filter_accepts_aliases_and_overrides_apply_to_every_cell():
+    cells = resolve_cells(load_spec("table1"), {"preset": "smoke", "pairs": 40, "threads": 1},
+                          tasks=["button-press-v3"], seeds=[7])
+    assert {c.config.task for c in cells} == {"button-press"}
+    assert {(c.config.pairs, c.config.seed, c.config.preset) for c in cells} == {(40, 7, "smoke")}
+
+
+def test_a_spec_file_with_an_unknown_field_is_refused_naming_the_file(tmp_path):
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"grids": [{"task": "button-press", "modle": "mr"}]}))
+    with pytest.raises(PrefMoEError, match=r"mine\.json.*modle"):
+        load_spec(path)
+
+
+def test_a_user_spec_file_resolves_its_own_grid(tmp_path):
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"defaults": {"task": "door-open"}, "grids": [{"model": ["mr", "pt"]}],
+                                "seeds": [3, 4]}))
+    cells = resolve_cells(load_spec(path), {"threads": 1})
+    assert sorted((c.config.model, c.config.seed) for c in cells) == [("mr", 3), ("mr", 4), ("pt", 3), ("pt", 4)]
+
+
+def test_unknown_model_in_a_spec_raises_a_prefmoe_error():
+    with pytest.raises(PrefMoEError, match="unknown model"):
+        resolve_cells(parse_spec({"grids": [{"model": "nope"}]}))
+
+
+def test_set_assignment_reads_json_values_and_rejects_unknown_fields():
+    assert parse_assignment("pairs=500") == ("pairs", 500)
+    assert parse_assignment("crowd=mixed") == ("crowd", "mixed")
+    assert parse_assignment("flip-rate=0.1") == ("flip_rate", 0.1)
+    with pytest.raises(PrefMoEError, match="not a settable"):
+        parse_assignment("bogus=1")
+
+
+def test_reward_stage_leaves_out_oracle_and_bc_which_train_no_reward_model():
+    cells = resolve_cells(load_spec("table1"), {"stage": "reward", "threads": 1}, seeds=[0])
+    assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe"}

@@ -1,0 +1,149 @@
+"""Sweeps: one atomic result per cell, reruns skip finished cells, failures and missing data are recorded, and
+the Ray backend writes the same results as the local one."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from prefmoe.cli.sweep import run_spec_command
+from prefmoe.data.build_metaworld import build_metaworld, default_config
+from prefmoe.data.locate import DataLocator
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments import sweep as sweep_module
+from prefmoe.experiments.spec import parse_spec, resolve_cells
+from prefmoe.experiments.sweep import load_records, run_sweep
+
+
+@pytest.fixture(scope="module")
+def button_press(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("data") / "button-press.hdf5"
+    build_metaworld("button-press", path, default_config("button-press", episodes=4), seed=0, progress=False)
+    return path
+
+
+def _spec(dataset: Path, grids: list[dict] | None = None, seeds: list[int] | None = None):
+    defaults = {"task": "button-press", "dataset": str(dataset), "preset": "smoke", "pairs": 40, "annotators": 4,
+                "reward_epochs": 1, "policy_steps": 20, "threads": 1, "device": "cpu"}
+    return parse_spec({"name": "tiny", "defaults": defaults, "grids": grids or [{"model": ["mr", "prefmoe"]}],
+                       "seeds": seeds or [0]})
+
+
+def _locator(tmp_path: Path) -> DataLocator:
+    return DataLocator(search_path=(), cache_dir=tmp_path / "cache")
+
+
+def _quiet(_msg: str) -> None:
+    pass
+
+
+def test_sweep_writes_one_result_per_cell_and_a_rerun_runs_nothing(button_press, tmp_path):
+    spec = _spec(button_press, [{"model": ["mr", "bc"]}, {"task": "antmaze-medium-play", "model": "mr",
+                                                           "dataset": None}])
+    cells = resolve_cells(spec)
+    first = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    assert len(first.done) == 2 and first.failed == [] and len(first.missing) == 1
+    results = load_records(tmp_path / "sw", "results")
+    assert {r["config"]["model"] for r in results} == {"mr", "bc"}
+    assert all(r["result"]["eval"]["metric"] == "success_rate" for r in results)
+    missing = load_records(tmp_path / "sw", "missing")
+    assert "AntMaze dataset builder is not implemented" in missing[0]["reason"]
+    before = {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()}
+    second = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    assert second.skipped == 2 and second.done == [] and len(second.missing) == 1
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()} == before
+
+
+def test_a_failing_cell_is_recorded_and_the_sweep_goes_on(button_press, tmp_path):
+    spec = _spec(button_press, [{"model": "mr", "stage": "reward"},
+                                {"model": "mr", "stage": "reward", "dataset": str(tmp_path / "nope.hdf5")}])
+    summary = run_sweep(spec, resolve_cells(spec), tmp_path / "sw", _locator(tmp_path), progress=False,
+                        write=_quiet)
+    assert len(summary.done) == 1 and len(summary.failed) == 1
+    failure = load_records(tmp_path / "sw", "failures")[0]
+    assert "no such file" in failure["error"] and failure["status"] == "failed"
+
+
+def test_a_killed_sweep_keeps_its_finished_cells_and_resumes_with_the_rest(button_press, tmp_path, monkeypatch):
+    spec = _spec(button_press, [{"model": ["mr", "pt"], "stage": "reward"}])
+    cells = resolve_cells(spec)
+    real = sweep_module.run_cell
+    calls: list[str] = []
+
+    def killed_on_second(cell, root, locator):
+        calls.append(cell.cell_id)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(cell, root, locator)
+
+    monkeypatch.setattr(sweep_module, "run_cell", killed_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    monkeypatch.setattr(sweep_module, "run_cell", real)
+    assert [r["cell_id"] for r in load_records(tmp_path / "sw", "results")] == [calls[0]]
+    resumed = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    assert resumed.skipped == 1 and resumed.done == [calls[1]]
+
+
+def test_ray_backend_writes_the_same_results_as_local_except_timings(button_press, tmp_path):
+    ray = pytest.importorskip("ray")
+    spec = _spec(button_press, [{"model": "mr"}, {"model": "prefmoe", "stage": "reward"}])
+    cells = resolve_cells(spec)
+    run_sweep(spec, cells, tmp_path / "local", _locator(tmp_path), progress=False, write=_quiet)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        summary = run_sweep(spec, cells, tmp_path / "ray", _locator(tmp_path), backend="ray", progress=False,
+                            write=_quiet)
+    finally:
+        ray.shutdown()
+    assert len(summary.done) == 2
+    for cell in cells:
+        local = json.loads((tmp_path / "local" / "results" / f"{cell.cell_id}.json").read_text())
+        remote = json.loads((tmp_path / "ray" / "results" / f"{cell.cell_id}.json").read_text())
+        assert local.pop("timings") != {} and remote.pop("timings") != {}
+        assert local == remote
+
+
+def test_bench_spec_command_with_an_unknown_spec_raises_a_one_line_error(tmp_path):
+    with pytest.raises(PrefMoEError, match="neither a spec name"):
+        run_spec_command("no-such-spec", ["--out", str(tmp_path / "x")])
+
+
+def test_bench_spec_command_lists_cells_with_their_state(button_press, tmp_path, capsys):
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps({"defaults": _spec(button_press).defaults, "grids": [{"model": ["mr", "pt"]}]}))
+    assert run_spec_command(str(path), ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("todo") for line in lines)
+
+
+def test_bench_spec_command_runs_a_spec_file_and_a_second_call_reruns_nothing(button_press, tmp_path, capsys,
+                                                                             monkeypatch):
+    monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps({"name": "tiny", "defaults": _spec(button_press).defaults, "grids": [{"model": "mr"}]}))
+    argv = ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--stage", "reward", "--set", "pairs=30", "--quiet"]
+    assert run_spec_command(str(path), argv) == 0
+    assert "0 already done, 1 run now" in capsys.readouterr().out
+    assert run_spec_command(str(path), argv) == 0
+    assert "1 already done, 0 run now" in capsys.readouterr().out
+    record = load_records(tmp_path / "sw", "results")[0]
+    assert record["config"]["pairs"] == 30 and record["config"]["stage"] == "reward"
+
+
+def test_register_spec_runner_adds_packaged_specs_and_a_spec_path_subcommand_to_a_bench_parser(tmp_path, capsys):
+    import argparse
+
+    from prefmoe.cli.sweep import register_spec_runner
+
+    parser = argparse.ArgumentParser(prog="prefmoe bench")
+    register_spec_runner(parser.add_subparsers(dest="bench_command"))
+    args = parser.parse_args(["table1", "--out", str(tmp_path), "--seeds", "0", "--tasks", "door-open", "--list"])
+    assert args.func(args) == 0
+    assert len(capsys.readouterr().out.strip().splitlines()) == 6  # 4 reward models + oracle + BC
+    args = parser.parse_args(["spec", "noise", "--out", str(tmp_path), "--seeds", "0", "--tasks",
+                              "hopper-medium-replay", "--models", "mr", "--list"])
+    assert args.func(args) == 0
+    assert len(capsys.readouterr().out.strip().splitlines()) == 4  # four flip rates
