@@ -50,3 +50,11 @@ def test_routing_report_gives_none_for_missing_or_uninformative_truth_and_skips_
     assert report["ami_type"] == pytest.approx(1.0) and report["ami_annotator"] == pytest.approx(1.0)
     assert report["ami_corrupted"] is None and report["ami_missing"] is None
     assert report["ami_type_null"]["p_value"] == pytest.approx(1 / 21)
+
+
+def test_load_by_type_is_each_types_mean_pair_gates():
+    from prefmoe.training.routing import routing_report
+
+    gates = np.array([[[1.0, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.5, 0.5]], [[0.2, 0.8], [0.2, 0.8]]])  # (3, 2, K=2)
+    report = routing_report(gates, {"type": np.array([0, 1, -1])}, n_shuffles=0)
+    assert report["load_by_type"] == {"0": [1.0, 0.0], "1": [0.25, 0.75]}

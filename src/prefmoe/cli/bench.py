@@ -15,6 +15,9 @@ PRESETS = ("smoke", "cpu", "paper")
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks: speed of training, relabeling and IQL against the machine's peak")
     bench_sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
+    from prefmoe.cli.sweep import register_spec_runner
+
+    register_spec_runner(bench_sub)  # `prefmoe bench table1|experts|noise|annotators|spec PATH ...`
     p.set_defaults(func=lambda args: p.print_help() or 0)
 
     sp = bench_sub.add_parser("speed", help="pairs/s, transitions/s, updates/s, GFLOP/s, fraction of peak, peak RSS")

@@ -73,4 +73,9 @@ def routing_report(pair_gates: np.ndarray, truths: dict[str, np.ndarray | None],
                 stats = ami_with_null(experts[known], t[known].astype(np.int64), n_shuffles, seed)
         out[f"ami_{name}"] = None if stats is None else stats["ami"]
         out[f"ami_{name}_null"] = None if stats is None else {k: v for k, v in stats.items() if k != "ami"}
+    types = truths.get("type")
+    if types is not None:
+        t = np.asarray(types)
+        pair_mean = g.mean(axis=1)  # (M, K) the mean of each pair's two segments' weights
+        out["load_by_type"] = {str(int(k)): pair_mean[t == k].mean(axis=0).tolist() for k in np.unique(t) if k >= 0}
     return out
