@@ -96,3 +96,14 @@ def test_reward_eval_on_a_different_dataset_exits_2(files, tmp_path, capsys) -> 
     capsys.readouterr()
     assert main(["reward", "eval", str(tmp_path / "run"), "--labels", str(pool), "--dataset", str(other)]) == 2
     assert "not the dataset" in capsys.readouterr().err
+
+
+def test_rime_uncertainty_choice_is_recorded_and_a_resume_with_another_is_refused(files, tmp_path, capsys) -> None:
+    data, pool = files
+    run = tmp_path / "rime"
+    assert main(_train_args(data, pool, run, "--model", "rime", "--epochs", "2", "--rime-uncertainty", "std")) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["label_filter_config"]["uncertainty"] == "std"
+    capsys.readouterr()
+    assert main(_train_args(data, pool, run, "--model", "rime", "--epochs", "2")) == 2
+    assert "label_filter_config" in capsys.readouterr().err

@@ -28,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--preset", default="cpu", choices=PRESETS, help="model and training preset (default cpu)")
     tr.add_argument("--experts", type=int, metavar="K", help="number of experts K (PrefMoE and prefmoe-uniform)")
     tr.add_argument("--balance-coef", type=float, metavar="L", help="load-balance weight lambda (PrefMoE)")
+    tr.add_argument("--rime-uncertainty", choices=("variance", "std"),
+                    help="RIME's uncertainty term U: the variance (default) or the std of the trusted divergences")
     tr.add_argument("--epochs", type=int, metavar="N", help="override the preset's epochs")
     tr.add_argument("--batch-size", type=int, metavar="B", help="override the preset's pairs per step")
     tr.add_argument("--lr", type=float, help="override the preset's peak learning rate")
@@ -89,6 +91,7 @@ def run_train(args: argparse.Namespace) -> int:
         train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
                          "early_stopping": args.early_stopping, "precision": args.precision},
         device=args.device, progress=not args.quiet and sys.stderr.isatty(), tensorboard=args.tensorboard,
+        filter_overrides={"uncertainty": args.rime_uncertainty},
     )
     s = result.summary
     if args.json:

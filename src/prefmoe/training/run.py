@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from prefmoe.models.registry import build_model, model_names
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.config import TrainConfig, train_preset
-from prefmoe.training.rime import label_filter_hooks, model_train_config
+from prefmoe.training.rime import RimeConfig, label_filter_hooks, model_train_config
 from prefmoe.training.run_dir import RunDir
 from prefmoe.training.trainer import Trainer, TrainerHook
 
@@ -81,7 +82,8 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
                        model: str = "prefmoe", preset: str = "cpu", out: str | os.PathLike[str] = "runs/reward",
                        seed: int = 0, model_overrides: dict[str, Any] | None = None,
                        train_overrides: dict[str, Any] | None = None, device: str = "auto", progress: bool = False,
-                       hooks: tuple[TrainerHook, ...] = (), tensorboard: bool = False) -> RunResult:
+                       hooks: tuple[TrainerHook, ...] = (), tensorboard: bool = False,
+                       filter_overrides: dict[str, Any] | None = None) -> RunResult:
     """Train reward model `model` on `pool` into run directory `out`; rerunning resumes or returns the finished run.
 
     `model_overrides` / `train_overrides` replace ModelConfig / TrainConfig fields of the preset, e.g.
@@ -111,6 +113,10 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
         "device": str(dev),
         "prefmoe_version": __version__,
     }
+    filter_config = None
+    if getattr(MODELS.get(model), "label_filter", None) is not None:
+        filter_config = RimeConfig(**{k: v for k, v in (filter_overrides or {}).items() if v is not None})
+        config["label_filter_config"] = dataclasses.asdict(filter_config)
     run = RunDir(out)
     if run.config_path.exists():
         run.check_same_run(config)
@@ -124,7 +130,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     net.fit_normalizer(ds.observations)
     net.to(dev)
     # A model that asks for a label filter (RIME's ensemble: `label_filter = "rime"`) gets its per-epoch hook.
-    hooks = (*hooks, *label_filter_hooks(net, train_pool, given=tuple(hooks)))
+    hooks = (*hooks, *label_filter_hooks(net, train_pool, config=filter_config, given=tuple(hooks)))
     writer = _tensorboard_writer(run) if tensorboard else None
     trainer = Trainer(
         net, tcfg, SegmentBank(ds, train_pool, dev), torch.as_tensor(train_pool.label),

@@ -19,9 +19,16 @@ from typing import Any
 from prefmoe.atomic import write_json, write_text
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
 from prefmoe.errors import PrefMoEError
+from prefmoe.models.config import ModelConfig
+from prefmoe.training.config import TrainConfig
 
 # Entries of config.json that must match for a rerun to resume a run (device and thread count may differ).
-IDENTITY_KEYS = ("model", "model_config", "train_config", "dataset_fingerprint", "pool_fingerprint", "seed")
+IDENTITY_KEYS = ("model", "model_config", "train_config", "label_filter_config", "dataset_fingerprint",
+                 "pool_fingerprint", "seed")
+# A field added to a config after a run was started is absent from its config.json; the run used the behaviour that
+# the field's default now names, so an absent field counts as its default when a resumed run is checked.
+_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"model_config": ModelConfig().to_dict(),
+                                              "train_config": TrainConfig().to_dict()}
 
 
 class RunDir:
@@ -49,7 +56,11 @@ class RunDir:
             if was == now:
                 continue
             if isinstance(was, dict) and isinstance(now, dict):
+                defaults = _FIELD_DEFAULTS.get(key, {})
+                was = {**{k: v for k, v in defaults.items() if k in now}, **was}
                 diff = sorted(k for k in set(was) | set(now) if was.get(k) != now.get(k))
+                if not diff:
+                    continue
                 what = ", ".join(f"{key}.{k} {_short(was.get(k))} -> {_short(now.get(k))}" for k in diff)
             else:
                 what = f"{key} {_short(was)} -> {_short(now)}"
