@@ -4,22 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
-from prefmoe.data.dataset import OfflineDataset
-from prefmoe.data.locate import DataLocator, load_dataset
+from prefmoe.cli.dataset_arg import DATASET_HELP, open_dataset
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.csv_io import export_csv, import_csv
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.stats import format_stats, json_ready, pool_stats
 from prefmoe.prefs.unirlhf import ON_CROSSING, import_unirlhf
-
-DATASET_HELP = "dataset: a D4RL-layout .hdf5 file, a Minari folder, or a task name (looked up in PREFMOE_DATA)"
-
-
-def open_dataset(name_or_path: str) -> OfflineDataset:
-    """The dataset a `--dataset` argument names (a path or a task name)."""
-    return load_dataset(DataLocator.from_env(os.environ).resolve(name_or_path))
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from prefmoe.cli.labels import DATASET_HELP, open_dataset
+from prefmoe.cli.dataset_arg import DATASET_HELP, open_dataset
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.aggregate import METHODS, aggregate

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 
 import torch
 
-from prefmoe.data.locate import DataLocator, load_dataset
+from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.errors import PrefMoEError
 from prefmoe.rl.algorithm import ALGORITHMS
 from prefmoe.rl.config import PRESETS, preset_config
@@ -57,8 +56,7 @@ def _set_threads(threads: int | None) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     _set_threads(args.threads)
-    path = DataLocator.from_env(os.environ).resolve(args.dataset)
-    dataset = load_dataset(path)
+    dataset = open_dataset(args.dataset)
     task = dataset_task(dataset, args.task)
     config = preset_config(
         args.preset, steps=args.steps, algo=args.algo, seed=args.seed, device=args.device,

@@ -51,8 +51,8 @@ def _same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
 
 
 def run_relabel(args: argparse.Namespace) -> int:
+    from prefmoe.cli.dataset_arg import open_dataset
     from prefmoe.data.hdf5 import save_hdf5
-    from prefmoe.data.locate import DataLocator, load_dataset
     from prefmoe.relabel.relabel import relabel_dataset
     from prefmoe.training.run import load_reward_model
 
@@ -69,7 +69,7 @@ def run_relabel(args: argparse.Namespace) -> int:
     if Path(args.out).is_dir():
         raise PrefMoEError(f"{args.out}: is a folder, give a file name for the relabeled dataset")
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
-    dataset = load_dataset(DataLocator.from_env(os.environ).resolve(args.dataset))
+    dataset = open_dataset(args.dataset)
     if _same_file(dataset.source, args.out):
         raise PrefMoEError(f"{args.out}: is the input dataset; write the relabeled copy to another file")
     bar = _progress(dataset.n_transitions, args.quiet)

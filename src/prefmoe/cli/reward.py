@@ -8,6 +8,7 @@ import os
 import sys
 from typing import Any
 
+from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.errors import PrefMoEError
 
 PRESETS = ("smoke", "cpu", "paper")
@@ -61,10 +62,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     reward_inspect.register(reward_sub)
 
 
-def _resolve_dataset(name_or_path: str) -> Any:
-    from prefmoe.data.locate import DataLocator, load_dataset
-
-    return load_dataset(DataLocator.from_env(os.environ).resolve(name_or_path))
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -84,7 +81,7 @@ def run_train(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise PrefMoEError(f"{args.out}: exists and is not a run directory")
-    dataset = _resolve_dataset(args.dataset)
+    dataset = open_dataset(args.dataset)
     result = train_reward_model(
         dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
         model_overrides={"experts": args.experts, "balance_coef": args.balance_coef},
@@ -114,7 +111,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if args.shuffles < 0:
         raise PrefMoEError(f"--shuffles must be non-negative, got {args.shuffles}")
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
-    dataset = _resolve_dataset(args.dataset if args.dataset is not None else config["dataset"])
+    dataset = open_dataset(args.dataset if args.dataset is not None else config["dataset"])
     if dataset.fingerprint() != config.get("dataset_fingerprint") or dataset.obs_dim != config.get("obs_dim"):
         raise PrefMoEError(f"{dataset.source}: not the dataset run {args.run} trained on "
                            f"(fingerprint {dataset.fingerprint()}, the run's {config.get('dataset_fingerprint')})")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from prefmoe.errors import PrefMoEError
@@ -23,7 +22,7 @@ def register(reward_sub: argparse._SubParsersAction) -> None:
 
 
 def run_inspect(args: argparse.Namespace) -> int:
-    from prefmoe.data.locate import DataLocator, load_dataset
+    from prefmoe.cli.dataset_arg import open_dataset
     from prefmoe.relabel.inspect_plot import episode_trace, plot_episode
     from prefmoe.relabel.relabel import relabel_horizon
     from prefmoe.training.run import load_reward_model
@@ -31,7 +30,7 @@ def run_inspect(args: argparse.Namespace) -> int:
     if not Path(args.run).is_dir():
         raise PrefMoEError(f"{args.run}: not a run directory")
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
-    dataset = load_dataset(DataLocator.from_env(os.environ).resolve(args.dataset))
+    dataset = open_dataset(args.dataset)
     trace = episode_trace(model, dataset, args.episode, relabel_horizon(config))
     out = Path(args.out) if args.out else Path(args.run) / f"inspect_episode{args.episode}.png"
     title = f"{config.get('model', '?')} on {Path(str(dataset.source)).name}, episode {args.episode}"

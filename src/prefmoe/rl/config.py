@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
+from prefmoe.config_base import ConfigDict
 from prefmoe.envs.tasks import TaskSpec
 from prefmoe.errors import PrefMoEError
 
 
 @dataclass(frozen=True)
-class IQLConfig:
+class IQLConfig(ConfigDict):
     """Offline policy learning: the reference IQL hyperparameters (CORL) and the run schedule.
 
     `expectile`, `beta`, `eval_every`, `eval_episodes` and `final_eval_episodes` may be None: `resolve_config`
@@ -56,17 +57,6 @@ class IQLConfig:
     seed: int = 0
     device: str = "auto"
     """`auto` (cuda if available), `cpu` or `cuda`."""
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_json(cls, doc: dict[str, Any]) -> IQLConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(doc) - known)
-        if unknown:
-            raise PrefMoEError(f"IQL config: unknown field(s) {', '.join(unknown)}")
-        return cls(**doc)
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -106,7 +106,7 @@ def train_policy(dataset: OfflineDataset, run_dir: str | Path, config: IQLConfig
         _check_same_run(run_dir, config, dataset)
     else:
         write_json(run_dir / CONFIG, {
-            "config": config.to_json(), "task": task.name, "dataset": dataset.source,
+            "config": config.to_dict(), "task": task.name, "dataset": dataset.source,
             "dataset_fingerprint": dataset.fingerprint(), "reward_scaling": scaling.to_json(),
             "n_transitions": dataset.n_transitions, "obs_dim": dataset.obs_dim, "act_dim": dataset.act_dim,
         })
@@ -232,7 +232,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, eval_max_step
     run_dir = Path(run_dir)
     actor, meta = load_policy(run_dir)
     doc = json.loads((run_dir / CONFIG).read_text())
-    config = IQLConfig.from_json(doc["config"])
+    config = IQLConfig.from_dict(doc["config"])
     task = get_task(doc["task"])
     n = config.final_eval_episodes if episodes is None else episodes
     result = evaluate_policy(actor, task, n, config.seed, eval_max_steps).summary(task)
@@ -248,7 +248,7 @@ def _check_same_run(run_dir: Path, config: IQLConfig, dataset: OfflineDataset) -
         raise PrefMoEError(f"{run_dir}: holds a run on another dataset ({doc.get('dataset')}); choose another --out")
     stored = doc.get("config", {})
     # The device may change between sessions (a resumed run is then equal within float tolerance, not bitwise).
-    diff = sorted(k for k, v in config.to_json().items() if stored.get(k) != v and k != "device")
+    diff = sorted(k for k, v in config.to_dict().items() if stored.get(k) != v and k != "device")
     if diff:
         raise PrefMoEError(f"{run_dir}: holds a run with other settings ({', '.join(diff)}); choose another --out")
 
