@@ -22,6 +22,12 @@ class ConfigDict:
             raise PrefMoEError(f"{cls.__name__}: unknown field(s) {', '.join(unknown)}")
         return cls(**values)
 
+    def check_fields(self, checks: dict[str, bool]) -> None:
+        """Raise PrefMoEError naming the first field whose check is False (call from `__post_init__`)."""
+        for name, ok in checks.items():
+            if not ok:
+                raise PrefMoEError(f"{type(self).__name__}: invalid {name} = {getattr(self, name)!r}")
+
     def replace(self, **overrides: Any) -> Self:
         """A copy with the non-None overrides applied; unknown names raise PrefMoEError."""
         return self.from_dict({**self.to_dict(), **{k: v for k, v in overrides.items() if v is not None}})

@@ -68,9 +68,7 @@ class ModelConfig(ConfigDict):
             "mr_hidden": self.mr_hidden >= 1,
             "mr_layers": self.mr_layers >= 1,
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise PrefMoEError(f"ModelConfig: invalid {name} = {getattr(self, name)!r}")
+        self.check_fields(checks)
 
     @property
     def inter_hidden(self) -> int:

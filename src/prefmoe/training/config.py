@@ -53,9 +53,7 @@ class TrainConfig(ConfigDict):
             "eval_batch_size": self.eval_batch_size >= 1,
             "precision": self.precision in PRECISIONS,
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise PrefMoEError(f"TrainConfig: invalid {name} = {getattr(self, name)!r}")
+        self.check_fields(checks)
 
 
 # The cpu preset departs from the paper's optimizer on purpose: ~60 epochs of 2,000 pairs are only ~480 steps, too

@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 
 from prefmoe.atomic import write_json
+from prefmoe.config_base import ConfigDict
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel
 from prefmoe.prefs.pool import PreferencePool
@@ -50,7 +51,7 @@ ANNOTATORS_FILE = "rime_annotators.json"
 
 
 @dataclass(frozen=True)
-class RimeConfig:
+class RimeConfig(ConfigDict):
     alpha: float = 0.5
     """Weight of rho in the trust threshold."""
     beta_start: float = 3.0
@@ -86,9 +87,7 @@ class RimeConfig:
             "warmup_span": self.warmup_span is None or self.warmup_span >= 0,
             "no_flip_epochs": self.no_flip_epochs is None or self.no_flip_epochs >= 0,
         }
-        for name, ok in checks.items():
-            if not ok:
-                raise PrefMoEError(f"RimeConfig: invalid {name} = {getattr(self, name)!r}")
+        self.check_fields(checks)
 
 
 # ----------------------------------------------------------------------------- the discriminator's math

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import os
 from dataclasses import dataclass
@@ -116,7 +115,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     filter_config = None
     if getattr(MODELS.get(model), "label_filter", None) is not None:
         filter_config = RimeConfig(**{k: v for k, v in (filter_overrides or {}).items() if v is not None})
-        config["label_filter_config"] = dataclasses.asdict(filter_config)
+        config["label_filter_config"] = filter_config.to_dict()
     run = RunDir(out)
     if run.config_path.exists():
         run.check_same_run(config)
