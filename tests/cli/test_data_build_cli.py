@@ -79,9 +79,9 @@ def test_unknown_task_exits_2_with_one_line(tmp_path: Path, capsys: pytest.Captu
     assert not list(tmp_path.iterdir())
 
 
-def test_antmaze_says_the_builder_is_not_there_yet(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    err = _error(capsys, ["data", "build", "antmaze-medium-play", "--out", str(tmp_path / "x.hdf5")])
-    assert "not implemented yet" in err
+def test_antmaze_refuses_the_metaworld_episode_count(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    err = _error(capsys, ["data", "build", "antmaze-medium-play", "--episodes", "3", "--out", str(tmp_path / "x.hdf5")])
+    assert "--episodes" in err and not (tmp_path / "x.hdf5").exists()
 
 
 def test_options_of_the_other_domain_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

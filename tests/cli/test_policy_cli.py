@@ -83,3 +83,26 @@ def test_bad_step_count_exits_2_before_writing(hopper_file: Path, tmp_path: Path
     code = main(["policy", "train", "--dataset", str(hopper_file), "--out", str(tmp_path / "r"), "--steps", "0"])
     _one_line_error(capsys, code, "steps must be positive")
     assert not (tmp_path / "r").exists()
+
+
+def test_seeds_write_one_evaluable_run_dir_per_seed(hopper_file: Path, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "cell"
+    argv = ["policy", "train", "--dataset", str(hopper_file), "--out", str(out), "--preset", "smoke", "--steps", "20",
+            "--final-episodes", "1", "--quiet", "--seeds", "0", "2", "--json"]
+    assert main(argv) == 0
+    trained = json.loads(capsys.readouterr().out)
+    assert list(trained) == [str(out / "seed0"), str(out / "seed2")]
+    assert sorted(p.name for p in out.iterdir()) == ["seed0", "seed2"]
+    assert main(["policy", "eval", str(out / "seed2"), "--json"]) == 0
+    evaluated = json.loads(capsys.readouterr().out)
+    assert evaluated["returns"] == trained[str(out / "seed2")]["returns"]
+    assert json.loads((out / "seed2" / "config.json").read_text())["config"]["seed"] == 2
+    assert main(argv[:-1]) == 0
+    assert capsys.readouterr().out.count("already finished") == 2
+
+
+def test_seed_and_seeds_are_exclusive(hopper_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["policy", "train", "--dataset", str(hopper_file), "--out", str(tmp_path), "--seed", "1", "--seeds", "2"])
+    assert "not allowed with argument" in capsys.readouterr().err

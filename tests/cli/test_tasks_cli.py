@@ -33,4 +33,4 @@ def test_tasks_table_has_one_row_per_task(capsys: pytest.CaptureFixture[str]) ->
     assert lines[0].split()[:3] == ["task", "domain", "env"]
     assert len(lines) == len(TASKS) + 1
     antmaze = next(line for line in lines if line.startswith("antmaze-medium-play"))
-    assert "not implemented" in antmaze
+    assert antmaze.split()[-1] == "antmaze"

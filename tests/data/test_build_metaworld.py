@@ -33,7 +33,8 @@ def test_four_episodes_include_a_success_and_a_failure(four_episodes) -> None:
 def test_epsilon_is_graded_from_noisy_to_clean(four_episodes) -> None:
     eps = [float(four_episodes.infos["epsilon"][four_episodes.episode_slice(i)][0]) for i in range(4)]
     assert eps == sorted(eps, reverse=True)
-    assert eps[0] == pytest.approx(0.95) and eps[-1] == 0.0
+    # half the episodes (collected first) are fully random, then epsilon falls from eps_max to 0
+    assert eps[:2] == [1.0, 1.0] and eps[2] == pytest.approx(0.95) and eps[-1] == 0.0
 
 
 def test_next_observations_follow_observations_within_an_episode(four_episodes) -> None:

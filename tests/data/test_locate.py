@@ -118,8 +118,8 @@ def test_not_found_lists_where_it_looked(tmp_path: Path) -> None:
     assert "\n" not in msg
 
 
-def test_not_found_for_a_task_without_builder_says_so(tmp_path: Path) -> None:
-    with pytest.raises(PrefMoEError, match="AntMaze dataset builder is not implemented"):
+def test_not_found_for_a_task_that_is_not_built_says_how_to_build_it(tmp_path: Path) -> None:
+    with pytest.raises(PrefMoEError, match="build it with `prefmoe data build antmaze-large-play`"):
         DataLocator(cache_dir=tmp_path).resolve("antmaze-large-play")
 
 

@@ -102,9 +102,10 @@ def test_unrelated_name_has_no_suggestion() -> None:
     assert "did you mean" not in str(info.value) and "prefmoe tasks" in str(info.value)
 
 
-def test_antmaze_says_its_builder_is_missing() -> None:
-    task = get_task("antmaze-medium-play")
-    assert task.domain == ANTMAZE and task.builder is None and "not implemented" in task.builder_note
+def test_antmaze_tasks_have_the_antmaze_builder() -> None:
+    for name in ("antmaze-medium-play", "antmaze-large-play"):
+        task = get_task(name)
+        assert task.domain == ANTMAZE and task.builder == "antmaze"
 
 
 def test_locomotion_and_metaworld_have_builders() -> None:

@@ -12,6 +12,7 @@ from prefmoe.experiments.report import (
     load_sweep,
     main_table,
     paired_comparisons,
+    routing_rows,
     table_latex,
     table_markdown,
     write_report,
@@ -114,3 +115,18 @@ def test_runs_that_differ_only_in_thread_count_are_separate_columns_not_extra_se
     table = main_table(load_sweep(tmp_path))
     assert table.columns == ["mr threads=1", "mr threads=2"]
     assert table.cells[("hopper-medium-replay", "mr threads=1")].n == 1
+
+
+def test_routing_table_reports_mutual_information_and_the_largest_expert_load_per_column(tmp_path):
+    root = write_table_sweep(tmp_path / "sweep")
+    rows = routing_rows(load_sweep(root))
+    assert {r["column"] for r in rows} == {"prefmoe"}  # only the PrefMoE runs carry routing
+    row = next(r for r in rows if r["task"] == "button-press")
+    assert row["n"] == 3
+    np.testing.assert_allclose([*row["max_load"], *row["ami_type"]], [0.7, 0.0, 0.2, 0.0], atol=1e-12)
+    assert row["mutual_information"] is None  # not recorded by these runs: shown as "-", never as 0
+    written = write_report(root, tmp_path / "out")
+    text = written["report.md"].read_text()
+    assert "## Routing" in text and "| button-press | prefmoe | 3 |" in text
+    header = written["cells.csv"].read_text().splitlines()[0].split(",")
+    assert {"mutual_information", "max_load", "ami_annotator"} <= set(header)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 
 import pytest
 import torch
@@ -56,9 +57,44 @@ def test_bench_reward_reports_rates_against_the_peak() -> None:
     assert len(row["step_s_all"]) == 2 and row["peak_rss_mb"] > 0 and bf16["precision"] == "bf16"
 
 
-def test_bench_iql_reports_updates_per_second() -> None:
-    row = speed.bench_iql(batch_size=16, updates=3, repeats=1, n_transitions=64, fp32_peak=100.0)
+def test_bench_iql_reports_ours_against_plain_and_stacked_against_separate_seeds() -> None:
+    row = speed.bench_iql(batch_size=16, updates=4, repeats=2, n_transitions=64, fp32_peak=100.0, hidden_dim=16,
+                          seeds=2)
     assert row["updates_per_s"] > 0 and row["fraction_of_peak"] == pytest.approx(row["gflops"] / 100.0)
+    assert len(row["updates_per_s_all"]) == len(row["plain_updates_per_s_all"]) == 2 * speed.SPLIT
+    ratios = [a / b for a, b in zip(row["updates_per_s_all"], row["plain_updates_per_s_all"], strict=True)]
+    assert row["speedup_vs_plain"] == pytest.approx(statistics.median(ratios))  # of the per-round ratios
+    assert row["seeds"] == 2 and row["stacked_updates_per_s"] > 0 and row["separate_updates_per_s"] > 0
+    assert row["stacked_speedup"] > 0 and row["threads"] == 1
+
+
+def test_plain_iql_baseline_is_the_same_update_as_ours() -> None:
+    """The benchmark's baseline (CORL's code) and the project's IQL, from the same weights on the same batches."""
+    from prefmoe.experiments.iql_plain import PlainIQL
+    from prefmoe.rl.config import IQLConfig
+    from prefmoe.rl.iql import IQL
+    from prefmoe.rl.replay import TransitionBuffer
+
+    config = IQLConfig(steps=10, batch_size=32, hidden_dim=16, expectile=0.7, beta=3.0, device="cpu")
+    ours = IQL(5, 2, config, torch.Generator().manual_seed(0), torch.device("cpu"))
+    plain = PlainIQL(5, 2, hidden_dim=16, expectile=0.7, beta=3.0, steps=config.steps)
+    with torch.no_grad():
+        for member, q in enumerate((plain.qf.q1, plain.qf.q2)):
+            for i, layer in enumerate(ours.q.layers):
+                q[2 * i].weight.copy_(layer.weight[member].T)
+                q[2 * i].bias.copy_(layer.bias[member, 0])
+        plain.q_target.load_state_dict(plain.qf.state_dict())
+        plain.vf.load_state_dict(ours.value.net.state_dict())
+        plain.actor.load_state_dict(ours.actor.net.state_dict())
+    buffer = TransitionBuffer(torch.randn(200, 2 * 5 + 2 + 2, generator=torch.Generator().manual_seed(1)), 5, 2)
+    gen = torch.Generator().manual_seed(2)
+    for step in range(5):
+        b = buffer.sample(32, gen)
+        losses = plain.train(b.obs, b.actions, b.rewards[:, None], b.next_obs, b.dones[:, None])
+        metrics = ours.update(b, step)
+        assert metrics[:3].tolist() == pytest.approx([losses["value_loss"], losses["q_loss"], losses["actor_loss"]],
+                                                     rel=1e-4, abs=1e-6)
+    torch.testing.assert_close(plain.actor[0].weight, ours.actor.net[0].weight, rtol=1e-4, atol=1e-6)
 
 
 def test_cli_bench_speed_json_is_keyed_by_model(capsys: pytest.CaptureFixture[str]) -> None:

@@ -49,7 +49,7 @@ def test_sweep_writes_one_result_per_cell_and_a_rerun_runs_nothing(button_press,
     assert {r["config"]["model"] for r in results} == {"mr", "bc"}
     assert all(r["result"]["eval"]["metric"] == "success_rate" for r in results)
     missing = load_records(tmp_path / "sw", "missing")
-    assert "AntMaze dataset builder is not implemented" in missing[0]["reason"]
+    assert "prefmoe data build antmaze-medium-play" in missing[0]["reason"]
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()}
     second = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
     assert second.skipped == 2 and second.done == [] and len(second.missing) == 1

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -119,3 +120,69 @@ def test_same_seed_gives_identical_initial_networks() -> None:
     wa, wb, wc = (x.actor.net[0].weight for x in (a, b, c))
     assert torch.equal(wa, wb)
     assert not torch.equal(wa, wc)
+
+
+def _params(algo: IQL) -> list[torch.Tensor]:
+    return [t.detach().clone() for t in algo.tensors().values()]
+
+
+def test_adam_fast_path_is_bit_identical_to_torch_adam_step() -> None:
+    algo, buffer, gen = _setup()
+    ref = copy.deepcopy(algo)
+    ref._adam.step = ref.optimizer.step  # type: ignore[method-assign]
+    ref_gen = copy.deepcopy(gen)
+    for step in range(6):
+        algo.update(buffer.sample(32, gen), step)
+        ref.update(buffer.sample(32, ref_gen), step)
+    assert algo._adam._calls is not None and len(algo._adam._calls) == 2  # critics share a call, the actor has one
+    assert all(torch.equal(a, b) for a, b in zip(_params(algo), _params(ref), strict=True))
+    for key, state in ref.optimizer.state_dict()["state"].items():
+        assert torch.equal(algo.optimizer.state_dict()["state"][key]["exp_avg_sq"], state["exp_avg_sq"])
+
+
+def test_update_survives_cleared_gradients_and_a_reloaded_optimizer() -> None:
+    algo, buffer, gen = _setup()
+    ref = copy.deepcopy(algo)
+    ref_gen = copy.deepcopy(gen)
+    for step in range(3):
+        algo.update(buffer.sample(32, gen), step)
+        ref.update(buffer.sample(32, ref_gen), step)
+    algo.optimizer.zero_grad(set_to_none=True)
+    for step in range(3, 5):
+        algo.update(buffer.sample(32, gen), step)
+        ref.update(buffer.sample(32, ref_gen), step)
+    algo.load_state_dict(copy.deepcopy(algo.state_dict()))
+    for step in range(5, 7):
+        algo.update(buffer.sample(32, gen), step)
+        ref.update(buffer.sample(32, ref_gen), step)
+    assert all(torch.equal(a, b) for a, b in zip(_params(algo), _params(ref), strict=True))
+
+
+def test_a_failing_compile_falls_back_to_the_uncompiled_update(monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken(fn: object, **_: object) -> object:
+        def fail(*args: object) -> None:
+            raise RuntimeError("no compiler here")
+        return fail
+
+    monkeypatch.setattr(torch, "compile", broken)
+    algo, buffer, gen = _setup(replace(TINY, compile=True))
+    ref, _, _ = _setup()
+    ref_gen = copy.deepcopy(gen)
+    with pytest.warns(UserWarning, match="torch.compile of the update failed"):
+        algo.update(buffer.sample(32, gen), 0)
+    ref.update(buffer.sample(32, ref_gen), 0)
+    algo.update(buffer.sample(32, gen), 1)
+    ref.update(buffer.sample(32, ref_gen), 1)
+    assert all(torch.equal(a, b) for a, b in zip(_params(algo), _params(ref), strict=True))
+
+
+@pytest.mark.slow
+def test_compiled_update_matches_the_uncompiled_one() -> None:
+    algo, buffer, gen = _setup(replace(TINY, compile=True))
+    ref, _, _ = _setup()
+    ref_gen = copy.deepcopy(gen)
+    for step in range(20):
+        torch.testing.assert_close(algo.update(buffer.sample(32, gen), step), ref.update(buffer.sample(32, ref_gen),
+                                                                                          step), rtol=1e-4, atol=1e-5)
+    for a, b in zip(_params(algo), _params(ref), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

@@ -7,12 +7,14 @@ import os
 from pathlib import Path
 from typing import Any
 
-from prefmoe.envs.tasks import LOCOMOTION, METAWORLD, get_task
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
 
 _METAWORLD_OPTIONS = ("episodes", "eps_max", "eps_min", "random_fraction", "action_noise_std")
 _LOCOMOTION_OPTIONS = ("total_steps", "random_steps", "eval_every", "eval_episodes", "hidden", "rollout_steps",
                        "medium_threshold", "work_dir")
+_ANTMAZE_OPTIONS = ("preset", "controller_steps", "transitions", "action_noise", "hidden", "work_dir")
+_OPTIONS = {METAWORLD: _METAWORLD_OPTIONS, LOCOMOTION: _LOCOMOTION_OPTIONS, ANTMAZE: _ANTMAZE_OPTIONS}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "build", help="build a task's dataset (MetaWorld scripted policies, or the D4RL recipe with SAC)",
         description="Build a task's offline dataset in D4RL's HDF5 layout. The same command and seed give the same "
-                    "arrays. Locomotion builds train SAC in checkpointed chunks: rerun a killed build to resume.",
+                    "arrays. Locomotion and AntMaze builds train SAC in checkpointed chunks: rerun a killed build to "
+                    "resume.",
     )
     p.add_argument("task", help="task name (`prefmoe tasks` lists them)")
     p.add_argument("--out", type=Path, help="output .hdf5 (default: the user cache, $PREFMOE_CACHE or "
@@ -45,10 +48,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     lo.add_argument("--medium-threshold", type=float, help="evaluated return of the medium snapshot "
                                                            "(hopper 1400, halfcheetah 4500, walker2d 1850)")
     lo.add_argument("--work-dir", type=Path, help="training work folder (default: next to the output, shared by "
-                                                  "the robot's variants)")
+                                                  "the robot's variants; AntMaze: the folder of its work folders)")
     lo.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                     help="continue the training run found in the work folder (default) or start it afresh")
     lo.add_argument("--threads", type=int, default=1, help="torch threads during the build (default 1)")
+    am = p.add_argument_group("AntMaze options (also --hidden, --work-dir, --resume, --threads)")
+    am.add_argument("--preset", choices=("smoke", "cpu", "paper"),
+                    help="budget: smoke (minutes), cpu (300k controller steps, 200k transitions; default), paper "
+                         "(1M, 1M)")
+    am.add_argument("--controller-steps", type=int, help="SAC steps of the goal-reaching controller")
+    am.add_argument("--transitions", type=int, help="transitions of play data (a multiple of 1000)")
+    am.add_argument("--action-noise", type=float, help="Gaussian noise std on the controller's actions (0.2)")
     p.set_defaults(func=run)
 
 
@@ -56,11 +66,13 @@ def run(args: argparse.Namespace) -> int:
     spec = get_task(args.task)
     if spec.builder is None:
         raise PrefMoEError(f"task {spec.name}: {spec.builder_note or 'no dataset builder'}")
-    given = {k for k in _METAWORLD_OPTIONS + _LOCOMOTION_OPTIONS if getattr(args, k) is not None}
-    foreign = given - set(_METAWORLD_OPTIONS if spec.domain == METAWORLD else _LOCOMOTION_OPTIONS)
+    given = {k for names in _OPTIONS.values() for k in names if getattr(args, k) is not None}
+    foreign = given - set(_OPTIONS.get(spec.domain, ()))
     if foreign:
         names = ", ".join(sorted("--" + k.replace("_", "-") for k in foreign))
         raise PrefMoEError(f"task {spec.name}: {names} do not apply to {spec.domain} builds")
+    if args.threads < 1:
+        raise PrefMoEError(f"--threads must be at least 1, got {args.threads}")
     progress = not args.no_progress
     if spec.domain == METAWORLD:
         from prefmoe.data.build_metaworld import build_metaworld, default_config
@@ -79,14 +91,23 @@ def run(args: argparse.Namespace) -> int:
         if args.hidden is not None:
             train["net_arch"] = _hidden(args.hidden)
         build = {k: getattr(args, k) for k in ("rollout_steps", "medium_threshold") if getattr(args, k) is not None}
-        if args.threads < 1:
-            raise PrefMoEError(f"--threads must be at least 1, got {args.threads}")
         config = LocomotionBuildConfig(train=SACTrainConfig(**train), **build)
         out = _output(args, spec.name, config.recipe_id())
         if out is None:
             return 0
         build_locomotion(spec.name, out, config, seed=args.seed, work_dir=args.work_dir, resume=args.resume,
                          threads=args.threads, progress=progress)
+    elif spec.domain == ANTMAZE:
+        from prefmoe.data.build_antmaze import build_antmaze, preset_config
+
+        config = preset_config(args.preset or "cpu", controller_steps=args.controller_steps,
+                               transitions=args.transitions, action_noise=args.action_noise,
+                               net_arch=_hidden(args.hidden) if args.hidden is not None else None)
+        out = _output(args, spec.name, config.recipe_id())
+        if out is None:
+            return 0
+        build_antmaze(spec.name, out, config, seed=args.seed, work_dir=args.work_dir, resume=args.resume,
+                      threads=args.threads, progress=progress)
     else:
         raise PrefMoEError(f"task {spec.name}: no builder for domain {spec.domain}")
     _summary(out)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import torch
 
@@ -11,7 +12,7 @@ from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.errors import PrefMoEError
 from prefmoe.rl.algorithm import ALGORITHMS
 from prefmoe.rl.config import PRESETS, preset_config
-from prefmoe.rl.policy_run import dataset_task, evaluate_run, run_status, train_policy
+from prefmoe.rl.policy_run import dataset_task, evaluate_run, run_status, seed_run_dirs, train_policies
 from prefmoe.rl.reward_scaling import SCALINGS
 
 
@@ -21,12 +22,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     t = psub.add_parser("train", help="train (or resume) a policy run; a finished run is reported")
     t.add_argument("--dataset", required=True, help="a dataset file (HDF5, Minari folder) or a task name")
-    t.add_argument("--out", required=True, help="the run directory (created; an interrupted run resumes)")
+    t.add_argument("--out", required=True,
+                   help="the run directory (created; an interrupted run resumes); with --seeds, their parent")
     t.add_argument("--preset", choices=list(PRESETS), default="cpu",
                    help="smoke: 500 updates; cpu: 100k, 10 episodes every 10k, 50 at the end; paper: 1M (default cpu)")
     t.add_argument("--steps", type=int, help="gradient updates (default: the preset's)")
     t.add_argument("--algo", choices=list(ALGORITHMS), default="iql", help="iql (default) or bc")
-    t.add_argument("--seed", type=int, default=0)
+    seeds = t.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
+    seeds.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                       help="several seeds trained together as one batched model, into OUT/seed0, OUT/seed1, ... "
+                            "(each a normal run directory)")
     t.add_argument("--task", help="the task, where the dataset's metadata does not name it")
     t.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     t.add_argument("--reward-scaling", choices=SCALINGS, default="corl",
@@ -34,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--no-normalize-states", action="store_true", help="train on raw observations")
     t.add_argument("--eval-episodes", type=int, help="episodes per periodic evaluation (default: the preset's)")
     t.add_argument("--final-episodes", type=int, help="episodes of the final evaluation (default: the preset's)")
+    t.add_argument("--compile", action="store_true",
+                   help="torch.compile the IQL update: ~25%% less CPU per update after a 10-60 s compilation")
     t.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's; 1 on a busy machine)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="print the result JSON")
@@ -58,20 +66,25 @@ def run_train(args: argparse.Namespace) -> int:
     _set_threads(args.threads)
     dataset = open_dataset(args.dataset)
     task = dataset_task(dataset, args.task)
-    config = preset_config(
-        args.preset, steps=args.steps, algo=args.algo, seed=args.seed, device=args.device,
+    seeds = [args.seed] if args.seeds is None else args.seeds
+    configs = [preset_config(
+        args.preset, steps=args.steps, algo=args.algo, seed=seed, device=args.device,
         reward_scaling=args.reward_scaling, normalize_states=False if args.no_normalize_states else None,
-        eval_episodes=args.eval_episodes, final_eval_episodes=args.final_episodes,
-    )
-    before = run_status(args.out)
-    if before["state"] == "interrupted":
-        print(f"{args.out}: resuming at step {before['step']} of {before['steps']}")
-    result = train_policy(dataset, args.out, config, task, progress=not args.quiet)
+        eval_episodes=args.eval_episodes, final_eval_episodes=args.final_episodes, compile=args.compile or None,
+    ) for seed in seeds]
+    run_dirs = [Path(args.out)] if args.seeds is None else seed_run_dirs(args.out, seeds)
+    before = [run_status(d) for d in run_dirs]
+    for run_dir, status in zip(run_dirs, before, strict=True):
+        if status["state"] == "interrupted":
+            print(f"{run_dir}: resuming at step {status['step']} of {status['steps']}")
+    results = train_policies(dataset, run_dirs, configs, task, progress=not args.quiet)
     if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        prefix = "already finished" if before["state"] == "finished" else "finished"
-        print(f"{args.out}: {prefix}; {_summary(result)}")
+        print(json.dumps(results[0] if args.seeds is None else dict(zip(map(str, run_dirs), results, strict=True)),
+                         indent=2))
+        return 0
+    for run_dir, status, result in zip(run_dirs, before, results, strict=True):
+        prefix = "already finished" if status["state"] == "finished" else "finished"
+        print(f"{run_dir}: {prefix}; {_summary(result)}")
     return 0
 
 

@@ -48,8 +48,10 @@ class MetaWorldBuildConfig:
     """Random-action probability of the noisiest scripted episode (fails within 500 steps on most tasks)."""
     eps_min: float = 0.0
     """Random-action probability of the cleanest episode (the scripted policy succeeds)."""
-    random_fraction: float = 0.0
-    """Share of episodes, collected first, whose every action is uniform random."""
+    random_fraction: float = 0.5
+    """Share of episodes, collected first, whose every action is uniform random. Half by default: with the graded
+    episodes alone 84% of button-press episodes succeed, too few failures for a policy to show it can do better
+    than the data; with half random about 40% do."""
     action_noise_std: float = 0.1
     """Std of the Gaussian noise added to every action before clipping to [-1, 1]."""
 

@@ -13,6 +13,7 @@ across a chunk boundary: an interrupted and resumed run gives the same arrays as
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Callable
@@ -108,22 +109,31 @@ def chunk_seed(seed: int, chunk: int, stream: int = 0) -> int:
     return int(np.random.SeedSequence([seed, chunk, stream]).generate_state(1)[0])
 
 
-def train_sac(task: TaskSpec, config: SACTrainConfig, seed: int, work_dir: Path, resume: bool = True,
+def train_sac(task: TaskSpec | None, config: SACTrainConfig, seed: int, work_dir: Path, resume: bool = True,
               stop: Callable[[list[tuple[int, float]]], bool] | None = None,
-              on_chunk: Callable[[int], None] | None = None, progress: bool = True) -> TrainingRun:
+              on_chunk: Callable[[int], None] | None = None, progress: bool = True,
+              env_fn: Callable[[], gym.Env] | None = None, run_name: str | None = None,
+              info_keys: tuple[str, ...] = INFO_KEYS) -> TrainingRun:
     """Train (or continue training) until the budget is spent or `stop(evals)` is true after a chunk.
 
-    `on_chunk(k)` runs after chunk k is saved (tests use it to simulate a kill).
+    `on_chunk(k)` runs after chunk k is saved (tests use it to simulate a kill). `env_fn` makes the training
+    and evaluation environments instead of the task's (then `run_name` names the run in the work folder's
+    metadata, in place of the task's env id); `info_keys` are the step-info keys kept per transition.
     """
+    if env_fn is None:
+        if task is None:
+            raise PrefMoEError("train_sac needs a task or an env_fn")
+        env_fn = functools.partial(make_env, task)
+    name = run_name or (task.env_id if task is not None else "custom environment")
     work_dir = Path(work_dir)
-    meta = {"env_id": task.env_id, "seed": seed, "config": asdict(config)}
+    meta = {"env_id": name, "seed": seed, "config": asdict(config)}
     meta["config"]["net_arch"] = list(config.net_arch)
     state_path = work_dir / "state"
     if not resume:
         _discard(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
 
-    env = make_env(task)
+    env = env_fn()
     model = make_sac(env, config, seed)
     run = TrainingRun(config=config, work_dir=work_dir)
     if checkpoint_exists(state_path):
@@ -136,9 +146,9 @@ def train_sac(task: TaskSpec, config: SACTrainConfig, seed: int, work_dir: Path,
         env.close()
         return run
 
-    eval_env = make_env(task)
-    recorder = _InfoRecorder()
-    bar = tqdm(total=config.total_steps, initial=model.num_timesteps, desc=f"SAC {task.env_id}", unit="step",
+    eval_env = env_fn()
+    recorder = _InfoRecorder(info_keys)
+    bar = tqdm(total=config.total_steps, initial=model.num_timesteps, desc=f"SAC {name}", unit="step",
                disable=None if progress else True)
     recorder.bar = bar
     try:
@@ -189,23 +199,24 @@ def evaluate(model: SAC, env: gym.Env, episodes: int, seed: int) -> float:
 
 
 class _InfoRecorder(BaseCallback):
-    """Keeps the INFO_KEYS of every step's info, in the order the replay buffer stores the steps."""
+    """Keeps the given keys of every step's info, in the order the replay buffer stores the steps."""
 
-    def __init__(self) -> None:
+    def __init__(self, keys: tuple[str, ...] = INFO_KEYS) -> None:
         super().__init__()
+        self.keys = keys
         self.rows: list[list[float]] = []
         self.bar: Any = None
 
     def _on_step(self) -> bool:
         info = self.locals["infos"][0]
-        self.rows.append([float(info.get(k, np.nan)) for k in INFO_KEYS])
+        self.rows.append([float(info.get(k, np.nan)) for k in self.keys])
         if self.bar is not None:
             self.bar.update(1)
         return True
 
     def infos(self) -> dict[str, np.ndarray]:
-        arr = np.asarray(self.rows, np.float64).reshape(-1, len(INFO_KEYS))
-        return {f"infos/{k}": arr[:, i] for i, k in enumerate(INFO_KEYS)}
+        arr = np.asarray(self.rows, np.float64).reshape(len(self.rows), len(self.keys))
+        return {f"infos/{k}": arr[:, i] for i, k in enumerate(self.keys)}
 
 
 def _discard(work_dir: Path) -> None:

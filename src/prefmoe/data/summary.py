@@ -11,7 +11,7 @@ import numpy as np
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import json_default
 from prefmoe.data.locate import parse_cache_name
-from prefmoe.envs.tasks import METAWORLD, NORMALIZED_SCORE, TASKS, TaskSpec, get_task
+from prefmoe.envs.tasks import ANTMAZE, METAWORLD, NORMALIZED_SCORE, TASKS, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
 
 # Metadata keys the dataset builders write (../shared/data/README.md), surfaced at the top level.
@@ -47,8 +47,9 @@ def summarize(dataset: OfflineDataset, task: TaskSpec | None = None) -> dict[str
     """A JSON-ready summary of `dataset` (task inferred when not given; see `infer_task`).
 
     Returns are per episode; `terminal_fraction` is the fraction of episodes that end in a true termination;
-    normalized scores (D4RL tasks) are the episodes' returns on D4RL's 0-100 scale; `success_rate`
-    (MetaWorld) is the fraction of episodes with `infos/success` > 0 at any step.
+    normalized scores (D4RL tasks) are the episodes' returns on D4RL's 0-100 scale (AntMaze: 100 for an episode
+    that reaches the goal); `success_rate` (MetaWorld, AntMaze) is the fraction of episodes with `infos/success`
+    > 0 at any step.
     """
     task = task or infer_task(dataset)
     scoring = task or _scoring_task(dataset)
@@ -84,15 +85,21 @@ def summarize(dataset: OfflineDataset, task: TaskSpec | None = None) -> dict[str
         "success_rate": None,
         "infos": sorted(dataset.infos),
     }
+    reached = None
+    if "success" in dataset.infos and (scoring is None or scoring.domain in (METAWORLD, ANTMAZE)):
+        success = np.asarray(dataset.infos["success"], dtype=np.float64).reshape(dataset.n_transitions, -1)
+        reached = np.maximum.reduceat(success.max(axis=1), dataset.episode_starts) > 0  # (E,)
+        out["success_rate"] = float(reached.mean())
+        out["n_successful_episodes"] = int(reached.sum())
     if scoring is not None and scoring.metric == NORMALIZED_SCORE and scoring.ref_max_score is not None:
-        scores = np.array([scoring.normalized_score(r) for r in returns])
+        if scoring.domain == ANTMAZE:
+            # D4RL scores an AntMaze episode 100 if it reaches the goal (its evaluation ends there), so a data
+            # episode that lingers at the goal for many steps still scores 100, not 100 x its return.
+            scores = 100.0 * (reached if reached is not None else returns > 0).astype(np.float64)
+        else:
+            scores = np.array([scoring.normalized_score(r) for r in returns])
         out.update(normalized_score_mean=float(scores.mean()), normalized_score_min=float(scores.min()),
                    normalized_score_max=float(scores.max()))
-    if "success" in dataset.infos and (scoring is None or scoring.domain == METAWORLD):
-        success = np.asarray(dataset.infos["success"], dtype=np.float64).reshape(dataset.n_transitions, -1)
-        per_episode = np.maximum.reduceat(success.max(axis=1), dataset.episode_starts) > 0  # (E,)
-        out["success_rate"] = float(per_episode.mean())
-        out["n_successful_episodes"] = int(per_episode.sum())
     for key in RECIPE_KEYS:
         out[key] = dataset.metadata.get(key)
     out["metadata"] = json.loads(json.dumps(dataset.metadata, default=json_default))

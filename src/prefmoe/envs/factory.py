@@ -19,8 +19,10 @@ def make_env(task: TaskSpec, seed: int | None = None, **kwargs: Any) -> gym.Env:
 
         return gym.make("Meta-World/MT1", env_name=task.env_id, seed=seed, **kwargs)
     if task.domain == ANTMAZE:
-        import gymnasium_robotics
+        from gymnasium.wrappers import TimeLimit
 
-        gym.register_envs(gymnasium_robotics)
-        return gym.make(task.env_id, continuing_task=False, max_episode_steps=task.horizon, **kwargs)
+        from prefmoe.envs.antmaze import D4RLAntMaze, maze_of_task
+
+        # D4RL's evaluation task (start (1, 1), fixed goal cell, 29-d observation); see envs/antmaze.py
+        return TimeLimit(D4RLAntMaze(maze_of_task(task.name), **kwargs), max_episode_steps=task.horizon)
     raise PrefMoEError(f"task {task.name}: no environment factory for domain {task.domain!r}")

@@ -52,7 +52,7 @@ class TaskSpec:
     """D4RL's expert reference return (normalized score 100)."""
     iql: IQLDefaults = field(default_factory=IQLDefaults)
     builder: str | None = None
-    """The dataset recipe that builds this task's data here (`locomotion`, `metaworld`), or None."""
+    """The dataset recipe that builds this task's data here (`locomotion`, `metaworld`, `antmaze`), or None."""
     builder_note: str = ""
     """Why there is no builder, where there is none."""
     dataset_kind: str = ""
@@ -117,8 +117,7 @@ def _build_registry() -> dict[str, TaskSpec]:
                 iql=IQLDefaults(
                     expectile=0.9, beta=10.0, reward_transform="minus_one", eval_episodes=100, eval_every=100_000
                 ),
-                builder=None,
-                builder_note="the AntMaze dataset builder is not implemented yet (its own issue)",
+                builder="antmaze",
                 dataset_kind="play",
                 in_paper=True,
                 aliases=(f"{name}-v2",),

@@ -375,6 +375,11 @@ def paired_comparisons(data: SweepData) -> list[dict[str, Any]]:
     return out
 
 
+def _in_table_order(data: SweepData, groups: dict[tuple[str, str], list[Any]]) -> list[tuple[str, str, list[Any]]]:
+    """(task, column, items) of the non-empty groups, in the main table's task and column order."""
+    return [(t, c, groups[(t, c)]) for t in data.tasks() for c in data.columns() if groups.get((t, c))]
+
+
 def reward_metric_rows(data: SweepData) -> list[dict[str, Any]]:
     """Per (task, column): val and task-reward accuracy, the pool's Bayes ceiling, return Spearman, routing."""
     groups: dict[tuple[str, str], list[Row]] = defaultdict(list)
@@ -382,19 +387,47 @@ def reward_metric_rows(data: SweepData) -> list[dict[str, Any]]:
         if row.reward:
             groups[(row.task, row.column)].append(row)
     out = []
-    for task in data.tasks():
-        for column in data.columns():
-            rows = groups.get((task, column))
-            if not rows:
-                continue
-            entry: dict[str, Any] = {"task": task, "column": column, "n": len(rows)}
-            for key in ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman"):
-                vals = [float(r.reward[key]) for r in rows if r.reward.get(key) is not None]
-                entry[key] = mean_std(vals) if vals else None
-            amis = [float(r.reward["routing"]["ami_type"]) for r in rows
-                    if (r.reward.get("routing") or {}).get("ami_type") is not None]
-            entry["ami_type"] = mean_std(amis) if amis else None
-            out.append(entry)
+    for task, column, rows in _in_table_order(data, groups):
+        entry: dict[str, Any] = {"task": task, "column": column, "n": len(rows)}
+        for key in ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman"):
+            vals = [float(r.reward[key]) for r in rows if r.reward.get(key) is not None]
+            entry[key] = mean_std(vals) if vals else None
+        amis = [float(r.reward["routing"]["ami_type"]) for r in rows
+                if (r.reward.get("routing") or {}).get("ami_type") is not None]
+        entry["ami_type"] = mean_std(amis) if amis else None
+        out.append(entry)
+    return out
+
+
+ROUTING_KEYS = ("mutual_information", "entropy", "max_load", "ami_type", "ami_annotator", "ami_corrupted")
+
+
+def routing_summary(routing: dict[str, Any]) -> dict[str, float | None]:
+    """The routing numbers of one run: `max_load` is the largest expert's share of the load (1/K when balanced)."""
+    util = routing.get("utilization") or []
+    out: dict[str, float | None] = {k: (float(routing[k]) if routing.get(k) is not None else None)
+                                    for k in ROUTING_KEYS if k != "max_load"}
+    out["max_load"] = float(max(util)) if util else None
+    return out
+
+
+def routing_rows(data: SweepData) -> list[dict[str, Any]]:
+    """Per (task, column) of the PrefMoE family: mean ± std over seeds of each ROUTING_KEYS number."""
+    groups: dict[tuple[str, str], list[dict[str, float | None]]] = defaultdict(list)
+    experts: dict[tuple[str, str], int] = {}
+    for row in data.rows:
+        routing = row.reward.get("routing") if row.reward else None
+        if routing:
+            groups[(row.task, row.column)].append(routing_summary(routing))
+            experts[(row.task, row.column)] = int(routing.get("experts", 0))
+    out = []
+    for task, column, runs in _in_table_order(data, groups):
+        entry: dict[str, Any] = {"task": task, "column": column, "n": len(runs),
+                                 "experts": experts[(task, column)]}
+        for key in ROUTING_KEYS:
+            vals = [r[key] for r in runs if r[key] is not None]
+            entry[key] = mean_std(vals) if vals else None
+        out.append(entry)
     return out
 
 
@@ -513,6 +546,21 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
                f"{_ms(r['ami_type'], 1, 3)} |"
                for r in reward_rows]
         md.append("")
+    routing = routing_rows(data)
+    if routing:
+        md += ["## Routing", "",
+               "PrefMoE-family runs, on the validation pairs' segments: the routing mutual information H(mean g) - "
+               "mean H(g) (0 when the router gives every segment the same weights), the mean routing entropy (nats), "
+               "the largest expert's share of the load (1/K when balanced), and the adjusted mutual information of "
+               "each pair's argmax expert with its annotator's latent type, its annotator and whether its label was "
+               "corrupted (0 = chance). Mean ± std over seeds.", "",
+               "| task | column | seeds | K | routing MI | routing entropy | max expert load | AMI type | "
+               "AMI annotator | AMI corrupted |",
+               "|---|---|---|---|---|---|---|---|---|---|"]
+        md += [f"| {r['task']} | {r['column']} | {r['n']} | {r['experts']} | {_ms(r['mutual_information'], 1, 4)} | "
+               f"{_ms(r['entropy'], 1, 3)} | {_ms(r['max_load'], 1, 3)} | {_ms(r['ami_type'], 1, 3)} | "
+               f"{_ms(r['ami_annotator'], 1, 3)} | {_ms(r['ami_corrupted'], 1, 3)} |" for r in routing]
+        md.append("")
     if figures:
         md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
     md += ["## Files", "", "`table.tex`, `table.csv` (the main table), `cells.csv` (every cell), `paired.csv`.", ""]
@@ -531,13 +579,13 @@ def _cells_csv(data: SweepData) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["cell_id", "status", "task", "column", "model", "seed", *data.varying, "score", "val_accuracy",
-                "gt_accuracy", "bayes_ceiling", "return_spearman", "ami_type", "reason"])
+                "gt_accuracy", "bayes_ceiling", "return_spearman", *ROUTING_KEYS, "reason"])
     for r in data.rows:
-        routing = r.reward.get("routing") or {}
+        routing = routing_summary(r.reward.get("routing") or {})
         w.writerow([r.cell_id, r.status, r.task, r.column, r.model, r.seed, *(r.config.get(k) for k in data.varying),
                     _csv_num(r.score), *(r.reward.get(k, "") if r.reward.get(k) is not None else "" for k in
                                          ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman")),
-                    routing.get("ami_type", "") if routing.get("ami_type") is not None else "",
+                    *("" if routing[k] is None else routing[k] for k in ROUTING_KEYS),
                     r.reason.splitlines()[0] if r.reason else ""])
     return buf.getvalue()
 

@@ -175,31 +175,106 @@ def iql_flops(agent: Any, batch: Any) -> float:
     return float(counter.get_total_flops())
 
 
-def bench_iql(obs_dim: int = 17, act_dim: int = 6, batch_size: int = 256, updates: int = 200, repeats: int = 5,
-              n_transitions: int = 100_000, seed: int = 0, fp32_peak: float | None = None) -> dict[str, Any]:
-    """{updates_per_s, gflops, fraction_of_peak, ...} of the project's IQL update (prefmoe.rl.iql) at the reference
-    size (2 x 256 networks, batch 256) on random transitions, batches drawn from the replay tensor as in training."""
+SPLIT = 5
+"""bench_iql times each repeat as this many short interleaved rounds."""
+
+
+class IQLWorkload:
+    """`run(steps)`: seconds per call of `steps` calls of `update(step)`, each doing `updates` IQL updates."""
+
+    def __init__(self, update: Callable[[int], Any], updates: int = 1) -> None:
+        self.update, self.updates, self.step = update, updates, 0
+
+    def run(self, steps: int) -> float:
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            self.update(self.step)
+            self.step += 1
+        return (time.perf_counter() - t0) / steps
+
+
+def bench_iql(obs_dim: int = 17, act_dim: int = 6, batch_size: int = 256, updates: int = 50, repeats: int = 5,
+              n_transitions: int = 100_000, seed: int = 0, fp32_peak: float | None = None, hidden_dim: int = 256,
+              seeds: int = 5, compiled: bool = False) -> dict[str, Any]:
+    """The project's IQL update (prefmoe.rl.iql) against CORL's plain PyTorch one, and `seeds` seeds as one batched
+    model (prefmoe.rl.multiseed) against as many separate runs, at the reference size (2 x 256 networks, batch
+    256) on random transitions, batches drawn from the replay tensor as in training; all on the same cores.
+
+    {updates_per_s (ours), plain_updates_per_s, speedup_vs_plain, stacked_updates_per_s and
+    separate_updates_per_s (updates of all seeds together per second), stacked_speedup, gflops, fraction_of_peak,
+    ...}. Each pair is timed in `repeats` x SPLIT short interleaved rounds (after a warm-up) and the speedups are
+    the medians of the per-round ratios, so a change in the machine's load hits both sides of a ratio alike.
+    `compiled` adds the update with IQLConfig.compile (compiled_updates_per_s, compiled_speedup_vs_plain, and
+    compile_s, the first call's time; tens of seconds, hence off by default).
+    """
+    from dataclasses import replace
+
+    from prefmoe.experiments.iql_plain import PlainIQL, PlainReplay
     from prefmoe.rl.config import IQLConfig
     from prefmoe.rl.iql import IQL
+    from prefmoe.rl.multiseed import StackedIQL
     from prefmoe.rl.replay import TransitionBuffer
 
-    g = torch.Generator().manual_seed(seed)
-    config = IQLConfig(batch_size=batch_size, expectile=0.7, beta=3.0, steps=updates * (repeats + 1), seed=seed,
-                       device="cpu")
-    agent = IQL(obs_dim, act_dim, config, g, torch.device("cpu"))
-    buffer = TransitionBuffer(torch.randn(n_transitions, 2 * obs_dim + act_dim + 2, generator=g), obs_dim, act_dim)
-    flops = iql_flops(agent, buffer.sample(batch_size, g))
-    rates = []
-    for r in range(repeats + 1):
+    cpu = torch.device("cpu")
+    config = IQLConfig(batch_size=batch_size, hidden_dim=hidden_dim, expectile=0.7, beta=3.0, steps=1_000_000,
+                       seed=seed, device="cpu")
+    data = torch.randn(n_transitions, 2 * obs_dim + act_dim + 2, generator=torch.Generator().manual_seed(seed))
+    buffer = TransitionBuffer(data, obs_dim, act_dim)
+    plain_buffer = PlainReplay(data, obs_dim, act_dim, seed)
+
+    def agents(n: int) -> tuple[list[IQL], list[torch.Generator]]:
+        return ([IQL(obs_dim, act_dim, config, torch.Generator().manual_seed(seed + s), cpu) for s in range(n)],
+                [torch.Generator().manual_seed(seed + 1000 + s) for s in range(n)])
+
+    plain = PlainIQL(obs_dim, act_dim, hidden_dim, steps=config.steps)
+    (ours,), (ours_gen,) = agents(1)
+    separate, separate_gens = agents(seeds)
+    members, stacked_gens = agents(seeds)
+    stacked = StackedIQL(members)
+    flops = iql_flops(ours, buffer.sample(batch_size, ours_gen))
+    workloads = {
+        "plain": IQLWorkload(lambda i: plain.train(*plain_buffer.sample(batch_size))),
+        "ours": IQLWorkload(lambda i: ours.update(buffer.sample(batch_size, ours_gen), i)),
+    }
+    extra: dict[str, Any] = {}
+    if compiled:
+        fast = IQL(obs_dim, act_dim, replace(config, compile=True), torch.Generator().manual_seed(seed), cpu)
         t0 = time.perf_counter()
-        for i in range(updates):
-            agent.update(buffer.sample(batch_size, g), r * updates + i)
-        if r:  # the first round warms up
-            rates.append(updates / (time.perf_counter() - t0))
-    rate = statistics.median(rates)
+        fast.update(buffer.sample(batch_size, ours_gen), 0)
+        extra["compile_s"] = time.perf_counter() - t0
+        workloads["compiled"] = IQLWorkload(lambda i: fast.update(buffer.sample(batch_size, ours_gen), i))
+    # short interleaved rounds (SPLIT per repeat), so that load changes on a shared machine hit both sides alike
+    single = time_workloads(workloads, repeats=repeats * SPLIT, steps=max(1, updates // SPLIT), warmup=updates)
+    several = time_workloads({
+        "separate": IQLWorkload(lambda i: [a.update(buffer.sample(batch_size, g), i)
+                                           for a, g in zip(separate, separate_gens, strict=True)], seeds),
+        "stacked": IQLWorkload(lambda i: stacked.update(buffer.sample_members(batch_size, stacked_gens), i), seeds),
+    }, repeats=repeats * SPLIT, steps=max(1, updates // seeds // SPLIT), warmup=max(1, updates // seeds))
+
+    def rates(seconds: list[float], per_call: int = 1) -> list[float]:
+        return [per_call / t for t in seconds]
+
+    ours_rates, plain_rates = rates(single["ours"]), rates(single["plain"])
+    stacked_rates, separate_rates = rates(several["stacked"], seeds), rates(several["separate"], seeds)
+    rate = statistics.median(ours_rates)
     peak = fp32_peak or matmul_peak(torch.float32)
-    return {"updates_per_s": rate, "updates_per_s_all": rates, "gflops": flops * rate / 1e9,
-            "fraction_of_peak": flops * rate / 1e9 / peak, "batch_size": batch_size, "peak_rss_mb": peak_rss_mb()}
+    if compiled:
+        compiled_rates = rates(single["compiled"])
+        extra.update({"compiled_updates_per_s": statistics.median(compiled_rates),
+                      "compiled_updates_per_s_all": compiled_rates,
+                      "compiled_speedup_vs_plain": statistics.median(
+                          a / b for a, b in zip(compiled_rates, plain_rates, strict=True))})
+    return {
+        "updates_per_s": rate, "updates_per_s_all": ours_rates,
+        "plain_updates_per_s": statistics.median(plain_rates), "plain_updates_per_s_all": plain_rates,
+        "speedup_vs_plain": statistics.median(a / b for a, b in zip(ours_rates, plain_rates, strict=True)),
+        "seeds": seeds,
+        "stacked_updates_per_s": statistics.median(stacked_rates), "stacked_updates_per_s_all": stacked_rates,
+        "separate_updates_per_s": statistics.median(separate_rates), "separate_updates_per_s_all": separate_rates,
+        "stacked_speedup": statistics.median(a / b for a, b in zip(stacked_rates, separate_rates, strict=True)),
+        "gflops": flops * rate / 1e9, "fraction_of_peak": flops * rate / 1e9 / peak, "batch_size": batch_size,
+        "threads": torch.get_num_threads(), "peak_rss_mb": peak_rss_mb(), **extra,
+    }
 
 
 WHATS = ("reward", "relabel", "iql", "all")

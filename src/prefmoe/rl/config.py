@@ -57,6 +57,10 @@ class IQLConfig(ConfigDict):
     seed: int = 0
     device: str = "auto"
     """`auto` (cuda if available), `cpu` or `cuda`."""
+    compile: bool = False
+    """torch.compile IQL's update (prefmoe.rl.iql.CompiledStep): about a quarter less CPU time per update at the
+    reference size after a one-time compilation of 10-60 s, so it pays from a few thousand updates on; results equal
+    the uncompiled update's within float tolerance (not bitwise); falls back to uncompiled where compiling fails."""
 
 
 PRESETS: dict[str, dict[str, Any]] = {

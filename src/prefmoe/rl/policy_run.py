@@ -9,6 +9,9 @@ Layout of RUN:
 A run killed at any point resumes from its latest checkpoint; the resumed run is bit-identical to an
 uninterrupted one on the same device and thread count (the sampling generator, optimizer and schedule are
 restored, evaluation seeds are fixed).
+
+Several seeds of one cell (`train_policies`, `prefmoe policy train --seeds 0 1 2`) train in one process as one
+batched model (prefmoe.rl.multiseed), each still written to its own run directory of the layout above.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import io
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,11 +35,12 @@ from prefmoe.data.dataset import OfflineDataset
 from prefmoe.device import resolve_device
 from prefmoe.envs.tasks import TASKS, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
-from prefmoe.rl.algorithm import make_algorithm
+from prefmoe.rl.algorithm import OfflineAlgorithm, make_algorithm
 from prefmoe.rl.config import IQLConfig, resolve_config
 from prefmoe.rl.evaluate import evaluate_policy
+from prefmoe.rl.multiseed import StackedIQL
 from prefmoe.rl.networks import GaussianActor
-from prefmoe.rl.replay import TransitionBuffer, observation_stats
+from prefmoe.rl.replay import Batch, TransitionBuffer, observation_stats
 from prefmoe.rl.reward_scaling import fit_reward_scaling
 
 CONFIG = "config.json"
@@ -93,103 +98,197 @@ def train_policy(dataset: OfflineDataset, run_dir: str | Path, config: IQLConfig
     `stop_after` ends the call after that many updates without a final checkpoint, as a kill would (tests);
     `eval_max_steps` caps evaluation episodes (tests). A finished run is returned as it is.
     """
-    run_dir = Path(run_dir)
+    return train_policies(dataset, [run_dir], [config], task, progress, stop_after, eval_max_steps)[0]
+
+
+def seed_run_dirs(out: str | Path, seeds: Sequence[int]) -> list[Path]:
+    """The run directories of several seeds under one folder: OUT/seed0, OUT/seed1, ..."""
+    return [Path(out) / f"seed{seed}" for seed in seeds]
+
+
+def train_policies(dataset: OfflineDataset, run_dirs: Sequence[str | Path], configs: Sequence[IQLConfig],
+                   task: TaskSpec | None = None, progress: bool = True, stop_after: int | None = None,
+                   eval_max_steps: int | None = None) -> list[dict[str, Any]]:
+    """train_policy for several runs of one cell (configs that differ only in `seed`), trained in this process as
+    one batched model (prefmoe.rl.multiseed); returns each run's result (or interrupted status), in order.
+
+    Every run directory is a normal single-seed run (the files of the module docstring, the same checkpoint
+    format; `prefmoe policy eval` reads it, and train_policy can resume it alone), trained as the separate run with
+    its seed would be up to floating-point reassociation: the same initial networks, batches and evaluation
+    episodes. Finished runs are returned as they are; the others resume together from their checkpoints, which
+    must be at the same step. BC runs (no batched form; they are cheap) are trained one after another.
+    """
+    run_dirs = [Path(d) for d in run_dirs]
     task = task or dataset_task(dataset)
-    config = resolve_config(config, task)
-    if (run_dir / RESULT).exists():
-        _check_same_run(run_dir, config, dataset)
-        return json.loads((run_dir / RESULT).read_text())
+    configs = [resolve_config(c, task) for c in configs]
+    _check_one_cell(run_dirs, configs)
+    if len(configs) > 1 and configs[0].algo != "iql":
+        return [train_policies(dataset, [d], [c], task, progress, stop_after, eval_max_steps)[0]
+                for d, c in zip(run_dirs, configs, strict=True)]
+    results: dict[int, dict[str, Any]] = {}
+    for i, (run_dir, config) in enumerate(zip(run_dirs, configs, strict=True)):
+        if (run_dir / RESULT).exists():
+            _check_same_run(run_dir, config, dataset)
+            results[i] = json.loads((run_dir / RESULT).read_text())
+    todo = [i for i in range(len(run_dirs)) if i not in results]
+    if todo:
+        trained = _train([run_dirs[i] for i in todo], [configs[i] for i in todo], dataset, task, progress,
+                         stop_after, eval_max_steps)
+        results.update(zip(todo, trained, strict=True))
+    return [results[i] for i in range(len(run_dirs))]
+
+
+class _Run:
+    """One run directory in training: its config, its algorithm (or member), sampling generator, rows, evaluations."""
+
+    def __init__(self, run_dir: Path, config: IQLConfig, dataset: OfflineDataset, device: torch.device,
+                 obs_mean: np.ndarray, obs_std: np.ndarray) -> None:
+        self.dir, self.config = run_dir, config
+        init_seed, sample_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(config.seed).spawn(2))
+        self.sample_gen = torch.Generator(device=device).manual_seed(sample_seed)
+        self.algo = make_algorithm(config, dataset.obs_dim, dataset.act_dim, torch.Generator().manual_seed(init_seed),
+                                   device)
+        self.algo.actor.obs_mean.copy_(torch.from_numpy(obs_mean))
+        self.algo.actor.obs_std.copy_(torch.from_numpy(obs_std))
+        self.rows: list[dict[str, Any]] = []
+        self.evals: list[dict[str, Any]] = []
+        self.step = 0
+        if checkpoint_exists(run_dir / CHECKPOINT):
+            state, meta = load_checkpoint(run_dir / CHECKPOINT)
+            self.algo.load_state_dict(state["algo"])
+            self.sample_gen.set_state(state["generator"])
+            self.step, self.evals = int(meta["step"]), list(meta["evals"])
+            self.rows = [r for r in _read_rows(run_dir / METRICS) if int(r["step"]) <= self.step]
+
+
+class _Single:
+    """One run's algorithm behind StackedIQL's interface (one member)."""
+
+    def __init__(self, algo: OfflineAlgorithm) -> None:
+        self.algo = algo
+        self.optimizer = algo.optimizer  # type: ignore[attr-defined]
+
+    def update(self, batch: Batch, step: int) -> torch.Tensor:
+        return self.algo.update(batch, step).unsqueeze(0)
+
+    def actor(self, member: int) -> GaussianActor:
+        return self.algo.actor
+
+    def member_state_dict(self, member: int) -> dict[str, Any]:
+        return self.algo.state_dict()
+
+
+def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDataset, task: TaskSpec, progress: bool,
+           stop_after: int | None, eval_max_steps: int | None) -> list[dict[str, Any]]:
+    config = configs[0]  # every setting but the seed is shared
     device = resolve_device(config.device)
     scaling = fit_reward_scaling(config.reward_scaling, dataset, task)
     obs_mean, obs_std = observation_stats(dataset, config.normalize_states)
-    if (run_dir / CONFIG).exists():
-        _check_same_run(run_dir, config, dataset)
-    else:
-        write_json(run_dir / CONFIG, {
-            "config": config.to_dict(), "task": task.name, "dataset": dataset.source,
-            "dataset_fingerprint": dataset.fingerprint(), "reward_scaling": scaling.to_json(),
-            "n_transitions": dataset.n_transitions, "obs_dim": dataset.obs_dim, "act_dim": dataset.act_dim,
-        })
+    for run_dir, c in zip(run_dirs, configs, strict=True):
+        if (run_dir / CONFIG).exists():
+            _check_same_run(run_dir, c, dataset)
+        else:
+            write_json(run_dir / CONFIG, {
+                "config": c.to_dict(), "task": task.name, "dataset": dataset.source,
+                "dataset_fingerprint": dataset.fingerprint(), "reward_scaling": scaling.to_json(),
+                "n_transitions": dataset.n_transitions, "obs_dim": dataset.obs_dim, "act_dim": dataset.act_dim,
+            })
 
-    init_seed, sample_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(config.seed).spawn(2))
-    init_gen = torch.Generator().manual_seed(init_seed)
-    sample_gen = torch.Generator(device=device).manual_seed(sample_seed)
     buffer = TransitionBuffer.from_dataset(dataset, scaling.apply(dataset.rewards), obs_mean, obs_std, device)
-    algo = make_algorithm(config, dataset.obs_dim, dataset.act_dim, init_gen, device)
-    algo.actor.obs_mean.copy_(torch.from_numpy(obs_mean))
-    algo.actor.obs_std.copy_(torch.from_numpy(obs_std))
-
-    columns = ["step", "kind", "wall_s", "updates_per_s", *algo.metric_names, "charts/actor_lr", *EVAL_COLUMNS]
-    rows: list[dict[str, Any]] = []
-    evals: list[dict[str, Any]] = []
-    step = 0
-    if checkpoint_exists(run_dir / CHECKPOINT):
-        state, meta = load_checkpoint(run_dir / CHECKPOINT)
-        algo.load_state_dict(state["algo"])
-        sample_gen.set_state(state["generator"])
-        step, evals = int(meta["step"]), list(meta["evals"])
-        rows = [r for r in _read_rows(run_dir / METRICS) if int(r["step"]) <= step]
+    runs = [_Run(d, c, dataset, device, obs_mean, obs_std) for d, c in zip(run_dirs, configs, strict=True)]
+    if len({r.step for r in runs}) > 1:
+        raise PrefMoEError("the runs " + ", ".join(f"{r.dir} (step {r.step})" for r in runs)
+                           + " stopped at different steps; resume them one at a time (--seed) or use a new --out")
+    step = runs[0].step
+    algo = _Single(runs[0].algo) if len(runs) == 1 else StackedIQL([r.algo for r in runs])
+    generators = [r.sample_gen for r in runs]
+    metric_names = runs[0].algo.metric_names
+    columns = ["step", "kind", "wall_s", "updates_per_s", *metric_names, "charts/actor_lr", *EVAL_COLUMNS]
 
     def save_state() -> None:
-        save_checkpoint(run_dir / CHECKPOINT, {"algo": algo.state_dict(), "generator": sample_gen.get_state()},
-                        meta={"step": step, "evals": evals, "algo": config.algo, "task": task.name})
+        for i, run in enumerate(runs):
+            save_checkpoint(run.dir / CHECKPOINT, {"algo": algo.member_state_dict(i), "generator": run.sample_gen
+                                                   .get_state()},
+                            meta={"step": step, "evals": run.evals, "algo": config.algo, "task": task.name})
 
-    def evaluate(n_episodes: int, kind: str) -> dict[str, Any]:
-        result = evaluate_policy(algo.actor, task, n_episodes, config.seed, eval_max_steps).summary(task)
+    def evaluate(i: int, n_episodes: int, kind: str) -> dict[str, Any]:
+        run = runs[i]
+        result = evaluate_policy(algo.actor(i), task, n_episodes, run.config.seed, eval_max_steps).summary(task)
         result["step"] = step
-        rows.append({"step": step, "kind": kind, "wall_s": round(time.perf_counter() - t0, 3),
-                     "eval/score": result["score"], "eval/return_mean": result["return_mean"],
-                     "eval/episodes": result["episodes"]})
-        write_text(run_dir / METRICS, _csv(columns, rows))
+        run.rows.append({"step": step, "kind": kind, "wall_s": round(time.perf_counter() - t0, 3),
+                         "eval/score": result["score"], "eval/return_mean": result["return_mean"],
+                         "eval/episodes": result["episodes"]})
+        write_text(run.dir / METRICS, _csv(columns, run.rows))
         return result
 
     t0 = time.perf_counter()
-    acc = torch.zeros(len(algo.metric_names), device=device)
+    acc = torch.zeros(len(runs), len(metric_names), device=device)
     n_acc, t_log = 0, time.perf_counter()
     end = config.steps if stop_after is None else min(config.steps, step + stop_after)
-    bar = tqdm(total=config.steps, initial=step, desc=f"{config.algo} {task.name}", file=sys.stderr,
-               disable=not progress, dynamic_ncols=True)
+    desc = f"{config.algo} {task.name}" + (f" x{len(runs)} seeds" if len(runs) > 1 else "")
+    bar = tqdm(total=config.steps, initial=step, desc=desc, file=sys.stderr, disable=not progress, dynamic_ncols=True)
     try:
         while step < end:
-            acc += algo.update(buffer.sample(config.batch_size, sample_gen), step)
+            batch = (buffer.sample(config.batch_size, generators[0]) if len(runs) == 1
+                     else buffer.sample_members(config.batch_size, generators))
+            acc += algo.update(batch, step)
             step += 1
             n_acc += 1
             bar.update(1)
             if step % config.log_every == 0 or step == config.steps:
                 now = time.perf_counter()
                 means = (acc / n_acc).tolist()
-                row = {"step": step, "kind": "train", "wall_s": round(now - t0, 3),
-                       "updates_per_s": round(n_acc / max(now - t_log, 1e-9), 1),
-                       "charts/actor_lr": algo.optimizer.param_groups[-1]["lr"]}
-                row.update(dict(zip(algo.metric_names, means, strict=True)))
-                rows.append(row)
-                write_text(run_dir / METRICS, _csv(columns, rows))
-                bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in zip(algo.metric_names[:3], means,
+                for run, member_means in zip(runs, means, strict=True):
+                    row = {"step": step, "kind": "train", "wall_s": round(now - t0, 3),
+                           "updates_per_s": round(n_acc / max(now - t_log, 1e-9), 1),
+                           "charts/actor_lr": algo.optimizer.param_groups[-1]["lr"]}
+                    row.update(dict(zip(metric_names, member_means, strict=True)))
+                    run.rows.append(row)
+                    write_text(run.dir / METRICS, _csv(columns, run.rows))
+                bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in zip(metric_names[:3], means[0],
                                                                            strict=False)})
                 acc.zero_()
                 n_acc, t_log = 0, now
             periodic = config.eval_every > 0 and config.eval_episodes > 0 and step % config.eval_every == 0
             if periodic and step < config.steps:
-                result = evaluate(config.eval_episodes, "eval")
-                evals.append({"step": step, "score": result["score"], "episodes": result["episodes"]})
-                bar.set_description(f"{config.algo} {task.name} eval {result['score']:.1f}")
+                for i, run in enumerate(runs):
+                    result = evaluate(i, config.eval_episodes, "eval")
+                    run.evals.append({"step": step, "score": result["score"], "episodes": result["episodes"]})
+                bar.set_description(f"{desc} eval {result['score']:.1f}")
             if (periodic or step % config.checkpoint_every == 0) and step < config.steps:
                 save_state()
     finally:
         bar.close()
     if step < config.steps:
-        return {"state": "interrupted", "step": step, "steps": config.steps}
+        return [{"state": "interrupted", "step": step, "steps": config.steps} for _ in runs]
 
     save_state()
-    save_policy(run_dir / POLICY, algo.actor, {"task": task.name, "algo": config.algo, "step": step})
-    final = evaluate(config.final_eval_episodes, "final") if config.final_eval_episodes > 0 else None
-    evals_all = evals + ([{"step": step, "score": final["score"], "episodes": final["episodes"], "final": True}]
-                         if final else [])
-    result = dict(final or {"task": task.name, "metric": task.metric, "score": None, "episodes": 0})
-    result.update({"step": step, "algo": config.algo, "evaluations": evals_all, "best": _best(evals_all),
-                   "reward_scaling": scaling.to_json(), "dataset": dataset.source})
-    write_json(run_dir / RESULT, result)
-    return result
+    results = []
+    for i, run in enumerate(runs):
+        save_policy(run.dir / POLICY, algo.actor(i), {"task": task.name, "algo": config.algo, "step": step})
+        final = evaluate(i, config.final_eval_episodes, "final") if config.final_eval_episodes > 0 else None
+        evals_all = run.evals + ([{"step": step, "score": final["score"], "episodes": final["episodes"],
+                                   "final": True}] if final else [])
+        result = dict(final or {"task": task.name, "metric": task.metric, "score": None, "episodes": 0})
+        result.update({"step": step, "algo": config.algo, "evaluations": evals_all, "best": _best(evals_all),
+                       "reward_scaling": scaling.to_json(), "dataset": dataset.source})
+        write_json(run.dir / RESULT, result)
+        results.append(result)
+    return results
+
+
+def _check_one_cell(run_dirs: list[Path], configs: list[IQLConfig]) -> None:
+    if not configs or len(run_dirs) != len(configs):
+        raise PrefMoEError(f"train_policies: {len(run_dirs)} run directories for {len(configs)} configs")
+    if len({d.resolve() for d in run_dirs}) != len(run_dirs):
+        raise PrefMoEError("train_policies: the same run directory twice (" + ", ".join(map(str, run_dirs)) + ")")
+    seeds = [c.seed for c in configs]
+    if len(set(seeds)) != len(seeds):
+        raise PrefMoEError(f"the seeds {seeds} repeat a seed; give each run its own")
+    shared = [{k: v for k, v in c.to_dict().items() if k != "seed"} for c in configs]
+    diff = sorted(k for k in shared[0] if any(s[k] != shared[0][k] for s in shared))
+    if diff:
+        raise PrefMoEError(f"runs trained together may differ only in their seed, not in {', '.join(diff)}")
 
 
 def _best(evals: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -247,8 +346,11 @@ def _check_same_run(run_dir: Path, config: IQLConfig, dataset: OfflineDataset) -
     if doc.get("dataset_fingerprint") != dataset.fingerprint():
         raise PrefMoEError(f"{run_dir}: holds a run on another dataset ({doc.get('dataset')}); choose another --out")
     stored = doc.get("config", {})
-    # The device may change between sessions (a resumed run is then equal within float tolerance, not bitwise).
-    diff = sorted(k for k, v in config.to_dict().items() if stored.get(k) != v and k != "device")
+    # The device and compilation may change between sessions (a resumed run is then equal within float tolerance,
+    # not bitwise); a setting an older config.json lacks counts as its default.
+    defaults = IQLConfig().to_dict()
+    diff = sorted(k for k, v in config.to_dict().items()
+                  if stored.get(k, defaults[k]) != v and k not in ("device", "compile"))
     if diff:
         raise PrefMoEError(f"{run_dir}: holds a run with other settings ({', '.join(diff)}); choose another --out")
 

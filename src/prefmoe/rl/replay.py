@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -14,6 +15,9 @@ STD_EPS = 1e-3
 
 
 class Batch(NamedTuple):
+    """Views of the sampled rows; with several members (TransitionBuffer.sample_members) every field has a leading
+    member axis S."""
+
     obs_act: torch.Tensor  # (B, obs_dim + act_dim): the Q input, a view without a concatenation
     obs: torch.Tensor  # (B, obs_dim)
     actions: torch.Tensor  # (B, act_dim)
@@ -55,13 +59,22 @@ class TransitionBuffer:
     def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
         """A uniform batch with replacement (indices from `generator` in one call)."""
         idx = torch.randint(len(self), (batch_size,), generator=generator, device=self.data.device)
-        rows = self.data.index_select(0, idx)  # (B, D)
+        return self._split(self.data.index_select(0, idx))  # (B, D)
+
+    def sample_members(self, batch_size: int, generators: Sequence[torch.Generator]) -> Batch:
+        """One batch per generator, stacked: fields (S, B, ...); batch s is the one `sample(batch_size,
+        generators[s])` would draw."""
+        idx = torch.stack([torch.randint(len(self), (batch_size,), generator=g, device=self.data.device)
+                           for g in generators])  # (S, B)
+        return self._split(self.data.index_select(0, idx.view(-1)).view(*idx.shape, -1))  # (S, B, D)
+
+    def _split(self, rows: torch.Tensor) -> Batch:
         o, a = self.obs_dim, self.act_dim
         return Batch(
-            obs_act=rows[:, : o + a],
-            obs=rows[:, :o],
-            actions=rows[:, o: o + a],
-            rewards=rows[:, o + a],
-            next_obs=rows[:, o + a + 1: 2 * o + a + 1],
-            dones=rows[:, 2 * o + a + 1],
+            obs_act=rows[..., : o + a],
+            obs=rows[..., :o],
+            actions=rows[..., o: o + a],
+            rewards=rows[..., o + a],
+            next_obs=rows[..., o + a + 1: 2 * o + a + 1],
+            dones=rows[..., 2 * o + a + 1],
         )

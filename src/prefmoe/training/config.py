@@ -57,10 +57,12 @@ class TrainConfig(ConfigDict):
 
 
 # The cpu preset departs from the paper's optimizer on purpose: ~60 epochs of 2,000 pairs are only ~480 steps, too
-# few for lr 1e-4 to converge, so it uses a 5x higher peak with a short warm-up (and the same cosine decay).
+# few for lr 1e-4 to converge, so it uses a 5x higher peak with a short warm-up (and the same cosine decay). It stops
+# after 10 epochs without a lower validation loss: on hopper-medium-replay (types crowd, 2,000 pairs) PrefMoE's
+# validation loss is flat from about epoch 15 and its best epoch was 30 of 60, so the last third only cost time.
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     "smoke": TrainConfig(epochs=2, batch_size=64),
-    "cpu": TrainConfig(epochs=60, batch_size=256, lr=5e-4, warmup_epochs=3.0),
+    "cpu": TrainConfig(epochs=60, batch_size=256, lr=5e-4, warmup_epochs=3.0, early_stopping=10),
     "paper": TrainConfig(epochs=10_000, batch_size=256, lr=1e-4, checkpoint_every=10),
 }
 

@@ -1,0 +1,313 @@
+"""AntMaze 'play' datasets in the D4RL manner: a SAC walking controller steered by a BFS planner.
+
+Stage 1, the controller (antmaze_controller.py): SB3 SAC trained to walk to a target x-y in open space, in
+checkpointed chunks (sac_snapshots); its best-evaluated snapshot drives the data. One run serves both mazes.
+
+Stage 2, the play data: episodes of `episode_steps` steps in the task's maze (envs/antmaze.py). Each episode starts
+in a random free cell that is not a goal cell (D4RL's play files are `multistart_True`) and commands a goal drawn
+from the maze's hand-picked goal cells (D4RL's BIG_MAZE / HARDEST_MAZE `g` cells), jittered by +-goal_noise m;
+when the ant reaches it (within 0.5 m) another goal cell is commanded (`new_goal_on_reach`; D4RL's own script kept
+one goal per episode). The controller's stochastic action gets Gaussian noise of std `action_noise` (D4RL's
+`--noisy`: 0.2), clipped to [-1, 1]. Episodes are collected in checkpointed chunks; every episode draws its
+randomness from (seed, episode index) alone, so chunking and resuming never change the arrays.
+
+What is stored, following D4RL's antmaze files:
+- observations / next_observations: the 29-d observation (qpos[:15], qvel[:14]); the goal is not in it;
+- infos/goal: the commanded goal x-y in effect at each step (D4RL's `infos/goal`);
+- rewards: D4RL relabels its files (relabel_antmaze_rewards.py) with the sparse reward of the *evaluation* goal,
+  not the commanded one: r_t = 1 when the next x-y is within 0.5 of the evaluation goal (here the centre of the
+  goal cell, (6, 6) medium / (7, 9) large), else 0; infos/success holds the same indicator;
+- terminals: D4RL sets them equal to that reward while the trajectory runs on; here an episode ends at a terminal,
+  so terminals stay False and every episode ends with a timeout after `episode_steps` steps;
+- infos/goal_reached (the commanded goal was reached at this step) and infos/waypoint (the controller's target).
+D4RL also stored infos/qpos and infos/qvel; here they equal the observation, so they are left out.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import os
+import shutil
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import stable_baselines3
+import torch
+from tqdm.auto import tqdm
+
+from prefmoe import __version__
+from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
+from prefmoe.data.antmaze_controller import ControllerTask, WaypointController, controller_work_dir, train_controller
+from prefmoe.data.dataset import OfflineDataset
+from prefmoe.data.hdf5 import save_hdf5
+from prefmoe.data.sac_snapshots import SACTrainConfig
+from prefmoe.envs.antmaze import GOAL_RADIUS, D4RLAntMaze, Maze, maze_of_task
+from prefmoe.envs.tasks import ANTMAZE, TaskSpec, get_task
+from prefmoe.errors import PrefMoEError
+
+_PLAY_STREAM = 7  # the SeedSequence stream of the play episodes (seed, stream, episode)
+
+
+def _default_train() -> SACTrainConfig:
+    return SACTrainConfig(total_steps=300_000, random_steps=10_000, eval_every=20_000, eval_episodes=2)
+
+
+@dataclass(frozen=True)
+class AntMazeBuildConfig:
+    """How an AntMaze play dataset is built (the seed is separate: it is not part of the recipe)."""
+
+    controller: ControllerTask = field(default_factory=ControllerTask)
+    """The controller's training environment and reward."""
+    train: SACTrainConfig = field(default_factory=_default_train)
+    """The controller's SAC run (environment steps, chunking, network)."""
+    transitions: int = 200_000
+    """Transitions of play data; a multiple of `episode_steps`."""
+    episode_steps: int = 1000
+    """Steps per play episode (D4RL: 1000, the evaluation horizon)."""
+    action_noise: float = 0.2
+    """Std of the Gaussian noise added to the controller's action (D4RL: 0.2)."""
+    goal_noise: float = 1.0
+    """Half-width (m) of the uniform jitter of a commanded goal around its cell's centre (cells are 4 m)."""
+    new_goal_on_reach: bool = True
+    """Command another goal cell when the goal is reached (False: keep it for the episode, D4RL's script)."""
+
+    def __post_init__(self) -> None:
+        if self.episode_steps < 1 or self.transitions < 1:
+            raise PrefMoEError(f"transitions and episode_steps must be at least 1, got {self.transitions} and "
+                               f"{self.episode_steps}")
+        if self.transitions % self.episode_steps:
+            raise PrefMoEError(f"transitions ({self.transitions}) must be a multiple of episode_steps "
+                               f"({self.episode_steps})")
+        if self.action_noise < 0 or not 0 <= self.goal_noise < 2.0:
+            raise PrefMoEError(f"need action_noise >= 0 and 0 <= goal_noise < 2 (half a cell), got "
+                               f"{self.action_noise} and {self.goal_noise}")
+
+    @property
+    def episodes(self) -> int:
+        return self.transitions // self.episode_steps
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["train"]["net_arch"] = list(self.train.net_arch)
+        return json.loads(json.dumps(d))
+
+    def recipe_id(self) -> str:
+        """Short hash of the recipe, for cache keys: a changed recipe never reuses a stale file."""
+        text = json.dumps({"builder": "antmaze", **self.to_json()}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:10]
+
+    def recipe(self, maze: Maze) -> str:
+        goal_rule = "a new goal cell when one is reached" if self.new_goal_on_reach else "one goal per episode"
+        return (
+            f"{self.episodes} episodes of {self.episode_steps} steps in the {maze.name} maze from a random free "
+            f"non-goal cell, commanding goals drawn from the cells {list(maze.play_goal_cells)} (+-{self.goal_noise} "
+            f"m), {goal_rule}; a BFS planner over the maze cells gives the next cell's centre as waypoint to a SAC "
+            f"goal-reaching ant ({self.train.total_steps} steps in open space, best-evaluated snapshot), stochastic "
+            f"actions plus Gaussian noise std {self.action_noise}; rewards: 1 within {GOAL_RADIUS} of the evaluation "
+            f"goal cell {maze.goal_cell} (D4RL's relabeling), infos/goal the commanded goal"
+        )
+
+
+# Presets are data. paper: D4RL's 1M transitions; cpu: a fifth of it and a shorter controller run.
+PRESETS: dict[str, AntMazeBuildConfig] = {
+    "smoke": AntMazeBuildConfig(train=SACTrainConfig(total_steps=2_000, random_steps=1_000, eval_every=1_000,
+                                                     eval_episodes=1, net_arch=(64, 64)),
+                                transitions=10_000),
+    "cpu": AntMazeBuildConfig(),
+    "paper": AntMazeBuildConfig(train=SACTrainConfig(total_steps=1_000_000, random_steps=10_000, eval_every=50_000,
+                                                     eval_episodes=3),
+                                transitions=1_000_000),
+}
+
+
+def preset_config(preset: str = "cpu", **overrides: Any) -> AntMazeBuildConfig:
+    """A preset with overrides (None values ignored): top-level fields, or `controller_steps` and `net_arch`."""
+    if preset not in PRESETS:
+        raise PrefMoEError(f"unknown AntMaze build preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    config = PRESETS[preset]
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    train: dict[str, Any] = {}
+    if "controller_steps" in overrides:
+        train["total_steps"] = overrides.pop("controller_steps")
+    if "net_arch" in overrides:
+        train["net_arch"] = tuple(overrides.pop("net_arch"))
+    if train:
+        overrides["train"] = replace(config.train, **train)
+    try:
+        return replace(config, **overrides)
+    except TypeError as exc:
+        raise PrefMoEError(f"AntMaze build config: {exc}") from None
+
+
+def default_work_root(out: Path) -> Path:
+    """Where the work folders go by default: next to the output (the controller folder is shared by both mazes)."""
+    return Path(out).parent
+
+
+def build_antmaze(task: str, out: str | os.PathLike[str], config: AntMazeBuildConfig | None = None, seed: int = 0,
+                  work_dir: str | os.PathLike[str] | None = None, resume: bool = True, threads: int | None = 1,
+                  progress: bool = True, on_chunk: Callable[[str, int], None] | None = None,
+                  chunk_episodes: int = 50) -> Path:
+    """Train (or reuse) the controller, collect the play data in chunks, and write it atomically at `out`.
+
+    `work_dir` is the folder of the work folders (default: next to `out`); `on_chunk(stage, k)` runs after chunk
+    k of stage `controller` or `play` is saved (tests use it to simulate a kill). The play chunks are removed once
+    the file is written; the controller run is kept (other builds reuse it).
+    """
+    spec = _antmaze_task(task)
+    maze = maze_of_task(spec.name)
+    config = config or PRESETS["cpu"]
+    if chunk_episodes < 1:
+        raise PrefMoEError(f"chunk_episodes must be at least 1, got {chunk_episodes}")
+    out = Path(out)
+    root = Path(work_dir) if work_dir is not None else default_work_root(out)
+    play_dir = root / f"{spec.name}-play-{config.recipe_id()}-seed{seed}.work"
+    previous_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        controller_hook = (lambda k: on_chunk("controller", k)) if on_chunk is not None else None
+        run = train_controller(config.controller, config.train, seed,
+                               controller_work_dir(root, config.controller, config.train, seed), resume=resume,
+                               on_chunk=controller_hook, progress=progress)
+        controller, best = WaypointController.from_run(run, config.controller, maze, seed)
+        controller_meta = {"controller_step": run.evals[best][0], "controller_eval_return": run.evals[best][1]}
+        arrays = _collect(spec, maze, controller, config, seed, play_dir, resume, chunk_episodes, on_chunk,
+                          progress, {"recipe_id": config.recipe_id(), "seed": seed, **controller_meta})
+        infos = {k[len("infos/"):]: v for k, v in arrays.items() if k.startswith("infos/")}
+        metadata = _metadata(spec, maze, config, seed, arrays)
+        metadata.update(controller_meta)
+        metadata["controller_evals"] = [list(e) for e in run.evals]
+        metadata["controller_work_dir"] = str(run.work_dir)
+        dataset = OfflineDataset(
+            observations=arrays["observations"], actions=arrays["actions"], rewards=arrays["rewards"],
+            next_observations=arrays["next_observations"], terminals=arrays["terminals"],
+            timeouts=arrays["timeouts"], infos=infos, metadata=metadata, source=f"<build {spec.name}>",
+        )
+        path = save_hdf5(dataset, out)
+        shutil.rmtree(play_dir, ignore_errors=True)
+        return path
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _collect(spec: TaskSpec, maze: Maze, controller: WaypointController, config: AntMazeBuildConfig, seed: int,
+             play_dir: Path, resume: bool, chunk_episodes: int, on_chunk: Callable[[str, int], None] | None,
+             progress: bool, chunk_meta: dict[str, Any]) -> dict[str, np.ndarray]:
+    """All play episodes in order, each chunk of `chunk_episodes` loaded from `play_dir` or collected and saved."""
+    if not resume:
+        shutil.rmtree(play_dir, ignore_errors=True)
+    play_dir.mkdir(parents=True, exist_ok=True)
+    n_chunks = -(-config.episodes // chunk_episodes)
+    env = D4RLAntMaze(maze, terminate_at_goal=False)
+    bar = tqdm(total=config.transitions, desc=f"play {spec.name}", unit="step", disable=None if progress else True)
+    parts: list[dict[str, np.ndarray]] = []
+    try:
+        for k in range(n_chunks):
+            first, last = k * chunk_episodes, min((k + 1) * chunk_episodes, config.episodes)
+            meta = {**chunk_meta, "first_episode": first, "episodes": last - first}
+            path = play_dir / f"play-{k:05d}"
+            if checkpoint_exists(path):
+                chunk, saved = load_checkpoint(path)
+                if saved != meta:
+                    raise PrefMoEError(f"{play_dir}: play chunk {k} of a different build ({saved}); use --no-resume "
+                                       f"or another --work-dir")
+                bar.update(last * config.episode_steps - bar.n)
+            else:
+                episodes = []
+                for i in range(first, last):
+                    episodes.append(play_episode(env, controller, maze, config, seed, i))
+                    bar.update(config.episode_steps)
+                chunk = {key: np.concatenate([e[key] for e in episodes]) for key in episodes[0]}
+                save_checkpoint(path, chunk, meta)
+                if on_chunk is not None:
+                    on_chunk("play", k)
+            parts.append(chunk)
+    finally:
+        bar.close()
+        env.close()
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
+def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, config: AntMazeBuildConfig,
+                  seed: int, episode: int) -> dict[str, np.ndarray]:
+    """One play episode; its randomness (cells, goals, noise, policy sampling, reset) comes from (seed, episode)."""
+    rng = np.random.default_rng([seed, _PLAY_STREAM, episode])
+    episode_seed = int(rng.integers(2**31 - 1))
+    torch.manual_seed(episode_seed)
+    goal_cells = maze.play_goal_cells
+    starts = [c for c in maze.free_cells if c not in goal_cells]
+    goal_cell = goal_cells[int(rng.integers(len(goal_cells)))]
+    goal = maze.cell_xy(goal_cell) + rng.uniform(-1.0, 1.0, size=2) * config.goal_noise
+    obs, _ = env.reset(seed=episode_seed, options={"start_cell": starts[int(rng.integers(len(starts)))],
+                                                   "goal": goal})
+    eval_goal = maze.cell_xy(maze.goal_cell)
+    cols: dict[str, list[Any]] = {k: [] for k in ("observations", "actions", "next_observations", "rewards",
+                                                   "infos/goal", "infos/waypoint", "infos/goal_reached")}
+    for _ in range(config.episode_steps):
+        action, waypoint = controller.act(obs, goal)
+        noise = rng.standard_normal(action.shape)
+        action = np.clip(action + config.action_noise * noise, -1.0, 1.0)
+        next_obs, _, _, _, info = env.step(action)
+        for key, value in (("observations", obs), ("actions", action), ("next_observations", next_obs),
+                           ("rewards", np.linalg.norm(next_obs[:2] - eval_goal) <= GOAL_RADIUS),
+                           ("infos/goal", goal), ("infos/waypoint", waypoint),
+                           ("infos/goal_reached", info["success"])):
+            cols[key].append(value)
+        if info["success"] and config.new_goal_on_reach:
+            others = [c for c in goal_cells if c != goal_cell]
+            goal_cell = others[int(rng.integers(len(others)))]
+            goal = maze.cell_xy(goal_cell) + rng.uniform(-1.0, 1.0, size=2) * config.goal_noise
+            env.set_goal(goal)
+        obs = next_obs
+    n = config.episode_steps
+    out = {k: np.asarray(v, dtype=bool if k == "infos/goal_reached" else np.float32) for k, v in cols.items()}
+    out["infos/success"] = out["rewards"] > 0
+    out["terminals"] = np.zeros(n, bool)
+    out["timeouts"] = np.arange(n) == n - 1
+    return out
+
+
+def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int, arrays: dict[str, np.ndarray]
+              ) -> dict[str, Any]:
+    n = config.episode_steps
+    per_episode = arrays["infos/success"].reshape(-1, n).any(axis=1)  # (E,)
+    return {
+        "env_id": spec.env_id,
+        "task": spec.name,
+        "domain": ANTMAZE,
+        "environment": f"prefmoe.envs.antmaze.D4RLAntMaze({maze.name!r}): {spec.env_id}'s maze and ant, D4RL's "
+                       "29-d observation (qpos[:15], qvel[:14]), gymnasium-robotics x-y frame",
+        "gymnasium_version": gym.__version__,
+        "gymnasium_robotics_version": importlib.metadata.version("gymnasium-robotics"),
+        "mujoco_version": importlib.metadata.version("mujoco"),
+        "behaviour_algorithm": f"BFS waypoint planner + SAC goal-reaching ant (stable-baselines3 "
+                               f"{stable_baselines3.__version__}, hidden sizes "
+                               f"{list(config.train.net_arch) or 'default'})",
+        "recipe": config.recipe(maze),
+        "recipe_id": config.recipe_id(),
+        "builder": "antmaze",
+        "builder_config": config.to_json(),
+        "seed": seed,
+        "prefmoe_version": __version__,
+        "reward": f"1 when the next x-y is within {GOAL_RADIUS} of the evaluation goal (D4RL's relabeling), else 0",
+        "eval_start_cell": list(maze.start_cell),
+        "eval_goal_cell": list(maze.goal_cell),
+        "eval_goal_xy": maze.cell_xy(maze.goal_cell).tolist(),
+        "play_goal_cells": [list(c) for c in maze.play_goal_cells],
+        "n_commanded_goals_reached": int(arrays["infos/goal_reached"].sum()),
+        "n_episodes_reaching_eval_goal": int(per_episode.sum()),
+    }
+
+
+def _antmaze_task(task: str) -> TaskSpec:
+    spec = get_task(task)
+    if spec.domain != ANTMAZE:
+        raise PrefMoEError(f"task {spec.name} is not an AntMaze task (domain {spec.domain})")
+    return spec

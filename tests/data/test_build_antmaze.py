@@ -1,0 +1,207 @@
+"""AntMaze play builder: a tiny controller run and two short episodes, resumable, in D4RL's layout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prefmoe.cli.main import main
+from prefmoe.data.antmaze_controller import ControllerTask, TargetReachAnt, controller_obs
+from prefmoe.data.build_antmaze import PRESETS, AntMazeBuildConfig, build_antmaze, play_episode, preset_config
+from prefmoe.data.hdf5 import load_hdf5
+from prefmoe.data.sac_snapshots import SACTrainConfig
+from prefmoe.data.summary import summarize
+from prefmoe.envs.antmaze import GOAL_RADIUS, MAZES
+from prefmoe.errors import PrefMoEError
+from prefmoe.prefs.criteria import CRITERIA, dataset_domain, segment_criteria
+
+# 300 SAC steps (100 random) in two chunks; two play episodes of 100 steps, one per chunk.
+TINY = AntMazeBuildConfig(
+    controller=ControllerTask(episode_steps=100),
+    train=SACTrainConfig(total_steps=300, random_steps=100, eval_every=150, eval_episodes=1, net_arch=(32, 32)),
+    transitions=200,
+    episode_steps=100,
+)
+FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+
+
+class Killed(Exception):
+    pass
+
+
+def _kill_at(stage: str, chunk: int):
+    def hook(s: str, k: int) -> None:
+        if (s, k) == (stage, chunk):
+            raise Killed
+
+    return hook
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("straight")
+    return build_antmaze("antmaze-medium-play", root / "amp.hdf5", TINY, progress=False, chunk_episodes=1)
+
+
+def test_tiny_build_writes_the_d4rl_layout(built: Path) -> None:
+    ds = load_hdf5(built)
+    n = 200
+    assert (ds.n_transitions, ds.obs_dim, ds.act_dim, ds.n_episodes) == (n, 29, 8, 2)
+    assert ds.infos["goal"].shape == (n, 2) and ds.infos["waypoint"].shape == (n, 2)
+    assert not ds.terminals.any() and np.flatnonzero(ds.timeouts).tolist() == [99, 199]
+    inner = np.flatnonzero(~ds.timeouts)
+    np.testing.assert_array_equal(ds.next_observations[inner], ds.observations[inner + 1])
+    for key in ("env_id", "task", "recipe", "recipe_id", "behaviour_algorithm", "gymnasium_version",
+                "gymnasium_robotics_version", "controller_evals", "controller_step", "seed", "eval_goal_cell"):
+        assert key in ds.metadata
+    assert ds.metadata["eval_goal_cell"] == [6, 6] and ds.metadata["recipe_id"] == TINY.recipe_id()
+    assert summarize(ds)["recipe_id"] == TINY.recipe_id()
+
+
+def test_rewards_are_d4rls_evaluation_goal_indicator_of_the_next_state(built: Path) -> None:
+    ds = load_hdf5(built)
+    maze = MAZES["medium"]
+    near = np.linalg.norm(ds.next_observations[:, :2] - maze.cell_xy(maze.goal_cell), axis=1) <= GOAL_RADIUS
+    np.testing.assert_array_equal(ds.rewards, near.astype(np.float32))
+    np.testing.assert_array_equal(ds.infos["success"], near)
+
+
+def test_goal_info_holds_the_commanded_play_goal(built: Path) -> None:
+    ds = load_hdf5(built)
+    maze = MAZES["medium"]
+    cells = {maze.xy_cell(g) for g in ds.infos["goal"]}
+    assert cells <= set(maze.play_goal_cells)
+    for i in range(ds.n_episodes):
+        ep = ds.episode(i)
+        changed = np.any(ep["infos/goal"][1:] != ep["infos/goal"][:-1], axis=1)
+        np.testing.assert_array_equal(changed, ep["infos/goal_reached"][:-1])  # a new goal only after a reach
+    start_cells = {maze.xy_cell(ds.observations[s, :2]) for s in ds.episode_starts}
+    assert not start_cells & set(maze.play_goal_cells)
+
+
+class _ReachAtStep3:
+    """A stand-in maze env whose ant reaches the commanded goal at step 3 (an untrained controller never does)."""
+
+    def __init__(self) -> None:
+        self.t, self.goals = 0, []
+
+    def reset(self, seed: int, options: dict) -> tuple[np.ndarray, dict]:
+        self.goals.append(np.asarray(options["goal"]))
+        return np.zeros(29), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.t += 1
+        return np.zeros(29), 0.0, False, False, {"success": self.t == 3}
+
+    def set_goal(self, goal: np.ndarray) -> None:
+        self.goals.append(np.asarray(goal))
+
+
+class _StandStill:
+    def act(self, obs: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros(8), goal
+
+
+@pytest.mark.parametrize("recommand", [True, False])
+def test_reaching_the_commanded_goal_commands_another_goal_cell(recommand: bool) -> None:
+    maze = MAZES["large"]
+    env = _ReachAtStep3()
+    config = AntMazeBuildConfig(transitions=1000, episode_steps=10, new_goal_on_reach=recommand)
+    ep = play_episode(env, _StandStill(), maze, config, seed=0, episode=0)
+    goals = ep["infos/goal"]
+    assert ep["infos/goal_reached"].tolist() == [t == 2 for t in range(10)]
+    assert (goals[:3] == goals[0]).all() and (goals[3:] == goals[3]).all()
+    assert (maze.xy_cell(goals[3]) != maze.xy_cell(goals[0])) == recommand
+    assert {maze.xy_cell(g) for g in env.goals} <= set(maze.play_goal_cells)
+
+
+def test_antmaze_crowd_criteria_compute_on_the_built_data(built: Path) -> None:
+    ds = load_hdf5(built)
+    assert dataset_domain(ds) == "antmaze"
+    crit = segment_criteria(ds, ds.segment_starts(50)[::25], 50)
+    assert crit.names == CRITERIA["antmaze"]
+    assert crit.per_step.shape[1:] == (50, len(CRITERIA["antmaze"])) and np.isfinite(crit.per_step).all()
+    progress = crit.names.index("goal_progress")
+    assert np.abs(crit.totals[:, progress]).max() > 0  # the ant moves relative to its commanded goal
+
+
+def test_killed_and_resumed_build_equals_the_uninterrupted_one(built: Path, tmp_path: Path) -> None:
+    out = tmp_path / "amp.hdf5"
+    with pytest.raises(Killed):
+        build_antmaze("antmaze-medium-play", out, TINY, progress=False, chunk_episodes=1,
+                      on_chunk=_kill_at("controller", 0))
+    with pytest.raises(Killed):
+        build_antmaze("antmaze-medium-play", out, TINY, progress=False, chunk_episodes=1,
+                      on_chunk=_kill_at("play", 0))
+    assert not out.exists()
+    build_antmaze("antmaze-medium-play", out, TINY, progress=False, chunk_episodes=1)
+    a, b = load_hdf5(built), load_hdf5(out)
+    for name in FIELDS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    for key in a.infos:
+        np.testing.assert_array_equal(a.infos[key], b.infos[key])
+    assert a.metadata["controller_evals"] == b.metadata["controller_evals"]
+    assert [p.name for p in tmp_path.iterdir() if p.is_dir()] == [Path(a.metadata["controller_work_dir"]).name]
+
+
+def test_controller_sees_the_target_relative_to_the_torso_not_its_xy() -> None:
+    env = TargetReachAnt(ControllerTask())
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (29,)
+    maze_obs = np.arange(29.0)
+    np.testing.assert_array_equal(controller_obs(maze_obs, np.array([10.0, 20.0])),
+                                  np.concatenate([maze_obs[2:], [10.0, 19.0]]))
+    _, reward, _, _, _ = env.step(np.zeros(8))
+    assert np.isfinite(reward)
+    env.close()
+
+
+def test_presets_scale_up_to_the_papers_million_transitions() -> None:
+    assert PRESETS["paper"].transitions == 1_000_000 and PRESETS["cpu"].transitions == 200_000
+    assert PRESETS["smoke"].train.total_steps < PRESETS["cpu"].train.total_steps < PRESETS["paper"].train.total_steps
+    cfg = preset_config("cpu", controller_steps=40_000, transitions=5_000, net_arch=(64, 64))
+    assert (cfg.train.total_steps, cfg.transitions, cfg.train.net_arch) == (40_000, 5_000, (64, 64))
+    assert cfg.recipe_id() != PRESETS["cpu"].recipe_id()
+
+
+def test_bad_input_raises_a_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(PrefMoEError, match="not an AntMaze task"):
+        build_antmaze("hopper-medium", tmp_path / "x.hdf5", TINY, progress=False)
+    with pytest.raises(PrefMoEError, match="multiple of episode_steps"):
+        AntMazeBuildConfig(transitions=1500)
+    with pytest.raises(PrefMoEError, match="goal_noise"):
+        AntMazeBuildConfig(goal_noise=3.0)
+    with pytest.raises(PrefMoEError, match="unknown AntMaze build preset"):
+        preset_config("huge")
+    with pytest.raises(PrefMoEError, match="chunk_episodes"):
+        build_antmaze("antmaze-large-play", tmp_path / "x.hdf5", TINY, progress=False, chunk_episodes=0)
+    with pytest.raises(PrefMoEError, match="target_radius"):
+        ControllerTask(target_radius=0.1)
+    assert not list(tmp_path.iterdir())
+
+
+def test_cli_builds_antmaze_and_refuses_other_domains_options(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "aml.hdf5"
+    # the smoke preset cut to one random-action chunk (no SAC updates) and one 1000-step episode: a few seconds
+    assert main(["data", "build", "antmaze-large-play", "--preset", "smoke", "--controller-steps", "1000",
+                 "--transitions", "1000", "--out", str(out), "--work-dir", str(tmp_path / "work"),
+                 "--no-progress"]) == 0
+    assert "1000 transitions, 1 episodes" in capsys.readouterr().out
+    assert load_hdf5(out).metadata["task"] == "antmaze-large-play"
+    assert main(["data", "build", "antmaze-large-play", "--episodes", "3", "--out", str(tmp_path / "y.hdf5")]) == 2
+    assert "--episodes" in capsys.readouterr().err
+    assert main(["data", "build", "hopper-medium", "--preset", "smoke", "--out", str(tmp_path / "z.hdf5")]) == 2
+    assert "--preset" in capsys.readouterr().err
+
+
+def test_summary_scores_an_antmaze_episode_100_if_it_reaches_the_goal_however_long_it_stays(built: Path) -> None:
+    ds = load_hdf5(built)
+    ds.infos["success"] = np.zeros(ds.n_transitions, np.float32)
+    ds.infos["success"][150:190] = 1.0  # the second episode sits at the goal for 40 steps
+    ds.rewards[:] = ds.infos["success"]
+    s = summarize(ds)
+    assert s["success_rate"] == 0.5 and s["n_successful_episodes"] == 1
+    assert (s["normalized_score_min"], s["normalized_score_max"], s["normalized_score_mean"]) == (0.0, 100.0, 50.0)
