@@ -63,7 +63,9 @@ def run_speed(args: argparse.Namespace) -> int:
         parts = [f"{name:16s}"]
         for key, fmt in (("pairs_per_s", "{:9.1f} pairs/s"), ("transitions_per_s", "{:10.0f} transitions/s"),
                          ("updates_per_s", "{:8.1f} updates/s"), ("gflops", "{:7.1f} GFLOP/s"),
-                         ("fraction_of_peak", "{:6.1%} of fp32 peak"), ("peak_rss_mb", "RSS {:.0f} MB")):
+                         ("fraction_of_peak", "{:6.1%} of fp32 peak"), ("peak_rss_mb", "RSS {:.0f} MB"),
+                         ("speedup_vs_plain", "{:.2f}x the plain CORL update"),
+                         ("stacked_speedup", "stacked seeds {:.2f}x separate runs")):
             if key in row:
                 parts.append(fmt.format(row[key]))
         print("  ".join(parts))

@@ -66,11 +66,12 @@ class IQLConfig(ConfigDict):
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {"steps": 500, "eval_every": 250, "eval_episodes": 2, "final_eval_episodes": 2,
               "checkpoint_every": 250, "log_every": 50},
+    # cpu and paper compile the update: its one-time compilation (10-60 s) is repaid within a few thousand updates.
     "cpu": {"steps": 100_000, "eval_every": 10_000, "eval_episodes": 10, "final_eval_episodes": 50,
-            "checkpoint_every": 10_000, "log_every": 1_000},
+            "checkpoint_every": 10_000, "log_every": 1_000, "compile": True},
     # The paper protocol: evaluation cadence and episodes from the task (10 every 5k; AntMaze 100 every 100k).
     "paper": {"steps": 1_000_000, "eval_every": None, "eval_episodes": None, "final_eval_episodes": None,
-              "checkpoint_every": 50_000, "log_every": 5_000},
+              "checkpoint_every": 50_000, "log_every": 5_000, "compile": True},
 }
 
 
