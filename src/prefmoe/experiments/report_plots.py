@@ -139,7 +139,9 @@ def plot_routing(data: SweepData) -> Any:
     ticks = []
     for label in labels:
         amis = [a for a in (r.reward["routing"].get("ami_type") for r in groups[label]) if a is not None]
-        ticks.append(label + (f"\nAMI(type) {round(float(np.mean(amis)), 2) or 0.0:.2f}" if amis else ""))
+        task, column = label.split("\n", 1)
+        text = "\n".join([task, *column.split(" ")])  # one setting per line, so long column names do not overlap
+        ticks.append(text + (f"\nAMI(type) {round(float(np.mean(amis)), 2) or 0.0:.2f}" if amis else ""))
     ax.set_xticks(np.arange(n), ticks, fontsize=7)
     ax.set_ylabel("mean gate weight (load)")
     ax.set_title("PrefMoE routing: expert load per run group (error bars: std over seeds)", fontsize=9)
