@@ -524,43 +524,38 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
         md += [f"Note: {PUBLISHED_CAVEAT}", "", "### Published reference (the paper's Table 1)", "",
                published_markdown(table.tasks), ""]
     if paired:
-        md += ["## Paired comparisons", "",
-               "Differences in the main metric between PrefMoE and each baseline over runs matched by task, seed and "
-               "every other setting; 95% percentile bootstrap over the matched runs.", "",
-               "| PrefMoE | baseline | mean difference | 95% CI | matched runs | tasks higher |",
-               "|---|---|---|---|---|---|"]
-        md += [f"| {p['prefmoe']} | {p['baseline']} | {p['mean_diff']:+.2f} | "
-               f"{_ci_text(p['ci95'])} | "
-               f"{p['n_pairs']} | {p['tasks_won']} / {p['n_tasks']} |" for p in paired]
-        md.append("")
+        md += _md_section(
+            "Paired comparisons",
+            "Differences in the main metric between PrefMoE and each baseline over runs matched by task, seed and "
+            "every other setting; 95% percentile bootstrap over the matched runs.",
+            ["PrefMoE", "baseline", "mean difference", "95% CI", "matched runs", "tasks higher"],
+            [[p["prefmoe"], p["baseline"], f"{p['mean_diff']:+.2f}", _ci_text(p["ci95"]), str(p["n_pairs"]),
+              f"{p['tasks_won']} / {p['n_tasks']}"] for p in paired])
     if reward_rows:
-        md += ["## Reward-model metrics", "",
-               "Validation accuracy on held-out crowd labels, accuracy on the task reward's preferences, the pool's "
-               "Bayes ceiling (the best validation accuracy any model can reach on these noisy labels), the Spearman "
-               "correlation of predicted and true segment returns, and the AMI of the expert choice with the "
-               "annotator type (PrefMoE family). Percent, mean ± std over seeds.", "",
-               "| task | column | seeds | val acc | task-reward acc | Bayes ceiling | return Spearman | AMI type |",
-               "|---|---|---|---|---|---|---|---|"]
-        md += [f"| {r['task']} | {r['column']} | {r['n']} | {_ms(r['val_accuracy'], 100)} | "
-               f"{_ms(r['gt_accuracy'], 100)} | {_ms(r['bayes_ceiling'], 100)} | {_ms(r['return_spearman'], 1, 3)} | "
-               f"{_ms(r['ami_type'], 1, 3)} |"
-               for r in reward_rows]
-        md.append("")
+        md += _md_section(
+            "Reward-model metrics",
+            "Validation accuracy on held-out crowd labels, accuracy on the task reward's preferences, the pool's "
+            "Bayes ceiling (the best validation accuracy any model can reach on these noisy labels), the Spearman "
+            "correlation of predicted and true segment returns, and the AMI of the expert choice with the "
+            "annotator type (PrefMoE family). Percent, mean ± std over seeds.",
+            ["task", "column", "seeds", "val acc", "task-reward acc", "Bayes ceiling", "return Spearman", "AMI type"],
+            [[r["task"], r["column"], str(r["n"]), _ms(r["val_accuracy"], 100), _ms(r["gt_accuracy"], 100),
+              _ms(r["bayes_ceiling"], 100), _ms(r["return_spearman"], 1, 3), _ms(r["ami_type"], 1, 3)]
+             for r in reward_rows])
     routing = routing_rows(data)
     if routing:
-        md += ["## Routing", "",
-               "PrefMoE-family runs, on the validation pairs' segments: the routing mutual information H(mean g) - "
-               "mean H(g) (0 when the router gives every segment the same weights), the mean routing entropy (nats), "
-               "the largest expert's share of the load (1/K when balanced), and the adjusted mutual information of "
-               "each pair's argmax expert with its annotator's latent type, its annotator and whether its label was "
-               "corrupted (0 = chance). Mean ± std over seeds.", "",
-               "| task | column | seeds | K | routing MI | routing entropy | max expert load | AMI type | "
-               "AMI annotator | AMI corrupted |",
-               "|---|---|---|---|---|---|---|---|---|---|"]
-        md += [f"| {r['task']} | {r['column']} | {r['n']} | {r['experts']} | {_ms(r['mutual_information'], 1, 4)} | "
-               f"{_ms(r['entropy'], 1, 3)} | {_ms(r['max_load'], 1, 3)} | {_ms(r['ami_type'], 1, 3)} | "
-               f"{_ms(r['ami_annotator'], 1, 3)} | {_ms(r['ami_corrupted'], 1, 3)} |" for r in routing]
-        md.append("")
+        md += _md_section(
+            "Routing",
+            "PrefMoE-family runs, on the validation pairs' segments: the routing mutual information H(mean g) - "
+            "mean H(g) (0 when the router gives every segment the same weights), the mean routing entropy (nats), "
+            "the largest expert's share of the load (1/K when balanced), and the adjusted mutual information of "
+            "each pair's argmax expert with its annotator's latent type, its annotator and whether its label was "
+            "corrupted (0 = chance). Mean ± std over seeds.",
+            ["task", "column", "seeds", "K", "routing MI", "routing entropy", "max expert load", "AMI type",
+             "AMI annotator", "AMI corrupted"],
+            [[r["task"], r["column"], str(r["n"]), str(r["experts"]), _ms(r["mutual_information"], 1, 4),
+              _ms(r["entropy"], 1, 3), _ms(r["max_load"], 1, 3), _ms(r["ami_type"], 1, 3),
+              _ms(r["ami_annotator"], 1, 3), _ms(r["ami_corrupted"], 1, 3)] for r in routing])
     if figures:
         md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
     md += ["## Files", "", "`table.tex`, `table.csv` (the main table), `cells.csv` (every cell), `paired.csv`.", ""]
@@ -569,6 +564,12 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     for p in figures:
         written[f"plots/{p.name}"] = p
     return written
+
+
+def _md_section(title: str, caption: str, header: list[str], rows: list[list[str]]) -> list[str]:
+    """Markdown lines of a `## title` section: its caption, then a table of `header` and `rows`."""
+    return [f"## {title}", "", caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(row) + " |" for row in rows), ""]
 
 
 def _ci_text(ci: list[float]) -> str:
