@@ -41,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--eval-episodes", type=int, help="episodes per periodic evaluation (default: the preset's)")
     t.add_argument("--final-episodes", type=int, help="episodes of the final evaluation (default: the preset's)")
     t.add_argument("--compile", action="store_true",
-                   help="torch.compile the IQL update: ~25%% less CPU per update after a 10-60 s compilation")
+                   help="torch.compile the IQL update (the cpu and paper presets already do): 9-15%% more "
+                        "updates/s measured here, after a 10-60 s compilation")
     t.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's; 1 on a busy machine)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="print the result JSON")

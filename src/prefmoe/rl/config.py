@@ -58,7 +58,7 @@ class IQLConfig(ConfigDict):
     device: str = "auto"
     """`auto` (cuda if available), `cpu` or `cuda`."""
     compile: bool = False
-    """torch.compile IQL's update (prefmoe.rl.iql.CompiledStep): about a quarter less CPU time per update at the
+    """torch.compile IQL's update (prefmoe.rl.iql.CompiledStep): 9-15% more updates/s measured at the
     reference size after a one-time compilation of 10-60 s, so it pays from a few thousand updates on; results equal
     the uncompiled update's within float tolerance (not bitwise); falls back to uncompiled where compiling fails."""
 

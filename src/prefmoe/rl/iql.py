@@ -150,7 +150,7 @@ class IQLStep:
 
 
 class CompiledStep:
-    """torch.compile of an IQLStep: inductor fuses its elementwise work (about a quarter less CPU time per update at
+    """torch.compile of an IQLStep: inductor fuses its elementwise work (9-15% more updates/s measured at
     the reference size) after a one-time compilation (10-60 s on CPU). If a call fails, it warns and runs the step
     uncompiled from then on (a real error then raises from the uncompiled step). The results equal the
     uncompiled step's within float tolerance, not bitwise."""
