@@ -19,10 +19,10 @@ test: install
 test-all: install
 	$(PY) -m pytest -q -m ""
 
-# The main job on its embedded default (button-press, 10-annotator crowd, PrefMoE) at the smoke budget, so a new
-# machine shows the whole pipeline in minutes; `prefmoe run` alone is the same job at the cpu preset.
+# The main job on its embedded default: button-press, a simulated 10-annotator crowd, PrefMoE, the cpu preset
+# (about 15 minutes on 2 cores, plus building the button-press dataset on a fresh machine).
 demo: install
-	$(VENV)/bin/prefmoe run --preset smoke --out runs/demo
+	$(VENV)/bin/prefmoe run --out runs/demo
 
 lint: install
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import copy
 import math
+import sys
 from dataclasses import replace
 
 import pytest
@@ -186,3 +187,27 @@ def test_compiled_update_matches_the_uncompiled_one() -> None:
                                                                                           step), rtol=1e-4, atol=1e-5)
     for a, b in zip(_params(algo), _params(ref), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_adam_falls_back_to_torch_step_where_the_private_fused_op_is_refused(monkeypatch: pytest.MonkeyPatch
+                                                                            ) -> None:
+    algo, buffer, gen = _setup()
+    ref = copy.deepcopy(algo)
+    ref._adam.step = ref.optimizer.step  # type: ignore[method-assign]
+    ref_gen = copy.deepcopy(gen)
+
+    real = torch._fused_adam_
+
+    def refuse(*args: object, **kwargs: object) -> None:  # torch's own Adam still gets the op, our direct call not
+        if sys._getframe(1).f_globals["__name__"] == "prefmoe.rl.iql":
+            raise TypeError("_fused_adam_() got an unexpected keyword argument")
+        real(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "_fused_adam_", refuse)
+    for step in range(5):
+        algo.update(buffer.sample(32, gen), step)
+        ref.update(buffer.sample(32, ref_gen), step)
+    assert not algo._adam.fast and algo._adam._calls is None
+    assert all(torch.equal(a, b) for a, b in zip(_params(algo), _params(ref), strict=True))
+    monkeypatch.delattr(torch, "_fused_adam_")
+    assert not IQL(3, 2, TINY, torch.Generator().manual_seed(0), torch.device("cpu"))._adam.fast

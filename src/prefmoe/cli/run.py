@@ -32,16 +32,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _doc(name: str) -> str:
+    """The attribute docstring right below field `name` of PipelineConfig ("" where the field has none)."""
     import inspect
 
     from prefmoe.experiments.pipeline import PipelineConfig
 
     source = inspect.getsource(PipelineConfig)
-    marker = f"    {name}:"
+    marker = f"\n    {name}:"
     if marker not in source:
         return ""
-    after = source.split(marker, 1)[1].split('"""')
-    return after[1].strip() if len(after) > 1 else ""
+    below = source.split(marker, 1)[1].split("\n", 1)[1].lstrip()
+    return below[3:].split('"""', 1)[0].strip() if below.startswith('"""') else ""
 
 
 def run(args: argparse.Namespace) -> int:

@@ -83,6 +83,7 @@ class PipelineConfig(ConfigDict):
     stage: str = "all"
     """`all`, or `reward` to stop after the reward model's metrics."""
     device: str = "auto"
+    """`auto` (cuda where torch sees a GPU), `cpu` or `cuda`."""
     threads: int | None = None
     """torch threads; None: torch's default. Recorded because results depend on it."""
     labels: str | None = None

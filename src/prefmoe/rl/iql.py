@@ -178,11 +178,15 @@ class AdamStep:
     arguments, so the result is bit-identical, over the groups that share their hyperparameters. The first step
     (before Adam has state), a non-fused optimizer or options the call does not cover go through
     `optimizer.step()`; so does a step after a merged group's learning rate changed (then the plan is redone).
+    `_fused_adam_` is a private torch op: where a torch build lacks it or refuses the call (another signature), the
+    step is undone and every later step goes through `optimizer.step()`.
     """
 
     def __init__(self, optimizer: torch.optim.Adam) -> None:
         self.optimizer = optimizer
         self._calls: list[tuple[list[int], list[list[torch.Tensor]]]] | None = None
+        self.fast = hasattr(torch, "_fused_adam_") and hasattr(torch, "_foreach_add_")
+        """False once the private op is missing or refused: plain `optimizer.step()` from then on."""
 
     def reset(self) -> None:
         """Forget the state tensors (the optimizer's load_state_dict replaces them)."""
@@ -214,15 +218,23 @@ class AdamStep:
             self._calls = None
         if self._calls is None:
             self.optimizer.step()
-            self._calls = self._plan()
+            self._calls = self._plan() if self.fast else None
             return
-        for indices, (params, grads, exp_avgs, exp_avg_sqs, steps) in self._calls:
+        for k, (indices, (params, grads, exp_avgs, exp_avg_sqs, steps)) in enumerate(self._calls):
             g = groups[indices[0]]
             beta1, beta2 = g["betas"]
             torch._foreach_add_(steps, 1)
-            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
-                               beta1=beta1, beta2=beta2, weight_decay=0.0, eps=g["eps"], maximize=False,
-                               grad_scale=None, found_inf=None)
+            try:
+                torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=g["lr"],
+                                   beta1=beta1, beta2=beta2, weight_decay=0.0, eps=g["eps"], maximize=False,
+                                   grad_scale=None, found_inf=None)
+            except (TypeError, RuntimeError):
+                if k:  # an earlier call of this step went through: this torch takes the call, the error is real
+                    raise
+                torch._foreach_add_(steps, -1)
+                self.fast, self._calls = False, None
+                self.optimizer.step()
+                return
 
 
 class IQL:
