@@ -147,3 +147,18 @@ def test_register_spec_runner_adds_packaged_specs_and_a_spec_path_subcommand_to_
                               "hopper-medium-replay", "--models", "mr", "--list"])
     assert args.func(args) == 0
     assert len(capsys.readouterr().out.strip().splitlines()) == 4  # four flip rates
+
+
+def test_a_cell_held_by_another_runner_is_left_to_it_and_not_recorded_as_failed(button_press, tmp_path):
+    spec = _spec(button_press, [{"model": "mr", "stage": "reward"}], seeds=[0, 1])
+    cells = resolve_cells(spec)
+    held = cells[0]
+    lock = tmp_path / "sw" / "cells" / held.cell_id / ".lock"
+    lock.parent.mkdir(parents=True)
+    lock.write_text(json.dumps({"host": "another-machine", "pid": 1}))
+    summary = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    assert summary.elsewhere == [held.cell_id] and len(summary.done) == 1 and summary.failed == []
+    assert load_records(tmp_path / "sw", "failures") == [] and lock.exists()
+    lock.unlink()  # that runner is gone: the next call runs the cell
+    again = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    assert again.done == [held.cell_id] and again.skipped == 1 and again.elsewhere == []

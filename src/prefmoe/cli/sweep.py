@@ -107,6 +107,8 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
         print(f"  failures (error in {args.out}/failures/<cell>.json): {', '.join(summary.failed)}")
     if summary.missing:
         print(f"  missing (reason in {args.out}/missing/<cell>.json): {len(summary.missing)} cells")
+    if summary.elsewhere:
+        print(f"  left to another runner of this folder (held or finished meanwhile): {', '.join(summary.elsewhere)}")
     print(f"  report: prefmoe report {args.out}")
     return 1 if summary.failed else 0
 

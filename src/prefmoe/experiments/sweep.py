@@ -3,12 +3,15 @@
 Layout of a sweep folder:
 
     spec.json                 the spec and the run-time overrides of the latest call
-    cells/<cell_id>/          the cell's pipeline run folder (stages resume inside it) and its log.txt
+    cells/<cell_id>/          the cell's pipeline run folder (stages resume inside it) and its log.txt; a
+                              `.lock` while a runner holds the cell (cell_lock.py)
     results/<cell_id>.json    one finished run: config, result, timings (written atomically, never rewritten)
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
 
 A cell with a result file is skipped, so a killed sweep restarted with the same command redoes no finished run.
+Several runners may share one folder (two `prefmoe bench` calls with overlapping cells, or machines on a shared
+disk): a cell another runner holds, or finishes meanwhile, is left to it and counted as `elsewhere`.
 A result holds nothing that depends on where or when it ran except `timings`; the local and Ray backends write
 the same bytes elsewhere.
 """
@@ -27,6 +30,7 @@ from typing import Any
 from prefmoe.atomic import write_json
 from prefmoe.data.locate import DataLocator
 from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.cell_lock import cell_lock
 from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
 from prefmoe.experiments.spec import Cell, Spec
 
@@ -63,10 +67,12 @@ class SweepSummary:
     done: list[str] = field(default_factory=list)
     failed: list[str] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
+    elsewhere: list[str] = field(default_factory=list)
+    """Cells another runner of the same folder held, or finished, when this call came to them."""
 
     def to_json(self) -> dict[str, Any]:
         return {"total": self.total, "skipped": self.skipped, "done": self.done, "failed": self.failed,
-                "missing": self.missing}
+                "missing": self.missing, "elsewhere": self.elsewhere}
 
 
 def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
@@ -84,10 +90,18 @@ def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
 
 
 def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[str, Any]:
-    """Run one cell into its folder; returns the record to store (status `done` or `failed`), never raises."""
+    """Run one cell into its folder; returns the record to store (status `done` or `failed`), or status
+    `elsewhere` (not stored) when another runner holds the cell or has finished it; never raises."""
     layout = SweepLayout(Path(sweep_dir))
     out = layout.cell_dir(cell.cell_id)
     out.mkdir(parents=True, exist_ok=True)
+    with cell_lock(out) as holder:
+        if holder is not None or layout.result(cell.cell_id).exists():
+            return {"cell_id": cell.cell_id, "status": "elsewhere", "holder": holder}
+        return _run_held_cell(cell, out, locator)
+
+
+def _run_held_cell(cell: Cell, out: Path, locator: DataLocator) -> dict[str, Any]:
     t0 = time.time()
     with (out / "log.txt").open("a") as log_file:
         def log(message: str) -> None:
@@ -149,7 +163,7 @@ class Progress:
 
     def __init__(self, total: int, skipped: int, show: bool, write: Callable[[str], None]) -> None:
         self.total, self.skipped, self.show, self.write = total, skipped, show, write
-        self.done = self.failed = self.missing = self.running = 0
+        self.done = self.failed = self.missing = self.running = self.elsewhere = 0
         self.t0 = time.time()
         self.bar = None
         if show:
@@ -159,21 +173,22 @@ class Progress:
 
     def line(self) -> str:
         finished = self.done + self.failed
-        todo = self.total - self.skipped - self.missing - finished
+        todo = self.total - self.skipped - self.missing - self.elsewhere - finished
         elapsed = time.time() - self.t0
         left = f"{elapsed / finished * todo / 60:.1f} min left" if finished else "time left unknown"
+        other = f", {self.elsewhere} left to another runner" if self.elsewhere else ""
         return (f"{self.skipped + self.done}/{self.total} done ({self.skipped} reused), {self.running} running, "
-                f"{self.failed} failed, {self.missing} missing; {left}")
+                f"{self.failed} failed, {self.missing} missing{other}; {left}")
 
     def update(self, event: str, cell_id: str = "") -> None:
-        if event in ("done", "failed", "missing"):
+        if event in ("done", "failed", "missing", "elsewhere"):
             setattr(self, event, getattr(self, event) + 1)
         if event == "start":
             self.running += 1
-        if event in ("done", "failed"):
+        if event in ("done", "failed", "elsewhere"):
             self.running -= 1
         if self.bar is not None:
-            if event in ("done", "failed", "missing"):
+            if event in ("done", "failed", "missing", "elsewhere"):
                 self.bar.update(1)
             self.bar.set_postfix_str(f"running {self.running}, failed {self.failed}, missing {self.missing}")
         elif event != "start":
@@ -218,8 +233,11 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
     try:
         run = _run_ray if backend == "ray" else _run_local
         for record in run(todo, layout, locator, address, gpus_per_cell, bar):
-            store_record(layout, record)
-            (summary.done if record["status"] == "done" else summary.failed).append(record["cell_id"])
+            if record["status"] == "elsewhere":
+                summary.elsewhere.append(record["cell_id"])
+            else:
+                store_record(layout, record)
+                (summary.done if record["status"] == "done" else summary.failed).append(record["cell_id"])
             bar.update(record["status"], record["cell_id"])
     finally:
         bar.close()

@@ -1,0 +1,50 @@
+"""A cell is run by one runner at a time: the lock is exclusive, released after use, taken over when its holder on
+this host is gone, and respected when it comes from another host."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from prefmoe.experiments.cell_lock import LOCK_NAME, cell_lock, read_holder
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_the_lock_is_held_inside_the_block_and_released_after(tmp_path: Path) -> None:
+    with cell_lock(tmp_path) as holder:
+        assert holder is None
+        assert read_holder(tmp_path)["pid"] == os.getpid()
+    assert read_holder(tmp_path) is None
+
+
+def test_a_held_cell_is_refused_to_a_second_taker_and_names_the_holder(tmp_path: Path) -> None:
+    with cell_lock(tmp_path) as first, cell_lock(tmp_path) as second:
+        assert first is None
+        assert second is not None and second["pid"] == os.getpid()
+        assert (tmp_path / LOCK_NAME).exists()  # the refused taker does not release the holder's lock
+    assert read_holder(tmp_path) is None
+
+
+def test_a_lock_of_a_gone_process_on_this_host_is_taken_over(tmp_path: Path) -> None:
+    (tmp_path / LOCK_NAME).write_text(json.dumps({"host": socket.gethostname(), "pid": _dead_pid()}))
+    with cell_lock(tmp_path) as holder:
+        assert holder is None and read_holder(tmp_path)["pid"] == os.getpid()
+
+
+def test_a_lock_from_another_host_or_unreadable_is_respected(tmp_path: Path) -> None:
+    (tmp_path / LOCK_NAME).write_text(json.dumps({"host": "elsewhere.example", "pid": 1}))
+    with cell_lock(tmp_path) as holder:
+        assert holder == {"host": "elsewhere.example", "pid": 1}
+    assert read_holder(tmp_path) == {"host": "elsewhere.example", "pid": 1}
+    (tmp_path / LOCK_NAME).write_text("{half a reco")
+    with cell_lock(tmp_path) as holder:
+        assert holder == {}
