@@ -95,3 +95,17 @@ def test_every_run_flag_has_its_own_help_from_the_field_docstring():
     assert all(helps.values()), [name for name, text in helps.items() if not text]
     assert len(set(helps.values())) == len(helps)
     assert "cuda" in helps["device"] and "threads" in helps["threads"]
+
+
+def test_the_run_summary_says_where_the_policy_lies_against_the_behaviour_data():
+    from prefmoe.cli.run import format_summary
+
+    def summary(lo: float, hi: float) -> str:
+        result = {"config": {"task": "button-press", "model": "mr", "preset": "cpu", "seed": 0},
+                  "dataset": {"n_transitions": 10, "n_episodes": 1, "success_rate": 0.43},
+                  "eval": {"metric": "success_rate", "score": (lo + hi) / 2, "ci95": [lo, hi], "episodes": 50}}
+        return format_summary(result, "out")
+
+    assert "its 95% CI lies below the behaviour data's 43.0" in summary(5.6, 23.8)
+    assert "its 95% CI lies above the behaviour data's 43.0" in summary(54.2, 79.2)
+    assert "its 95% CI includes the behaviour data's 43.0" in summary(30.0, 50.0)

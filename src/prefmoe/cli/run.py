@@ -96,14 +96,21 @@ def format_summary(result: dict[str, Any], out: str) -> str:
         name = "success rate" if e["metric"] == "success_rate" else "normalized score"
         lines.append(f"  policy    {name} {e['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {e['episodes']} episodes"
                      f" [final evaluation]")
+        reference = 100 * behaviour if behaviour is not None else ds.get("normalized_score_mean")
+        if reference is not None:
+            side = "above" if lo > reference else "below" if hi < reference else "includes"
+            where = f"lies {side}" if side != "includes" else "includes"
+            lines.append(f"            its 95% CI {where} the behaviour data's {reference:.1f}")
         best = e.get("best")
         if best:
             lines.append(f"            best periodic evaluation {best.get('score', float('nan')):.1f} at step "
                          f"{best.get('step')} (optimistic: chosen after the fact)")
     if "stages" in result:
         total = sum(s["seconds"] for s in result["stages"].values())
+        order = {name: i for i, name in enumerate(("pool", "reward", "relabel", "policy"))}
+        stages = sorted(result["stages"].items(), key=lambda kv: order.get(kv[0], len(order)))
         lines.append(f"  time      {total / 60:.1f} min in stages " +
-                     ", ".join(f"{k} {v['seconds']:.0f}s" for k, v in result["stages"].items()))
+                     ", ".join(f"{k} {v['seconds']:.0f}s" for k, v in stages))
     return "\n".join(lines)
 
 
