@@ -9,7 +9,7 @@ import pytest
 
 from prefmoe.cli.main import main
 from prefmoe.data.build_metaworld import build_metaworld, default_config
-from prefmoe.data.locate import DataLocator
+from prefmoe.data.locate import DataLocator, load_dataset
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
 
@@ -109,3 +109,26 @@ def test_the_run_summary_says_where_the_policy_lies_against_the_behaviour_data()
     assert "its 95% CI lies below the behaviour data's 43.0" in summary(5.6, 23.8)
     assert "its 95% CI lies above the behaviour data's 43.0" in summary(54.2, 79.2)
     assert "its 95% CI includes the behaviour data's 43.0" in summary(30.0, 50.0)
+
+
+def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged():
+    from prefmoe.experiments.spec import cell_id
+
+    earlier = {"annotators": None, "assignment": "random", "balance_coef": None, "crowd": "mixed", "dataset": None,
+               "device": "cpu", "experts": None, "flip_rate": 0.0, "labels": None, "model": "oracle", "pairs": 2000,
+               "policy_steps": None, "pool_seed": 0, "preset": "cpu", "reward_epochs": None, "seed": 0,
+               "segment_len": None, "stage": "all", "subsample": None, "task": "button-press", "threads": 1}
+    config = PipelineConfig.from_dict(earlier)  # written by 0.1.0 before relabel_stride existed
+    assert config.relabel_stride == 1 and config.to_dict() == earlier
+    assert cell_id(config) == "button-press--oracle--s0--72d0406a4b"  # the id 0.1.0 gave this cell
+    strided = config.replace(relabel_stride=20)
+    assert strided.to_dict()["relabel_stride"] == 20 and cell_id(strided) != cell_id(config)
+    with pytest.raises(PrefMoEError, match="relabel_stride"):
+        PipelineConfig(relabel_stride=0).validate()
+
+
+def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path):
+    result = run_pipeline(_config(button_press, model="pt", relabel_stride=20), tmp_path / "run",
+                          _locator(tmp_path), log=lambda _m: None, progress=False)
+    meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
+    assert meta["stride"] == 20 and meta["exact"] is False and result["config"]["relabel_stride"] == 20

@@ -39,6 +39,7 @@ from prefmoe.rl.policy_run import train_policy
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
 
+LATER_FIELDS: dict[str, Any] = {"relabel_stride": 1}  # PipelineConfig fields added after 0.1.0, and their defaults
 ORACLE = "oracle"  # IQL on the dataset's true reward
 BC = "bc"  # behaviour cloning: no reward at all
 REFERENCE_METHODS = (ORACLE, BC)
@@ -90,6 +91,18 @@ class PipelineConfig(ConfigDict):
     """A pool file to use instead of the simulated crowd."""
     dataset: str | None = None
     """A dataset path to use instead of the task's (found or built) dataset."""
+    relabel_stride: int = 1
+    """Relabel stride: 1 (exact sliding window, the default); S > 1 gives each window's last S rewards, and S = the
+    segment length tiles episodes into training-like segments (`prefmoe relabel --stride`)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields, leaving out those added after 0.1.0 while they hold their default (so the ids and run
+        folders of earlier cells stay valid)."""
+        values = super().to_dict()
+        for name, default in LATER_FIELDS.items():
+            if values[name] == default:
+                del values[name]
+        return values
 
     def validate(self) -> TaskSpec:
         task = get_task(self.task)
@@ -100,6 +113,8 @@ class PipelineConfig(ConfigDict):
             raise PrefMoEError(f"unknown preset {self.preset!r} (choose from {', '.join(SEGMENT_LEN_PRESETS)})")
         if self.stage not in ("all", "reward"):
             raise PrefMoEError(f"unknown stage {self.stage!r} (choose `all` or `reward`)")
+        if self.relabel_stride < 1:
+            raise PrefMoEError(f"relabel_stride must be at least 1, got {self.relabel_stride}")
         return task
 
     def pool_segment_len(self, task: TaskSpec) -> int:
@@ -219,7 +234,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             from prefmoe.training.run import load_reward_model
 
             model, model_config = load_reward_model(reward_dir, device=config.device)
-            save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir), relabeled)
+            save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
+                                      stride=config.relabel_stride), relabeled)
 
         stages.run("relabel", relabeled, relabel_stage)
         policy_data = load_dataset(relabeled)
