@@ -21,7 +21,7 @@ import torch
 
 from prefmoe.atomic import write_json
 from prefmoe.data.locate import load_dataset
-from prefmoe.relabel.relabel import relabel_fidelity, relabel_horizon, relabel_rewards, true_rewards
+from prefmoe.relabel.relabel import relabel_fidelity, relabel_horizon, relabel_rewards
 from prefmoe.training.run import load_reward_model
 
 
@@ -30,7 +30,6 @@ def check(run: str, dataset_path: str, strides: list[int], threads: int) -> dict
     model, config = load_reward_model(run)
     dataset = load_dataset(dataset_path)
     horizon = relabel_horizon(config)
-    truth = true_rewards(dataset)
     rows, exact = [], None
     for stride in [1, *[s for s in strides if s != 1]]:
         start = time.perf_counter()
@@ -38,14 +37,13 @@ def check(run: str, dataset_path: str, strides: list[int], threads: int) -> dict
         seconds = time.perf_counter() - start
         if exact is None:
             exact = learned
-        vs_exact = relabel_fidelity(dataset, learned, exact) if stride > 1 else {"spearman_step": 1.0,
-                                                                                 "spearman_return": 1.0}
-        vs_true = relabel_fidelity(dataset, learned, truth) if truth is not None else {}
+        vs_exact = relabel_fidelity(dataset, learned, exact)
+        vs_true = relabel_fidelity(dataset, learned)  # against the true reward (None values where it has none)
         rows.append({"stride": stride, "seconds": seconds, "transitions_per_s": dataset.n_transitions / seconds,
                      "exact_spearman_step": vs_exact["spearman_step"],
                      "exact_spearman_return": vs_exact["spearman_return"],
-                     "true_spearman_step": vs_true.get("spearman_step"),
-                     "true_spearman_return": vs_true.get("spearman_return"),
+                     "true_spearman_step": vs_true["spearman_step"],
+                     "true_spearman_return": vs_true["spearman_return"],
                      "max_abs_diff": float(np.max(np.abs(learned - exact)))})
     return {"run": run, "dataset": dataset_path, "model": config.get("model"), "horizon": horizon,
             "transitions": dataset.n_transitions, "threads": threads, "rows": rows}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
 from prefmoe.errors import PrefMoEError
 
@@ -11,8 +11,16 @@ from prefmoe.errors import PrefMoEError
 class ConfigDict:
     """Mixin for frozen config dataclasses: `to_dict`, `from_dict` (unknown fields raise), `replace`."""
 
+    later_fields: ClassVar[dict[str, Any]] = {}
+    """Fields added after a config's first release, with their defaults: `to_dict` leaves them out while they hold
+    the default, so dicts (and the ids and run folders made from them) written before they existed stay valid."""
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)  # type: ignore[call-overload]
+        values = dataclasses.asdict(self)  # type: ignore[call-overload]
+        for name, default in self.later_fields.items():
+            if values[name] == default:
+                del values[name]
+        return values
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> Self:

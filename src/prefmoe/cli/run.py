@@ -98,8 +98,7 @@ def format_summary(result: dict[str, Any], out: str) -> str:
                      f" [final evaluation]")
         reference = 100 * behaviour if behaviour is not None else ds.get("normalized_score_mean")
         if reference is not None:
-            side = "above" if lo > reference else "below" if hi < reference else "includes"
-            where = f"lies {side}" if side != "includes" else "includes"
+            where = "lies above" if lo > reference else "lies below" if hi < reference else "includes"
             lines.append(f"            its 95% CI {where} the behaviour data's {reference:.1f}")
         best = e.get("best")
         if best:

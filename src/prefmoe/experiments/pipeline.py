@@ -12,7 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -39,7 +39,6 @@ from prefmoe.rl.policy_run import train_policy
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
 
-LATER_FIELDS: dict[str, Any] = {"relabel_stride": 1}  # PipelineConfig fields added after 0.1.0, and their defaults
 ORACLE = "oracle"  # IQL on the dataset's true reward
 BC = "bc"  # behaviour cloning: no reward at all
 REFERENCE_METHODS = (ORACLE, BC)
@@ -95,14 +94,7 @@ class PipelineConfig(ConfigDict):
     """Relabel stride: 1 (exact sliding window, the default); S > 1 gives each window's last S rewards, and S = the
     segment length tiles episodes into training-like segments (`prefmoe relabel --stride`)."""
 
-    def to_dict(self) -> dict[str, Any]:
-        """The fields, leaving out those added after 0.1.0 while they hold their default (so the ids and run
-        folders of earlier cells stay valid)."""
-        values = super().to_dict()
-        for name, default in LATER_FIELDS.items():
-            if values[name] == default:
-                del values[name]
-        return values
+    later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1}  # added after 0.1.0: earlier cell ids stay valid
 
     def validate(self) -> TaskSpec:
         task = get_task(self.task)

@@ -181,14 +181,16 @@ class Progress:
                 f"{self.failed} failed, {self.missing} missing{other}; {left}")
 
     def update(self, event: str, cell_id: str = "") -> None:
-        if event in ("done", "failed", "missing", "elsewhere"):
+        ended = event in ("done", "failed", "elsewhere")  # a started cell that is no longer running here
+        counted = ended or event == "missing"
+        if counted:
             setattr(self, event, getattr(self, event) + 1)
         if event == "start":
             self.running += 1
-        if event in ("done", "failed", "elsewhere"):
+        if ended:
             self.running -= 1
         if self.bar is not None:
-            if event in ("done", "failed", "missing", "elsewhere"):
+            if counted:
                 self.bar.update(1)
             self.bar.set_postfix_str(f"running {self.running}, failed {self.failed}, missing {self.missing}")
         elif event != "start":
