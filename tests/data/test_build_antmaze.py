@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 
 from prefmoe.cli.main import main
-from prefmoe.data.antmaze_controller import ControllerTask, TargetReachAnt, controller_obs
-from prefmoe.data.build_antmaze import PRESETS, AntMazeBuildConfig, build_antmaze, play_episode, preset_config
+from prefmoe.data.antmaze_controller import ControllerTask, TargetReachAnt, controller_obs, torso_yaw
+from prefmoe.data.build_antmaze import (
+    PRESETS,
+    AntMazeBuildConfig,
+    build_antmaze,
+    play_episode,
+    preset_config,
+    waypoint_speed,
+)
 from prefmoe.data.hdf5 import load_hdf5
 from prefmoe.data.sac_snapshots import SACTrainConfig
 from prefmoe.data.summary import summarize
@@ -146,16 +153,37 @@ def test_killed_and_resumed_build_equals_the_uninterrupted_one(built: Path, tmp_
     assert [p.name for p in tmp_path.iterdir() if p.is_dir()] == [Path(a.metadata["controller_work_dir"]).name]
 
 
+def _maze_obs(yaw: float) -> np.ndarray:
+    """A 29-d maze observation at x-y (1, 2) whose torso is turned by `yaw` about the vertical axis."""
+    obs = np.arange(29.0)
+    obs[:2] = [1.0, 2.0]
+    obs[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]  # MuJoCo's (w, x, y, z)
+    return obs
+
+
 def test_controller_sees_the_target_relative_to_the_torso_not_its_xy() -> None:
     env = TargetReachAnt(ControllerTask())
     obs, _ = env.reset(seed=0)
     assert obs.shape == (29,)
-    maze_obs = np.arange(29.0)
-    np.testing.assert_array_equal(controller_obs(maze_obs, np.array([10.0, 20.0])),
-                                  np.concatenate([maze_obs[2:], [10.0, 19.0]]))
+    maze_obs = _maze_obs(0.0)
+    np.testing.assert_allclose(controller_obs(maze_obs, np.array([10.0, 20.0])),
+                               np.concatenate([maze_obs[2:], [9.0, 18.0]]))
     _, reward, _, _, _ = env.step(np.zeros(8))
     assert np.isfinite(reward)
     env.close()
+
+
+def test_body_frame_puts_the_target_ahead_whatever_the_heading() -> None:
+    for yaw in (0.5, np.pi / 2, -2.0, 3.0):
+        maze_obs = _maze_obs(yaw)
+        assert torso_yaw(maze_obs) == pytest.approx(yaw)
+        ahead = maze_obs[:2] + 3.0 * np.array([np.cos(yaw), np.sin(yaw)])  # 3 m along the heading
+        np.testing.assert_allclose(controller_obs(maze_obs, ahead)[-2:], [3.0, 0.0], atol=1e-12)
+        left = maze_obs[:2] + 2.0 * np.array([-np.sin(yaw), np.cos(yaw)])  # 2 m to its left
+        np.testing.assert_allclose(controller_obs(maze_obs, left)[-2:], [0.0, 2.0], atol=1e-12)
+        np.testing.assert_allclose(controller_obs(maze_obs, ahead, frame="world")[-2:], ahead - maze_obs[:2])
+    with pytest.raises(PrefMoEError, match="target_frame"):
+        ControllerTask(target_frame="maze")
 
 
 def test_presets_scale_up_to_the_papers_million_transitions() -> None:
@@ -189,7 +217,10 @@ def test_cli_builds_antmaze_and_refuses_other_domains_options(tmp_path: Path,
     assert main(["data", "build", "antmaze-large-play", "--preset", "smoke", "--controller-steps", "1000",
                  "--transitions", "1000", "--out", str(out), "--work-dir", str(tmp_path / "work"),
                  "--no-progress"]) == 0
-    assert "1000 transitions, 1 episodes" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "1000 transitions, 1 episodes" in printed
+    # random actions do not walk: the build says its controller failed
+    assert load_hdf5(out).metadata["waypoint_speed"] < 0.2 and "did not learn to walk" in printed
     assert load_hdf5(out).metadata["task"] == "antmaze-large-play"
     assert main(["data", "build", "antmaze-large-play", "--episodes", "3", "--out", str(tmp_path / "y.hdf5")]) == 2
     assert "--episodes" in capsys.readouterr().err
@@ -205,3 +236,13 @@ def test_summary_scores_an_antmaze_episode_100_if_it_reaches_the_goal_however_lo
     s = summarize(ds)
     assert s["success_rate"] == 0.5 and s["n_successful_episodes"] == 1
     assert (s["normalized_score_min"], s["normalized_score_max"], s["normalized_score_mean"]) == (0.0, 100.0, 50.0)
+
+
+def test_waypoint_speed_is_the_rate_of_closing_on_the_waypoint() -> None:
+    steps = np.arange(10.0)[:, None]
+    toward = np.hstack([0.05 * steps, np.zeros((10, 1))])  # 5 cm per step along x towards (3, 0)
+    arrays = {"infos/waypoint": np.tile([3.0, 0.0], (10, 1)), "observations": np.hstack([toward, np.zeros((10, 27))]),
+              "next_observations": np.hstack([toward + [0.05, 0.0], np.zeros((10, 27))])}
+    assert waypoint_speed(arrays, dt=0.05) == pytest.approx(1.0)
+    arrays["next_observations"] = arrays["observations"].copy()  # standing still
+    assert waypoint_speed(arrays, dt=0.05) == 0.0

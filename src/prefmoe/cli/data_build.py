@@ -139,6 +139,10 @@ def _hidden(text: str) -> tuple[int, ...]:
     return sizes
 
 
+# Below this mean speed (m/s) towards the waypoints an AntMaze build says its controller failed.
+SLOW_WAYPOINT_SPEED = 0.2
+
+
 def _summary(out: Path) -> None:
     from prefmoe.data.hdf5 import load_hdf5
 
@@ -148,3 +152,8 @@ def _summary(out: Path) -> None:
         n_success = sum(bool(ds.infos["success"][ds.episode_slice(i)].max() > 0) for i in range(ds.n_episodes))
         line += f" ({n_success} with a success)"
     print(line)
+    speed = ds.metadata.get("waypoint_speed")
+    if speed is not None and speed < SLOW_WAYPOINT_SPEED:
+        print(f"warning: {out}: the ant closed on its waypoints at only {speed:.2f} m/s (a walking controller makes "
+              f"about 1): its controller did not learn to walk to a target, so the data is an ant moving about in "
+              f"place; see controller_evals in `prefmoe data info`")

@@ -4,11 +4,16 @@ As in D4RL (and Minari's reproduction of it) the controller learns in open space
 (the model the maze uses, without the walls), a target drawn in a disk of radius `target_radius` around the ant
 (D4RL's disk sampler: radius R * U, angle uniform), a new target once the torso is within GOAL_RADIUS of it.
 
-- observation (29): the D4RL maze observation without the torso x-y (27) and the target relative to the torso (2).
-  The absolute x-y is left out, as D4RL's controller left it out: it would tie the policy to the place it learned in.
+- observation (29): the D4RL maze observation without the torso x-y (27) and the target relative to the torso (2),
+  by default in the torso's heading frame (rotated by minus its yaw: "ahead" is always the first coordinate, so the
+  policy need not learn the rotation from the quaternion); `target_frame="world"` keeps world axes. The absolute
+  x-y is left out, as D4RL's controller left it out: it would tie the policy to the place it learned in.
 - reward: progress_weight * (distance to the target before - after) / dt + healthy_reward (while healthy)
   - ctrl_cost_weight * |a|^2. The target is fixed within a step and the distance is continuous, so the progress
-  term telescopes and cannot be farmed by walking back and forth. Ant-v5's weights by default.
+  term telescopes and cannot be farmed by walking back and forth. With Ant-v5's weights (progress 1, control 0.5)
+  walking does not pay: the control cost of a gait (|a|^2 of 2-4) exceeds the progress of about 1 m/s, and a 300k-step
+  SAC run learned to stand still (0.04 m/s towards its targets, measured). The defaults weigh progress 2 and control
+  0.1, so walking at 1 m/s earns about 2.7 per step against 1 for standing.
 - the episode ends when the ant is unhealthy (torso z outside [0.2, 1.0], Ant-v5's rule): a flipped ant is useless.
 
 In the maze, `WaypointController` gives it the BFS waypoint of `Maze.waypoint` (the next cell's centre, or the goal
@@ -31,10 +36,24 @@ from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun, make_sac, tr
 from prefmoe.envs.antmaze import GOAL_RADIUS, Maze
 from prefmoe.errors import PrefMoEError
 
+TARGET_FRAMES = ("body", "world")
 
-def controller_obs(obs: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(29,) the controller's input: the 29-d maze observation without x-y, then the target relative to the torso."""
-    return np.concatenate([obs[2:], np.asarray(target, dtype=np.float64) - obs[:2]])
+
+def torso_yaw(obs: np.ndarray) -> float:
+    """The torso's heading (rad) from the maze observation's quaternion qpos[3:7] (w, x, y, z; MuJoCo's order)."""
+    w, x, y, z = (float(v) for v in obs[3:7])
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def controller_obs(obs: np.ndarray, target: np.ndarray, frame: str = "body") -> np.ndarray:
+    """(29,) the controller's input: the 29-d maze observation without x-y, then the target relative to the torso,
+    in the torso's heading frame (`body`) or in world axes (`world`)."""
+    rel = np.asarray(target, dtype=np.float64) - obs[:2]
+    if frame == "body":
+        yaw = torso_yaw(obs)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rel = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
+    return np.concatenate([obs[2:], rel])
 
 
 @dataclass(frozen=True)
@@ -45,12 +64,14 @@ class ControllerTask:
     """Targets are drawn within this distance (m) of the ant (D4RL: 10)."""
     episode_steps: int = 500
     """Steps per training episode (time limit)."""
-    progress_weight: float = 1.0
+    progress_weight: float = 2.0
     """Weight of the progress term (m/s towards the target)."""
     healthy_reward: float = 1.0
     """Reward per step while the torso height is in [0.2, 1.0] (Ant-v5)."""
-    ctrl_cost_weight: float = 0.5
-    """Weight of the squared-action cost (Ant-v5)."""
+    ctrl_cost_weight: float = 0.1
+    """Weight of the squared-action cost (Ant-v5: 0.5, under which standing still beats walking)."""
+    target_frame: str = "body"
+    """The target's frame in the observation: `body` (the torso's heading) or `world` (D4RL's)."""
 
     def __post_init__(self) -> None:
         if self.target_radius <= GOAL_RADIUS:
@@ -59,6 +80,8 @@ class ControllerTask:
             raise PrefMoEError(f"episode_steps must be at least 1, got {self.episode_steps}")
         if min(self.progress_weight, self.healthy_reward, self.ctrl_cost_weight) < 0:
             raise PrefMoEError("the controller's reward weights must be >= 0")
+        if self.target_frame not in TARGET_FRAMES:
+            raise PrefMoEError(f"target_frame must be one of {', '.join(TARGET_FRAMES)}, got {self.target_frame!r}")
 
     def make_env(self) -> gym.Env:
         return TimeLimit(TargetReachAnt(self), max_episode_steps=self.episode_steps)
@@ -92,7 +115,7 @@ class TargetReachAnt(gym.Env):
         super().reset(seed=seed)
         obs, _ = self._ant.reset(seed=int(self.np_random.integers(2**31 - 1)))
         self._target = self._draw_target(obs[:2])
-        return controller_obs(obs, self._target), {}
+        return controller_obs(obs, self._target, self.task.target_frame), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=np.float64)
@@ -105,7 +128,8 @@ class TargetReachAnt(gym.Env):
         reached = after <= GOAL_RADIUS
         if reached:
             self._target = self._draw_target(obs[:2])
-        return controller_obs(obs, self._target), reward, bool(unhealthy), False, {"reached": reached}
+        return (controller_obs(obs, self._target, self.task.target_frame), reward, bool(unhealthy), False,
+                {"reached": reached})
 
     def close(self) -> None:
         self._ant.close()
@@ -126,9 +150,10 @@ def train_controller(task: ControllerTask, train: SACTrainConfig, seed: int, wor
 class WaypointController:
     """D4RL's navigation policy: the SAC controller walking to the maze's BFS waypoint towards a goal."""
 
-    def __init__(self, model: SAC, maze: Maze) -> None:
+    def __init__(self, model: SAC, maze: Maze, target_frame: str = "body") -> None:
         self.model = model
         self.maze = maze
+        self.target_frame = target_frame
 
     @classmethod
     def from_run(cls, run: TrainingRun, task: ControllerTask, maze: Maze, seed: int
@@ -141,10 +166,10 @@ class WaypointController:
         model = make_sac(env, run.config, seed)
         model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
         env.close()
-        return cls(model, maze), chunk
+        return cls(model, maze, task.target_frame), chunk
 
     def act(self, obs: np.ndarray, goal: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(action (8,), waypoint (2,)) for the maze observation `obs` (29,) and the commanded goal x-y."""
         waypoint = self.maze.waypoint(obs[:2], goal)
-        action, _ = self.model.predict(controller_obs(obs, waypoint), deterministic=deterministic)
+        action, _ = self.model.predict(controller_obs(obs, waypoint, self.target_frame), deterministic=deterministic)
         return np.asarray(action, dtype=np.float64), waypoint

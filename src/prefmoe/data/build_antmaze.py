@@ -178,10 +178,10 @@ def build_antmaze(task: str, out: str | os.PathLike[str], config: AntMazeBuildCo
                                on_chunk=controller_hook, progress=progress)
         controller, best = WaypointController.from_run(run, config.controller, maze, seed)
         controller_meta = {"controller_step": run.evals[best][0], "controller_eval_return": run.evals[best][1]}
-        arrays = _collect(spec, maze, controller, config, seed, play_dir, resume, chunk_episodes, on_chunk,
+        arrays, dt = _collect(spec, maze, controller, config, seed, play_dir, resume, chunk_episodes, on_chunk,
                           progress, {"recipe_id": config.recipe_id(), "seed": seed, **controller_meta})
         infos = {k[len("infos/"):]: v for k, v in arrays.items() if k.startswith("infos/")}
-        metadata = _metadata(spec, maze, config, seed, arrays)
+        metadata = _metadata(spec, maze, config, seed, arrays, dt)
         metadata.update(controller_meta)
         metadata["controller_evals"] = [list(e) for e in run.evals]
         metadata["controller_work_dir"] = str(run.work_dir)
@@ -199,8 +199,9 @@ def build_antmaze(task: str, out: str | os.PathLike[str], config: AntMazeBuildCo
 
 def _collect(spec: TaskSpec, maze: Maze, controller: WaypointController, config: AntMazeBuildConfig, seed: int,
              play_dir: Path, resume: bool, chunk_episodes: int, on_chunk: Callable[[str, int], None] | None,
-             progress: bool, chunk_meta: dict[str, Any]) -> dict[str, np.ndarray]:
-    """All play episodes in order, each chunk of `chunk_episodes` loaded from `play_dir` or collected and saved."""
+             progress: bool, chunk_meta: dict[str, Any]) -> tuple[dict[str, np.ndarray], float]:
+    """All play episodes in order, each chunk of `chunk_episodes` loaded from `play_dir` or collected and saved,
+    and the environment's step duration (s)."""
     if not resume:
         shutil.rmtree(play_dir, ignore_errors=True)
     play_dir.mkdir(parents=True, exist_ok=True)
@@ -229,10 +230,11 @@ def _collect(spec: TaskSpec, maze: Maze, controller: WaypointController, config:
                 if on_chunk is not None:
                     on_chunk("play", k)
             parts.append(chunk)
+        dt = env.dt
     finally:
         bar.close()
         env.close()
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}, dt
 
 
 def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, config: AntMazeBuildConfig,
@@ -274,8 +276,8 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
     return out
 
 
-def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int, arrays: dict[str, np.ndarray]
-              ) -> dict[str, Any]:
+def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int, arrays: dict[str, np.ndarray],
+              dt: float) -> dict[str, Any]:
     n = config.episode_steps
     per_episode = arrays["infos/success"].reshape(-1, n).any(axis=1)  # (E,)
     return {
@@ -303,7 +305,17 @@ def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int,
         "play_goal_cells": [list(c) for c in maze.play_goal_cells],
         "n_commanded_goals_reached": int(arrays["infos/goal_reached"].sum()),
         "n_episodes_reaching_eval_goal": int(per_episode.sum()),
+        "waypoint_speed": waypoint_speed(arrays, dt),
     }
+
+
+def waypoint_speed(arrays: dict[str, np.ndarray], dt: float) -> float:
+    """Mean speed (m/s) at which the ant closed the distance to its current waypoint: the controller's health in the
+    maze (a walking controller makes about 1 m/s; one that learned to stand still makes about 0)."""
+    wp = arrays["infos/waypoint"]
+    before = np.linalg.norm(wp - arrays["observations"][:, :2], axis=1)
+    after = np.linalg.norm(wp - arrays["next_observations"][:, :2], axis=1)
+    return float(np.mean(before - after) / dt)
 
 
 def _antmaze_task(task: str) -> TaskSpec:
