@@ -7,6 +7,7 @@ import csv
 
 import numpy as np
 
+from prefmoe.atomic import write_json
 from prefmoe.experiments.report import (
     bootstrap_ci,
     load_sweep,
@@ -17,6 +18,7 @@ from prefmoe.experiments.report import (
     table_markdown,
     write_report,
 )
+from prefmoe.experiments.report_plots import plot_versus
 from tests.experiments.report_fixtures import _record, write_noise_sweep, write_table_sweep
 
 
@@ -78,6 +80,11 @@ def test_noise_sweep_plots_score_and_retention_against_the_flip_rate(tmp_path):
     assert {r.column for r in data.rows} == {"mr flip=0", "mr flip=0.2", "prefmoe flip=0", "prefmoe flip=0.2"}
     written = write_report(tmp_path / "sw")
     assert {"plots/score_vs_flip_rate.png", "plots/retention_vs_flip_rate.png"} <= set(written)
+    missing = {"cell_id": "walker2d-medium-replay--mr--s0--flip0", "status": "missing", "reason": "no dataset",
+               "config": {**data.rows[0].config, "task": "walker2d-medium-replay"}}
+    write_json(tmp_path / "sw" / "missing" / f"{missing['cell_id']}.json", missing)
+    fig = plot_versus(load_sweep(tmp_path / "sw"), "flip_rate")
+    assert fig.axes[0].get_title() == "locomotion (1 task)"  # the task without data is not counted
     assert [p["baseline"] for p in paired_comparisons(data)] == ["mr flip=0", "mr flip=0.2"]
 
 

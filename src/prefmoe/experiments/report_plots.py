@@ -73,7 +73,7 @@ def plot_versus(data: SweepData, name: str, retention: bool = False) -> Any:
     domains = sorted({d for d, _ in series})
     fig, axes = plt.subplots(1, max(1, len(domains)), figsize=(5.2 * max(1, len(domains)), 3.8), squeeze=False)
     for ax, domain in zip(axes[0], domains, strict=False):
-        n_tasks = len({r.task for r in data.rows if r.domain == domain})
+        n_tasks = len({r.task for r in data.rows if r.domain == domain and r.score is not None})  # with data
         all_x = [x for (d, _), by_x in series.items() if d == domain for x in by_x]
         nudge, singles = 0.04 * ((max(all_x) - min(all_x)) or 1.0), 0
         for (d, label), by_x in sorted(series.items()):

@@ -1,0 +1,90 @@
+"""Does the AntMaze controller walk to its targets? Probe every snapshot of a controller run in open space.
+
+For each saved snapshot of the SAC controller (`prefmoe data build antmaze-*` trains it in checkpointed chunks),
+runs a few deterministic episodes of the controller's own training task (a target within `target_radius`, a new
+one once reached) and reports: targets reached, the mean speed (m/s) at which the torso closed on its target, and
+how many episodes ended with the ant unhealthy (flipped). A controller that walks makes about 1 m/s; the first cpu
+preset run (Ant-v5's reward weights, world-frame target) made 0.03-0.07 m/s at the snapshots probed (100k, 260k
+and 280k steps), which is how its failure was found.
+Writes OUT (JSON) and prints a Markdown table. Run it beside a build: it only reads the work folder.
+
+    .venv/bin/python benchmarks/antmaze_controller_check.py --preset cpu --episodes 3 \\
+        --out benchmarks/results/antmaze_controller_cpu.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from prefmoe.atomic import write_json
+from prefmoe.checkpoint import load_checkpoint
+from prefmoe.data.antmaze_controller import TargetReachAnt, controller_work_dir
+from prefmoe.data.build_antmaze import preset_config
+from prefmoe.data.locate import DataLocator
+from prefmoe.data.sac_snapshots import make_sac
+
+
+def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
+    config = preset_config(preset)
+    work_dir = controller_work_dir(work_root, config.controller, config.train, seed)
+    snapshots = sorted(work_dir.glob("snapshot-*.json"))
+    if not snapshots:
+        raise SystemExit(f"{work_dir}: no controller snapshot yet (start `prefmoe data build` first)")
+    env = TargetReachAnt(config.controller)
+    model = make_sac(config.controller.make_env(), config.train, seed)
+    rows = []
+    for snap in snapshots:
+        chunk = int(snap.stem.split("-")[1])
+        state, _ = load_checkpoint(work_dir / snap.stem)
+        model.policy.actor.load_state_dict(state["actor"])
+        reached = unhealthy = 0
+        progress: list[float] = []
+        for episode in range(episodes):
+            obs, _ = env.reset(seed=10_000 + episode)
+            for _ in range(steps):
+                before = float(np.linalg.norm(obs[-2:]))
+                action, _ = model.predict(obs, deterministic=True)
+                obs, _, terminated, _, info = env.step(action)
+                if info["reached"]:
+                    reached += 1  # a new target is drawn: this step's distance change is not progress
+                else:
+                    progress.append(before - float(np.linalg.norm(obs[-2:])))
+                if terminated:
+                    unhealthy += 1
+                    break
+        rows.append({"chunk": chunk, "env_steps": (chunk + 1) * config.train.eval_every, "targets_reached": reached,
+                     "speed_to_target": float(np.mean(progress)) / env._ant.dt, "unhealthy_ends": unhealthy,
+                     "episodes": episodes, "steps": steps})
+    env.close()
+    return rows
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--steps", type=int, default=500, help="steps per probe episode (the training time limit)")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--work-root", default=None, help="folder holding the controller work folder (default: the cache)")
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    root = Path(args.work_root) if args.work_root else DataLocator.from_env(os.environ).datasets_dir
+    rows = probe(args.preset, args.seed, args.episodes, args.steps, root)
+    print("| chunk | env steps | targets reached | speed to target (m/s) | unhealthy ends |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['chunk']} | {r['env_steps']:,} | {r['targets_reached']} in {r['episodes']} x {r['steps']} | "
+              f"{r['speed_to_target']:.2f} | {r['unhealthy_ends']} |")
+    if args.out:
+        write_json(Path(args.out), {"preset": args.preset, "seed": args.seed, "rows": rows})
+
+
+if __name__ == "__main__":
+    main()
