@@ -1,0 +1,38 @@
+"""Are two sweeps' result files the same run for run, timings aside? (e.g. `--backend local` against `--backend ray`)
+
+For every result in the second folder, compares it with the first folder's result of the same cell id after dropping
+`timings`; prints the cells that differ and which top-level fields differ. Exit status 1 when any differs or is
+absent from the first folder.
+
+    .venv/bin/python benchmarks/compare_sweeps.py runs/table1-smoke runs/table1-smoke-ray
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def main() -> int:
+    first, second = Path(sys.argv[1]), Path(sys.argv[2])
+    same, differ = 0, 0
+    for path in sorted((second / "results").glob("*.json")):
+        other = first / "results" / path.name
+        if not other.exists():
+            differ += 1
+            print(f"only in {second}: {path.name}")
+            continue
+        a, b = json.loads(path.read_text()), json.loads(other.read_text())
+        a.pop("timings", None), b.pop("timings", None)
+        if a == b:
+            same += 1
+        else:
+            differ += 1
+            print(f"differs: {path.name}: {[k for k in a if a[k] != b.get(k)]}")
+    print(f"{same} of {same + differ} results in {second} identical to {first}'s except timings")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
