@@ -11,9 +11,10 @@ As in D4RL (and Minari's reproduction of it) the controller learns in open space
 - reward: progress_weight * (distance to the target before - after) / dt + healthy_reward (while healthy)
   - ctrl_cost_weight * |a|^2. The target is fixed within a step and the distance is continuous, so the progress
   term telescopes and cannot be farmed by walking back and forth. With Ant-v5's weights (progress 1, control 0.5)
-  walking does not pay: the control cost of a gait (|a|^2 of 2-4) exceeds the progress of about 1 m/s, and a 300k-step
-  SAC run learned to stand still (0.04 m/s towards its targets, measured). The defaults weigh progress 2 and control
-  0.1, so walking at 1 m/s earns about 2.7 per step against 1 for standing.
+  walking barely pays: a gait needs large actions (|a|^2 of 2-4, an estimate), whose cost of 1-2 per step eats the
+  progress of about 1 m/s, and a 300k-step SAC run learned to stand still with small actions (0.04 m/s towards its
+  targets; mean |a|^2 0.9 in its maze data, the 0.2 action noise included). The defaults weigh progress 2 and
+  control 0.1, so walking at 1 m/s earns about 2.7 per step against 1 for standing.
 - the episode ends when the ant is unhealthy (torso z outside [0.2, 1.0], Ant-v5's rule): a flipped ant is useless.
 
 In the maze, `WaypointController` gives it the BFS waypoint of `Maze.waypoint` (the next cell's centre, or the goal
