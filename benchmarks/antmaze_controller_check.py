@@ -22,11 +22,10 @@ import numpy as np
 import torch
 
 from prefmoe.atomic import write_json
-from prefmoe.checkpoint import load_checkpoint
 from prefmoe.data.antmaze_controller import TargetReachAnt, controller_work_dir
 from prefmoe.data.build_antmaze import preset_config
 from prefmoe.data.locate import DataLocator
-from prefmoe.data.sac_snapshots import make_sac
+from prefmoe.data.sac_snapshots import TrainingRun, make_sac
 
 
 def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
@@ -35,13 +34,13 @@ def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) ->
     snapshots = sorted(work_dir.glob("snapshot-*.json"))
     if not snapshots:
         raise SystemExit(f"{work_dir}: no controller snapshot yet (start `prefmoe data build` first)")
+    run = TrainingRun(config=config.train, work_dir=work_dir)
     env = TargetReachAnt(config.controller)
     model = make_sac(config.controller.make_env(), config.train, seed)
     rows = []
     for snap in snapshots:
         chunk = int(snap.stem.split("-")[1])
-        state, _ = load_checkpoint(work_dir / snap.stem)
-        model.policy.actor.load_state_dict(state["actor"])
+        model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
         reached = unhealthy = 0
         progress: list[float] = []
         for episode in range(episodes):
@@ -58,7 +57,7 @@ def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) ->
                     unhealthy += 1
                     break
         rows.append({"chunk": chunk, "env_steps": (chunk + 1) * config.train.eval_every, "targets_reached": reached,
-                     "speed_to_target": float(np.mean(progress)) / env._ant.dt, "unhealthy_ends": unhealthy,
+                     "speed_to_target": float(np.mean(progress)) / env.dt, "unhealthy_ends": unhealthy,
                      "episodes": episodes, "steps": steps})
     env.close()
     return rows

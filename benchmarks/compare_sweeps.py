@@ -9,27 +9,28 @@ absent from the first folder.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
+
+from prefmoe.experiments.sweep import RESULTS, load_records
 
 
 def main() -> int:
     first, second = Path(sys.argv[1]), Path(sys.argv[2])
+    reference = {r["cell_id"]: r for r in load_records(first, RESULTS)}
     same, differ = 0, 0
-    for path in sorted((second / "results").glob("*.json")):
-        other = first / "results" / path.name
-        if not other.exists():
+    for a in load_records(second, RESULTS):
+        b = reference.get(a["cell_id"])
+        if b is None:
             differ += 1
-            print(f"only in {second}: {path.name}")
+            print(f"only in {second}: {a['cell_id']}")
             continue
-        a, b = json.loads(path.read_text()), json.loads(other.read_text())
-        a.pop("timings", None), b.pop("timings", None)
+        a, b = {k: v for k, v in a.items() if k != "timings"}, {k: v for k, v in b.items() if k != "timings"}
         if a == b:
             same += 1
         else:
             differ += 1
-            print(f"differs: {path.name}: {[k for k in a if a[k] != b.get(k)]}")
+            print(f"differs: {a['cell_id']}: {[k for k in a if a[k] != b.get(k)]}")
     print(f"{same} of {same + differ} results in {second} identical to {first}'s except timings")
     return 1 if differ else 0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from prefmoe.atomic import write_json
@@ -84,7 +85,9 @@ def test_noise_sweep_plots_score_and_retention_against_the_flip_rate(tmp_path):
                "config": {**data.rows[0].config, "task": "walker2d-medium-replay"}}
     write_json(tmp_path / "sw" / "missing" / f"{missing['cell_id']}.json", missing)
     fig = plot_versus(load_sweep(tmp_path / "sw"), "flip_rate")
-    assert fig.axes[0].get_title() == "locomotion (1 task)"  # the task without data is not counted
+    title = fig.axes[0].get_title()
+    plt.close(fig)
+    assert title == "locomotion (1 task)"  # the task without data is not counted
     assert [p["baseline"] for p in paired_comparisons(data)] == ["mr flip=0", "mr flip=0.2"]
 
 

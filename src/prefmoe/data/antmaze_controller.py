@@ -106,6 +106,11 @@ class TargetReachAnt(gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(29,), dtype=np.float64)
         self._target = np.zeros(2)
 
+    @property
+    def dt(self) -> float:
+        """Seconds per step (Ant-v5's frame skip times its timestep)."""
+        return float(self._ant.dt)
+
     def _draw_target(self, xy: np.ndarray) -> np.ndarray:
         angle = 2 * np.pi * self.np_random.uniform()
         radius = self.task.target_radius * self.np_random.uniform()
@@ -124,7 +129,7 @@ class TargetReachAnt(gym.Env):
         obs, _, unhealthy, _, _ = self._ant.step(action)  # Ant-v5's forward reward is unused
         after = float(np.linalg.norm(self._target - obs[:2]))
         t = self.task
-        reward = (t.progress_weight * (before - after) / self._ant.dt + t.healthy_reward * (not unhealthy)
+        reward = (t.progress_weight * (before - after) / self.dt + t.healthy_reward * (not unhealthy)
                   - t.ctrl_cost_weight * float(np.square(action).sum()))
         reached = after <= GOAL_RADIUS
         if reached:
