@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import torch
 from prefmoe.checkpoint import load_checkpoint
 from prefmoe.data.build_locomotion import LocomotionBuildConfig, build_locomotion, default_work_dir
 from prefmoe.data.hdf5 import load_hdf5
-from prefmoe.data.sac_snapshots import SACTrainConfig
+from prefmoe.data.sac_snapshots import SACTrainConfig, train_sac
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 
@@ -95,6 +96,24 @@ def test_killed_build_resumes_to_identical_files(tmp_path: Path, uninterrupted: 
     last_chunk = lambda root: load_checkpoint(root / "chunk-00002")[0]  # noqa: E731
     straight_work = default_work_dir(uninterrupted / "me.hdf5", get_task("hopper-medium-expert"), TINY.train, 0)
     np.testing.assert_array_equal(last_chunk(work)["observations"], last_chunk(straight_work)["observations"])
+
+
+def test_a_longer_run_extends_a_shorter_one_in_its_work_folder(tmp_path: Path, uninterrupted: Path) -> None:
+    spec = get_task("hopper-medium-expert")
+    short, long = replace(TINY.train, total_steps=400), TINY.train
+    work = default_work_dir(tmp_path / "x.hdf5", spec, short, 0)
+    assert work == default_work_dir(tmp_path / "x.hdf5", spec, long, 0)
+    assert train_sac(spec, short, 0, work, progress=False).chunks_done == 2
+    extended = train_sac(spec, long, 0, work, progress=False)
+    straight = load_hdf5(uninterrupted / "me.hdf5").metadata["evals"]
+    assert [list(e) for e in extended.evals] == straight
+    straight_work = default_work_dir(uninterrupted / "me.hdf5", spec, TINY.train, 0)
+    np.testing.assert_array_equal(load_checkpoint(work / "chunk-00002")[0]["actions"],
+                                  load_checkpoint(straight_work / "chunk-00002")[0]["actions"])
+    # a shorter run on the longer run's folder sees its own chunks only and trains nothing
+    again = train_sac(spec, replace(TINY.train, total_steps=200), 0, work, progress=False)
+    assert [list(e) for e in again.evals] == straight[:1]
+    assert load_checkpoint(work / "state")[0]["num_timesteps"] == 600
 
 
 def test_random_variant_needs_no_training(tmp_path: Path) -> None:

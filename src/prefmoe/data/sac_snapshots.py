@@ -4,7 +4,9 @@ Training runs in chunks of `eval_every` environment steps. After each chunk the 
 and its actor kept as a snapshot; the chunk's replay-buffer rows, per-step infos, the snapshot and the full SAC
 state (policy, target critics, optimizers, entropy coefficient, step counter) are written to a work folder with
 `save_checkpoint` (safetensors + JSON, no pickle). A killed run restarted on the same folder continues after the
-last complete chunk.
+last complete chunk. The folder is named by the run's identity without its length (`SACTrainConfig.identity`): a
+run with a larger `total_steps` continues a finished shorter one from its last chunk, and a shorter run on a longer
+run's folder uses that run's first chunks.
 
 Every chunk re-seeds python, numpy, torch, the action space and the environment from (seed, chunk index) and starts
 fresh episodes (the cut episode's last transition is marked a timeout), so nothing but the saved state carries
@@ -67,9 +69,18 @@ class SACTrainConfig:
     def n_chunks(self) -> int:
         return self.total_steps // self.eval_every
 
+    def identity(self) -> dict[str, Any]:
+        """The fields that make two runs different runs: all but `total_steps`, since a run's first chunks do not
+        depend on its length (constant learning rate, a buffer that keeps every step), so a longer run extends a
+        shorter one in the same work folder."""
+        d = asdict(self)
+        d.pop("total_steps")
+        d["net_arch"] = list(self.net_arch)
+        return d
+
     def train_id(self, env_id: str, seed: int) -> str:
-        """Short hash naming the work folder of this run."""
-        text = json.dumps({"env_id": env_id, "seed": seed, **asdict(self)}, sort_keys=True)
+        """Short hash naming the work folder of this run (of its identity: runs that differ in length share it)."""
+        text = json.dumps({"env_id": env_id, "seed": seed, **self.identity()}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
@@ -126,8 +137,7 @@ def train_sac(task: TaskSpec | None, config: SACTrainConfig, seed: int, work_dir
         env_fn = functools.partial(make_env, task)
     name = run_name or (task.env_id if task is not None else "custom environment")
     work_dir = Path(work_dir)
-    meta = {"env_id": name, "seed": seed, "config": asdict(config)}
-    meta["config"]["net_arch"] = list(config.net_arch)
+    meta = {"env_id": name, "seed": seed, "config": {**config.identity(), "total_steps": config.total_steps}}
     state_path = work_dir / "state"
     if not resume:
         _discard(work_dir)
@@ -138,10 +148,10 @@ def train_sac(task: TaskSpec | None, config: SACTrainConfig, seed: int, work_dir
     run = TrainingRun(config=config, work_dir=work_dir)
     if checkpoint_exists(state_path):
         state, saved_meta = load_checkpoint(state_path)
-        if saved_meta != meta:
+        if not _same_run(saved_meta, meta):
             raise PrefMoEError(f"{work_dir}: work folder of a different training run ({saved_meta.get('env_id')}, "
                                f"seed {saved_meta.get('seed')}); use --no-resume or another --work-dir")
-        _restore(model, state, run)
+        _restore(model, state, run, config.n_chunks)
     if run.chunks_done >= config.n_chunks or (stop is not None and run.evals and stop(run.evals)):
         env.close()
         return run
@@ -237,14 +247,26 @@ def _state(model: SAC, run: TrainingRun) -> dict[str, Any]:
     }
 
 
-def _restore(model: SAC, state: dict[str, Any], run: TrainingRun) -> None:
+def _same_run(saved: dict[str, Any], meta: dict[str, Any]) -> bool:
+    """Whether a work folder's metadata names the same run as `meta`, whatever the two totals of steps."""
+    def strip(m: dict[str, Any]) -> dict[str, Any]:
+        return {**m, "config": {k: v for k, v in m.get("config", {}).items() if k != "total_steps"}}
+    return strip(saved) == strip(meta)
+
+
+def _restore(model: SAC, state: dict[str, Any], run: TrainingRun, n_chunks: int) -> None:
+    """Load the saved state into `model` and `run`. A folder that holds more chunks than this run's `n_chunks` (a
+    longer run of the same identity) gives this run its first `n_chunks` evaluations; nothing is left to train."""
+    run.evals = [(int(s), float(r)) for s, r in state["evals"]]
+    if run.chunks_done >= n_chunks:
+        run.evals = run.evals[:n_chunks]
+        return
     model.set_parameters(state["parameters"], exact_match=True)
     if state["log_ent_coef"] is not None:
         with torch.no_grad():
             model.log_ent_coef.copy_(state["log_ent_coef"])
     model.num_timesteps = int(state["num_timesteps"])
     model._n_updates = int(state["n_updates"])
-    run.evals = [(int(s), float(r)) for s, r in state["evals"]]
     if run.chunks_done:
         rows = run.buffer(run.chunks_done)
         rb, n = model.replay_buffer, model.num_timesteps
