@@ -6,9 +6,13 @@ one once reached) and reports: targets reached, the mean speed (m/s) at which th
 how many episodes ended with the ant unhealthy (flipped). A controller that walks makes about 1 m/s; the first cpu
 preset run (Ant-v5's reward weights, world-frame target) made 0.03-0.07 m/s at the snapshots probed (100k, 260k
 and 280k steps), which is how its failure was found.
-Writes OUT (JSON) and prints a Markdown table. Run it beside a build: it only reads the work folder.
+With `--maze`, it also drives the best-evaluated snapshot (the one the build uses) through each maze as the data's
+navigation policy, from the evaluation start to the evaluation goal, with the data's action noise and without:
+the fraction of episodes that reach the goal within the evaluation's 1000 steps and the median steps they took.
+The behaviour policy's own success bounds what an offline learner can copy from its data.
+Writes OUT (JSON) and prints Markdown tables. Run it beside a build: it only reads the work folder.
 
-    .venv/bin/python benchmarks/antmaze_controller_check.py --preset cpu --episodes 3 \\
+    .venv/bin/python benchmarks/antmaze_controller_check.py --preset cpu --episodes 3 --maze 10 \\
         --out benchmarks/results/antmaze_controller_cpu.json
 """
 
@@ -22,10 +26,12 @@ import numpy as np
 import torch
 
 from prefmoe.atomic import write_json
-from prefmoe.data.antmaze_controller import TargetReachAnt, controller_work_dir
+from prefmoe.checkpoint import load_checkpoint
+from prefmoe.data.antmaze_controller import TargetReachAnt, WaypointController, controller_work_dir
 from prefmoe.data.build_antmaze import preset_config
 from prefmoe.data.locate import DataLocator
 from prefmoe.data.sac_snapshots import TrainingRun, make_sac
+from prefmoe.envs.antmaze import D4RLAntMaze, get_maze
 
 
 def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
@@ -63,12 +69,45 @@ def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) ->
     return rows
 
 
+def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
+    """The build's controller (best snapshot) from the evaluation start to the evaluation goal in each maze."""
+    config = preset_config(preset)
+    run = TrainingRun(config=config.train, work_dir=controller_work_dir(work_root, config.controller, config.train,
+                                                                        seed))
+    run.evals = [(int(s), float(r)) for s, r in load_checkpoint(run.work_dir / "state")[0]["evals"]]
+    rows = []
+    for name in ("medium", "large"):
+        maze = get_maze(name)
+        controller, chunk, _ = WaypointController.from_run(run, config.controller, maze, seed,
+                                                           config.selection_episodes)
+        env = D4RLAntMaze(maze)
+        for noise in (0.0, config.action_noise):
+            rng = np.random.default_rng(seed)
+            taken = []
+            for episode in range(episodes):
+                obs, _ = env.reset(seed=20_000 + episode)
+                for t in range(1, steps + 1):
+                    action, _ = controller.act(obs, env.goal, deterministic=True)
+                    action = np.clip(action + noise * rng.standard_normal(action.shape), -1.0, 1.0)
+                    obs, _, terminated, _, _ = env.step(action)
+                    if terminated:
+                        taken.append(t)
+                        break
+            rows.append({"maze": name, "chunk": chunk, "action_noise": noise, "episodes": episodes,
+                         "success": len(taken) / episodes,
+                         "median_steps": float(np.median(taken)) if taken else None})
+        env.close()
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="cpu")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--steps", type=int, default=500, help="steps per probe episode (the training time limit)")
+    p.add_argument("--maze", type=int, default=0, metavar="N",
+                   help="also run N navigation episodes per maze and noise level with the best snapshot")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--work-root", default=None, help="folder holding the controller work folder (default: the cache)")
     p.add_argument("--out", default=None)
@@ -81,8 +120,16 @@ def main() -> None:
     for r in rows:
         print(f"| {r['chunk']} | {r['env_steps']:,} | {r['targets_reached']} in {r['episodes']} x {r['steps']} | "
               f"{r['speed_to_target']:.2f} | {r['unhealthy_ends']} |")
+    nav = navigate(args.preset, args.seed, args.maze, 1000, root) if args.maze else []
+    if nav:
+        print("\n| maze | snapshot | action noise | reached the goal in 1000 steps | median steps |")
+        print("|---|---|---|---|---|")
+        for r in nav:
+            steps = "-" if r["median_steps"] is None else f"{r['median_steps']:.0f}"
+            print(f"| {r['maze']} | {r['chunk']} | {r['action_noise']} | {r['success']:.0%} of {r['episodes']} | "
+                  f"{steps} |")
     if args.out:
-        write_json(Path(args.out), {"preset": args.preset, "seed": args.seed, "rows": rows})
+        write_json(Path(args.out), {"preset": args.preset, "seed": args.seed, "rows": rows, "navigation": nav})
 
 
 if __name__ == "__main__":

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from prefmoe.cli.main import main
-from prefmoe.data.antmaze_controller import ControllerTask, TargetReachAnt, controller_obs, torso_yaw
+from prefmoe.data.antmaze_controller import (
+    ControllerTask,
+    TargetReachAnt,
+    WaypointController,
+    controller_obs,
+    torso_yaw,
+)
 from prefmoe.data.build_antmaze import (
     PRESETS,
     AntMazeBuildConfig,
@@ -18,9 +24,9 @@ from prefmoe.data.build_antmaze import (
     waypoint_speed,
 )
 from prefmoe.data.hdf5 import load_hdf5
-from prefmoe.data.sac_snapshots import SACTrainConfig
+from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun
 from prefmoe.data.summary import summarize
-from prefmoe.envs.antmaze import GOAL_RADIUS, MAZES
+from prefmoe.envs.antmaze import GOAL_RADIUS, MAZES, get_maze
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.criteria import CRITERIA, dataset_domain, segment_criteria
 
@@ -65,6 +71,19 @@ def test_tiny_build_writes_the_d4rl_layout(built: Path) -> None:
         assert key in ds.metadata
     assert ds.metadata["eval_goal_cell"] == [6, 6] and ds.metadata["recipe_id"] == TINY.recipe_id()
     assert summarize(ds)["recipe_id"] == TINY.recipe_id()
+
+
+def test_the_data_is_driven_by_the_snapshot_of_best_fresh_evaluation(built: Path) -> None:
+    meta = load_hdf5(built).metadata
+    returns = meta["controller_selection_returns"]
+    assert len(returns) == len(meta["controller_evals"]) == TINY.train.n_chunks
+    best = int(np.argmax(returns))
+    assert meta["controller_step"] == meta["controller_evals"][best][0]
+    assert meta["controller_eval_return"] == returns[best]
+    run = TrainingRun(config=TINY.train, work_dir=Path(meta["controller_work_dir"]),
+                      evals=[tuple(e) for e in meta["controller_evals"]])
+    _, chunk, own = WaypointController.from_run(run, TINY.controller, get_maze("medium"), 0, episodes=0)
+    assert own == [r for _, r in meta["controller_evals"]] and chunk == int(np.argmax(own))
 
 
 def test_rewards_are_d4rls_evaluation_goal_indicator_of_the_next_state(built: Path) -> None:

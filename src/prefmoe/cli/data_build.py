@@ -56,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     am.add_argument("--preset", choices=("smoke", "cpu", "paper"),
                     help="budget: smoke (minutes), cpu (300k controller steps, 200k transitions; default), paper "
                          "(1M, 1M)")
-    am.add_argument("--controller-steps", type=int, help="SAC steps of the goal-reaching controller (more than a finished run extends it)")
+    am.add_argument("--controller-steps", type=int,
+                    help="SAC steps of the goal-reaching controller (more than a finished run extends it)")
     am.add_argument("--transitions", type=int, help="transitions of play data (a multiple of 1000)")
     am.add_argument("--action-noise", type=float, help="Gaussian noise std on the controller's actions (0.2)")
     p.set_defaults(func=run)

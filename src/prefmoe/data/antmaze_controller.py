@@ -33,11 +33,12 @@ import numpy as np
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import SAC
 
-from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun, make_sac, train_sac
+from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun, chunk_seed, evaluate, make_sac, train_sac
 from prefmoe.envs.antmaze import GOAL_RADIUS, Maze
 from prefmoe.errors import PrefMoEError
 
 TARGET_FRAMES = ("body", "world")
+_SELECTION_STREAM = 3  # the chunk_seed stream of the snapshot-selection episodes (training uses 0 and 1)
 
 
 def torso_yaw(obs: np.ndarray) -> float:
@@ -162,17 +163,29 @@ class WaypointController:
         self.target_frame = target_frame
 
     @classmethod
-    def from_run(cls, run: TrainingRun, task: ControllerTask, maze: Maze, seed: int
-                 ) -> tuple[WaypointController, int]:
-        """The best-evaluated snapshot of `run` (SAC's return oscillates) and its chunk index."""
+    def from_run(cls, run: TrainingRun, task: ControllerTask, maze: Maze, seed: int, episodes: int = 0
+                 ) -> tuple[WaypointController, int, list[float]]:
+        """The best snapshot of `run`, its chunk index and the returns it was chosen by.
+
+        With `episodes` 0 the returns are the run's own evaluations (SAC's, a few episodes each); otherwise every
+        snapshot is evaluated afresh on `episodes` deterministic episodes of the training task (the same episodes
+        for each), since the run's few-episode returns are dominated by whether the ant happened to fall.
+        """
         if not run.evals:
             raise PrefMoEError(f"{run.work_dir}: the controller run has no snapshot yet")
-        chunk = int(np.argmax([r for _, r in run.evals]))
         env = task.make_env()
         model = make_sac(env, run.config, seed)
-        model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
+        if episodes:
+            returns = []
+            for chunk in range(len(run.evals)):
+                model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
+                returns.append(evaluate(model, env, episodes, chunk_seed(seed, 0, stream=_SELECTION_STREAM)))
+        else:
+            returns = [r for _, r in run.evals]
+        best = int(np.argmax(returns))
+        model.policy.actor.load_state_dict(run.snapshot_actor(best))
         env.close()
-        return cls(model, maze, task.target_frame), chunk
+        return cls(model, maze, task.target_frame), best, returns
 
     def act(self, obs: np.ndarray, goal: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(action (8,), waypoint (2,)) for the maze observation `obs` (29,) and the commanded goal x-y."""

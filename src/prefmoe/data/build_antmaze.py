@@ -76,6 +76,9 @@ class AntMazeBuildConfig:
     """Half-width (m) of the uniform jitter of a commanded goal around its cell's centre (cells are 4 m)."""
     new_goal_on_reach: bool = True
     """Command another goal cell when the goal is reached (False: keep it for the episode, D4RL's script)."""
+    selection_episodes: int = 10
+    """Deterministic episodes of the controller's task on which every snapshot is evaluated to pick the one that
+    drives the data (0: the training run's own evaluations, `train.eval_episodes` each)."""
 
     def __post_init__(self) -> None:
         if self.episode_steps < 1 or self.transitions < 1:
@@ -84,6 +87,8 @@ class AntMazeBuildConfig:
         if self.transitions % self.episode_steps:
             raise PrefMoEError(f"transitions ({self.transitions}) must be a multiple of episode_steps "
                                f"({self.episode_steps})")
+        if self.selection_episodes < 0:
+            raise PrefMoEError(f"selection_episodes must be >= 0, got {self.selection_episodes}")
         if self.action_noise < 0 or not 0 <= self.goal_noise < 2.0:
             raise PrefMoEError(f"need action_noise >= 0 and 0 <= goal_noise < 2 (half a cell), got "
                                f"{self.action_noise} and {self.goal_noise}")
@@ -108,7 +113,8 @@ class AntMazeBuildConfig:
             f"{self.episodes} episodes of {self.episode_steps} steps in the {maze.name} maze from a random free "
             f"non-goal cell, commanding goals drawn from the cells {list(maze.play_goal_cells)} (+-{self.goal_noise} "
             f"m), {goal_rule}; a BFS planner over the maze cells gives the next cell's centre as waypoint to a SAC "
-            f"goal-reaching ant ({self.train.total_steps} steps in open space, best-evaluated snapshot), stochastic "
+            f"goal-reaching ant ({self.train.total_steps} steps in open space, the snapshot of best mean return on "
+            f"{self.selection_episodes or self.train.eval_episodes} episodes), stochastic "
             f"actions plus Gaussian noise std {self.action_noise}; rewards: 1 within {GOAL_RADIUS} of the evaluation "
             f"goal cell {maze.goal_cell} (D4RL's relabeling), infos/goal the commanded goal"
         )
@@ -118,7 +124,7 @@ class AntMazeBuildConfig:
 PRESETS: dict[str, AntMazeBuildConfig] = {
     "smoke": AntMazeBuildConfig(train=SACTrainConfig(total_steps=2_000, random_steps=1_000, eval_every=1_000,
                                                      eval_episodes=1, net_arch=(64, 64)),
-                                transitions=10_000),
+                                transitions=10_000, selection_episodes=1),
     "cpu": AntMazeBuildConfig(),
     "paper": AntMazeBuildConfig(train=SACTrainConfig(total_steps=1_000_000, random_steps=10_000, eval_every=50_000,
                                                      eval_episodes=3),
@@ -176,8 +182,10 @@ def build_antmaze(task: str, out: str | os.PathLike[str], config: AntMazeBuildCo
         run = train_controller(config.controller, config.train, seed,
                                controller_work_dir(root, config.controller, config.train, seed), resume=resume,
                                on_chunk=controller_hook, progress=progress)
-        controller, best = WaypointController.from_run(run, config.controller, maze, seed)
-        controller_meta = {"controller_step": run.evals[best][0], "controller_eval_return": run.evals[best][1]}
+        controller, best, returns = WaypointController.from_run(run, config.controller, maze, seed,
+                                                                config.selection_episodes)
+        controller_meta = {"controller_step": run.evals[best][0], "controller_eval_return": returns[best],
+                           "controller_selection_returns": returns}
         arrays, dt = _collect(spec, maze, controller, config, seed, play_dir, resume, chunk_episodes, on_chunk,
                           progress, {"recipe_id": config.recipe_id(), "seed": seed, **controller_meta})
         infos = {k[len("infos/"):]: v for k, v in arrays.items() if k.startswith("infos/")}
