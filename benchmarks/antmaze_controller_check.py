@@ -27,7 +27,7 @@ import torch
 
 from prefmoe.atomic import write_json
 from prefmoe.checkpoint import load_checkpoint
-from prefmoe.data.antmaze_controller import TargetReachAnt, WaypointController, controller_work_dir
+from prefmoe.data.antmaze_controller import TargetReachAnt, WaypointController, controller_work_dir, torso_up
 from prefmoe.data.build_antmaze import preset_config
 from prefmoe.data.locate import DataLocator
 from prefmoe.data.sac_snapshots import TrainingRun, make_sac
@@ -69,21 +69,28 @@ def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) ->
     return rows
 
 
-def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
-    """The build's controller (best snapshot) from the evaluation start to the evaluation goal in each maze."""
+def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path, chunk: int | None = None
+             ) -> list[dict]:
+    """The build's controller (best snapshot, or snapshot `chunk`) from the evaluation start to the evaluation goal
+    in each maze."""
     config = preset_config(preset)
     run = TrainingRun(config=config.train, work_dir=controller_work_dir(work_root, config.controller, config.train,
                                                                         seed))
     run.evals = [(int(s), float(r)) for s, r in load_checkpoint(run.work_dir / "state")[0]["evals"]]
+    if chunk is not None:
+        run.evals = run.evals[:chunk + 1]
     rows = []
     for name in ("medium", "large"):
         maze = get_maze(name)
-        controller, chunk, _ = WaypointController.from_run(run, config.controller, maze, seed,
-                                                           config.selection_episodes)
+        controller, used, _ = WaypointController.from_run(run, config.controller, maze, seed,
+                                                          0 if chunk is not None else config.selection_episodes)
+        if chunk is not None:
+            controller.model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
+            used = chunk
         env = D4RLAntMaze(maze)
         for noise in (0.0, config.action_noise):
             rng = np.random.default_rng(seed)
-            taken = []
+            taken, left, flipped = [], [], 0
             for episode in range(episodes):
                 obs, _ = env.reset(seed=20_000 + episode)
                 for t in range(1, steps + 1):
@@ -93,11 +100,23 @@ def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path)
                     if terminated:
                         taken.append(t)
                         break
-            rows.append({"maze": name, "chunk": chunk, "action_noise": noise, "episodes": episodes,
+                else:
+                    left.append(_cells_left(maze, obs[:2]))
+                    flipped += torso_up(obs) < 0.0
+            rows.append({"maze": name, "chunk": used, "action_noise": noise, "episodes": episodes,
                          "success": len(taken) / episodes,
-                         "median_steps": float(np.median(taken)) if taken else None})
+                         "median_steps": float(np.median(taken)) if taken else None,
+                         "failed_cells_left": left, "failed_upside_down": flipped})
         env.close()
     return rows
+
+
+def _cells_left(maze, xy: np.ndarray) -> int:
+    """Cells between x-y's cell and the evaluation goal cell on the planner's path."""
+    cell, n = maze.free_cell_of(xy), 0
+    while cell != maze.goal_cell:
+        cell, n = maze.next_cell(cell, maze.goal_cell), n + 1
+    return n
 
 
 def main() -> None:
@@ -108,6 +127,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=500, help="steps per probe episode (the training time limit)")
     p.add_argument("--maze", type=int, default=0, metavar="N",
                    help="also run N navigation episodes per maze and noise level with the best snapshot")
+    p.add_argument("--chunk", type=int, default=None, help="navigate with this snapshot, not the build's choice")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--work-root", default=None, help="folder holding the controller work folder (default: the cache)")
     p.add_argument("--out", default=None)
@@ -120,14 +140,15 @@ def main() -> None:
     for r in rows:
         print(f"| {r['chunk']} | {r['env_steps']:,} | {r['targets_reached']} in {r['episodes']} x {r['steps']} | "
               f"{r['speed_to_target']:.2f} | {r['unhealthy_ends']} |")
-    nav = navigate(args.preset, args.seed, args.maze, 1000, root) if args.maze else []
+    nav = navigate(args.preset, args.seed, args.maze, 1000, root, args.chunk) if args.maze else []
     if nav:
-        print("\n| maze | snapshot | action noise | reached the goal in 1000 steps | median steps |")
-        print("|---|---|---|---|---|")
+        print("\n| maze | snapshot | action noise | reached the goal in 1000 steps | median steps | failures: cells "
+              "left, upside down |")
+        print("|---|---|---|---|---|---|")
         for r in nav:
             steps = "-" if r["median_steps"] is None else f"{r['median_steps']:.0f}"
             print(f"| {r['maze']} | {r['chunk']} | {r['action_noise']} | {r['success']:.0%} of {r['episodes']} | "
-                  f"{steps} |")
+                  f"{steps} | {r['failed_cells_left']}, {r['failed_upside_down']} |")
     if args.out:
         write_json(Path(args.out), {"preset": args.preset, "seed": args.seed, "rows": rows, "navigation": nav})
 

@@ -13,6 +13,7 @@ from prefmoe.data.antmaze_controller import (
     TargetReachAnt,
     WaypointController,
     controller_obs,
+    torso_up,
     torso_yaw,
 )
 from prefmoe.data.build_antmaze import (
@@ -190,6 +191,26 @@ def test_controller_sees_the_target_relative_to_the_torso_not_its_xy() -> None:
     _, reward, _, _, _ = env.step(np.zeros(8))
     assert np.isfinite(reward)
     env.close()
+
+
+@pytest.mark.parametrize("end_when_flipped", [False, True])
+def test_an_ant_on_its_back_ends_the_episode_only_when_asked(end_when_flipped: bool) -> None:
+    env = TargetReachAnt(ControllerTask(end_when_flipped=end_when_flipped))
+    env.reset(seed=0)
+    ant = env._ant
+    qpos, qvel = ant.init_qpos.copy(), np.zeros(ant.model.nv)
+    qpos[2], qpos[3:7] = 0.3, [0.0, 1.0, 0.0, 0.0]  # rolled half a turn about x: on its back, in Ant-v5's height range
+    ant.set_state(qpos, qvel)
+    assert torso_up(np.concatenate([qpos[:15], qvel[:14]])) == pytest.approx(-1.0)
+    _, reward, terminated, _, _ = env.step(np.zeros(8))
+    assert terminated is end_when_flipped
+    assert (reward < 0.5) is end_when_flipped  # no healthy reward once ended (progress is ~0 for a still ant)
+    env.close()
+
+
+def test_later_controller_fields_at_their_old_value_keep_earlier_runs_folders() -> None:
+    assert "end_when_flipped" not in ControllerTask().run_name()
+    assert '"end_when_flipped": true' in ControllerTask(end_when_flipped=True).run_name()
 
 
 def test_body_frame_puts_the_target_ahead_whatever_the_heading() -> None:

@@ -15,7 +15,8 @@ As in D4RL (and Minari's reproduction of it) the controller learns in open space
   progress of about 1 m/s, and a 300k-step SAC run learned to stand still with small actions (0.04 m/s towards its
   targets; mean |a|^2 0.9 in its maze data, the 0.2 action noise included). The defaults weigh progress 2 and
   control 0.1, so walking at 1 m/s earns about 2.7 per step against 1 for standing.
-- the episode ends when the ant is unhealthy (torso z outside [0.2, 1.0], Ant-v5's rule): a flipped ant is useless.
+- the episode ends when the ant is unhealthy (torso z outside [0.2, 1.0], Ant-v5's rule) and, with
+  `end_when_flipped`, when it lies on its back, which Ant-v5's rule counts as healthy: a flipped ant is useless.
 
 In the maze, `WaypointController` gives it the BFS waypoint of `Maze.waypoint` (the next cell's centre, or the goal
 in the goal's own cell) as its target, D4RL's navigation policy.
@@ -38,6 +39,7 @@ from prefmoe.envs.antmaze import GOAL_RADIUS, Maze
 from prefmoe.errors import PrefMoEError
 
 TARGET_FRAMES = ("body", "world")
+_ADDED_FIELDS = {"end_when_flipped": False}  # ControllerTask fields added later -> the value earlier runs had
 _SELECTION_STREAM = 3  # the chunk_seed stream of the snapshot-selection episodes (training uses 0 and 1)
 
 
@@ -45,6 +47,12 @@ def torso_yaw(obs: np.ndarray) -> float:
     """The torso's heading (rad) from the maze observation's quaternion qpos[3:7] (w, x, y, z; MuJoCo's order)."""
     w, x, y, z = (float(v) for v in obs[3:7])
     return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def torso_up(obs: np.ndarray) -> float:
+    """The vertical component of the torso's up axis (1 upright, below 0 upside down), from qpos[3:7]."""
+    _, x, y, _ = (float(v) for v in obs[3:7])
+    return 1.0 - 2.0 * (x * x + y * y)
 
 
 def controller_obs(obs: np.ndarray, target: np.ndarray, frame: str = "body") -> np.ndarray:
@@ -74,6 +82,10 @@ class ControllerTask:
     """Weight of the squared-action cost (Ant-v5: 0.5, under which standing still beats walking)."""
     target_frame: str = "body"
     """The target's frame in the observation: `body` (the torso's heading) or `world` (D4RL's)."""
+    end_when_flipped: bool = False
+    """Also end the episode when the torso is upside down (`torso_up` < 0). Ant-v5's height rule counts an ant on
+    its back as healthy (the torso rests at about 0.25 m), so without this a flip costs only the progress it
+    forgoes; the 320k-step cpu run flipped in most 1000-step maze episodes."""
 
     def __post_init__(self) -> None:
         if self.target_radius <= GOAL_RADIUS:
@@ -89,8 +101,10 @@ class ControllerTask:
         return TimeLimit(TargetReachAnt(self), max_episode_steps=self.episode_steps)
 
     def run_name(self) -> str:
-        """Names the training run in its work folder (the environment and its reward)."""
-        return "TargetReachAnt-v5 " + json.dumps(asdict(self), sort_keys=True)
+        """Names the training run in its work folder (the environment and its reward). Fields added after runs
+        were made are left out while they hold the value those runs had, so the runs keep their folders."""
+        fields = {k: v for k, v in asdict(self).items() if _ADDED_FIELDS.get(k, object()) != v}
+        return "TargetReachAnt-v5 " + json.dumps(fields, sort_keys=True)
 
 
 class TargetReachAnt(gym.Env):
@@ -128,6 +142,7 @@ class TargetReachAnt(gym.Env):
         action = np.asarray(action, dtype=np.float64)
         before = float(np.linalg.norm(self._target - self._ant.data.qpos[:2]))
         obs, _, unhealthy, _, _ = self._ant.step(action)  # Ant-v5's forward reward is unused
+        unhealthy = unhealthy or (self.task.end_when_flipped and torso_up(obs) < 0.0)
         after = float(np.linalg.norm(self._target - obs[:2]))
         t = self.task
         reward = (t.progress_weight * (before - after) / self.dt + t.healthy_reward * (not unhealthy)
