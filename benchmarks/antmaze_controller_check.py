@@ -69,8 +69,8 @@ def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) ->
     return rows
 
 
-def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path, chunk: int | None = None
-             ) -> list[dict]:
+def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path, chunk: int | None = None,
+             target_distance: float | None = None) -> list[dict]:
     """The build's controller (best snapshot, or snapshot `chunk`) from the evaluation start to the evaluation goal
     in each maze."""
     config = preset_config(preset)
@@ -83,7 +83,8 @@ def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path,
     for name in ("medium", "large"):
         maze = get_maze(name)
         controller, used, _ = WaypointController.from_run(run, config.controller, maze, seed,
-                                                          0 if chunk is not None else config.selection_episodes)
+                                                          0 if chunk is not None else config.selection_episodes,
+                                                          target_distance)
         if chunk is not None:
             controller.model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
             used = chunk
@@ -128,6 +129,8 @@ def main() -> None:
     p.add_argument("--maze", type=int, default=0, metavar="N",
                    help="also run N navigation episodes per maze and noise level with the best snapshot")
     p.add_argument("--chunk", type=int, default=None, help="navigate with this snapshot, not the build's choice")
+    p.add_argument("--target-distance", type=float, default=None,
+                   help="show the controller the waypoint's direction at this distance (D4RL: 10)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--work-root", default=None, help="folder holding the controller work folder (default: the cache)")
     p.add_argument("--out", default=None)
@@ -140,7 +143,8 @@ def main() -> None:
     for r in rows:
         print(f"| {r['chunk']} | {r['env_steps']:,} | {r['targets_reached']} in {r['episodes']} x {r['steps']} | "
               f"{r['speed_to_target']:.2f} | {r['unhealthy_ends']} |")
-    nav = navigate(args.preset, args.seed, args.maze, 1000, root, args.chunk) if args.maze else []
+    nav = navigate(args.preset, args.seed, args.maze, 1000, root, args.chunk,
+                                args.target_distance) if args.maze else []
     if nav:
         print("\n| maze | snapshot | action noise | reached the goal in 1000 steps | median steps | failures: cells "
               "left, upside down |")

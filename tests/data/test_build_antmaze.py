@@ -24,6 +24,7 @@ from prefmoe.data.build_antmaze import (
     preset_config,
     waypoint_speed,
 )
+from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import load_hdf5
 from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun
 from prefmoe.data.summary import summarize
@@ -62,9 +63,11 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_tiny_build_writes_the_d4rl_layout(built: Path) -> None:
     ds = load_hdf5(built)
     n = 200
-    assert (ds.n_transitions, ds.obs_dim, ds.act_dim, ds.n_episodes) == (n, 29, 8, 2)
+    restarts = ds.metadata["n_flip_restarts"]
+    assert (ds.n_transitions, ds.obs_dim, ds.act_dim, ds.n_episodes) == (n, 29, 8, 2 + restarts)
     assert ds.infos["goal"].shape == (n, 2) and ds.infos["waypoint"].shape == (n, 2)
-    assert not ds.terminals.any() and np.flatnonzero(ds.timeouts).tolist() == [99, 199]
+    ends = np.flatnonzero(ds.timeouts)
+    assert not ds.terminals.any() and {99, 199} <= set(ends.tolist()) and len(ends) == 2 + restarts
     inner = np.flatnonzero(~ds.timeouts)
     np.testing.assert_array_equal(ds.next_observations[inner], ds.observations[inner + 1])
     for key in ("env_id", "task", "recipe", "recipe_id", "behaviour_algorithm", "gymnasium_version",
@@ -85,6 +88,50 @@ def test_the_data_is_driven_by_the_snapshot_of_best_fresh_evaluation(built: Path
                       evals=[tuple(e) for e in meta["controller_evals"]])
     _, chunk, own = WaypointController.from_run(run, TINY.controller, get_maze("medium"), 0, episodes=0)
     assert own == [r for _, r in meta["controller_evals"]] and chunk == int(np.argmax(own))
+
+
+def test_an_ant_on_its_back_ends_its_episode_and_play_goes_on_from_a_new_cell(built: Path) -> None:
+    ds = load_hdf5(built)
+    flips = [t for t in np.flatnonzero(ds.timeouts) if t not in (99, 199)]
+    assert ds.metadata["n_flip_restarts"] == len(flips) > 0  # the untrained tiny controller does flip
+    for t in flips:
+        assert torso_up(ds.next_observations[t]) < 0.0
+        assert torso_up(ds.observations[t + 1]) > 0.9  # a fresh reset: upright, elsewhere
+        assert np.linalg.norm(ds.observations[t + 1, :2] - ds.next_observations[t, :2]) > 0.0
+    ends = np.flatnonzero(ds.timeouts)
+    inner = np.setdiff1d(np.arange(len(ds.timeouts)), ends)
+    assert (np.array([torso_up(o) for o in ds.next_observations[inner]]) >= 0.0).all()
+
+
+class _FlipsAtStep10:
+    """A stand-in maze env whose ant lands on its back at step 10 of its first episode."""
+
+    def __init__(self) -> None:
+        self.t, self.resets = 0, 0
+
+    def reset(self, seed: int, options: dict) -> tuple[np.ndarray, dict]:
+        self.resets += 1
+        return np.zeros(29), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.t += 1
+        obs = np.zeros(29)
+        if self.resets == 1 and self.t >= 10:
+            obs[3:7] = [0.0, 1.0, 0.0, 0.0]  # half a turn about x
+        return obs, 0.0, False, False, {"success": False}
+
+    def set_goal(self, goal: np.ndarray) -> None:
+        pass
+
+
+@pytest.mark.parametrize("restart", [True, False])
+def test_a_flip_restarts_the_play_only_when_asked(restart: bool) -> None:
+    config = AntMazeBuildConfig(transitions=100, episode_steps=100, restart_when_flipped=restart)
+    env = _FlipsAtStep10()
+    out = play_episode(env, _StandStill(), get_maze("medium"), config, 0, 0)
+    assert np.flatnonzero(out["timeouts"]).tolist() == ([9, 99] if restart else [99])
+    assert env.resets == (2 if restart else 1)
+    assert (torso_up(out["next_observations"][-1]) < 0.0) is not restart
 
 
 def test_rewards_are_d4rls_evaluation_goal_indicator_of_the_next_state(built: Path) -> None:
@@ -258,7 +305,8 @@ def test_cli_builds_antmaze_and_refuses_other_domains_options(tmp_path: Path,
                  "--transitions", "1000", "--out", str(out), "--work-dir", str(tmp_path / "work"),
                  "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "1000 transitions, 1 episodes" in printed
+    restarts = load_hdf5(out).metadata["n_flip_restarts"]
+    assert f"1000 transitions, {1 + restarts} episodes" in printed
     # random actions do not walk: the build says its controller failed
     assert load_hdf5(out).metadata["waypoint_speed"] < 0.2 and "did not learn to walk" in printed
     assert load_hdf5(out).metadata["task"] == "antmaze-large-play"
@@ -269,7 +317,12 @@ def test_cli_builds_antmaze_and_refuses_other_domains_options(tmp_path: Path,
 
 
 def test_summary_scores_an_antmaze_episode_100_if_it_reaches_the_goal_however_long_it_stays(built: Path) -> None:
-    ds = load_hdf5(built)
+    built_ds = load_hdf5(built)
+    timeouts = np.zeros(built_ds.n_transitions, bool)
+    timeouts[[99, 199]] = True  # two episodes of 100 steps, whatever flips the build restarted from
+    ds = OfflineDataset(observations=built_ds.observations, actions=built_ds.actions, rewards=built_ds.rewards,
+                        next_observations=built_ds.next_observations, terminals=built_ds.terminals,
+                        timeouts=timeouts, infos=dict(built_ds.infos), metadata=built_ds.metadata)
     ds.infos["success"] = np.zeros(ds.n_transitions, np.float32)
     ds.infos["success"][150:190] = 1.0  # the second episode sits at the goal for 40 steps
     ds.rewards[:] = ds.infos["success"]

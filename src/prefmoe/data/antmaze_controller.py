@@ -170,16 +170,25 @@ def train_controller(task: ControllerTask, train: SACTrainConfig, seed: int, wor
 
 
 class WaypointController:
-    """D4RL's navigation policy: the SAC controller walking to the maze's BFS waypoint towards a goal."""
+    """D4RL's navigation policy: the SAC controller walking to the maze's BFS waypoint towards a goal.
 
-    def __init__(self, model: SAC, maze: Maze, target_frame: str = "body") -> None:
+    With `target_distance` the controller is shown the waypoint's direction at that distance, as D4RL's data
+    script did (10 m, "in-distribution" for a controller trained on targets up to 10 m away): it walks at the pace
+    it learned for far targets instead of slowing for a waypoint that is never more than a cell or so away. The
+    builds leave it off: with the cpu run's 340k-step snapshot it made navigation worse here (0 of 24 probe
+    episodes reached the evaluation goal with it, 4 of 24 without; benchmarks/antmaze_controller_check.py).
+    """
+
+    def __init__(self, model: SAC, maze: Maze, target_frame: str = "body", target_distance: float | None = None
+                 ) -> None:
         self.model = model
         self.maze = maze
         self.target_frame = target_frame
+        self.target_distance = target_distance
 
     @classmethod
-    def from_run(cls, run: TrainingRun, task: ControllerTask, maze: Maze, seed: int, episodes: int = 0
-                 ) -> tuple[WaypointController, int, list[float]]:
+    def from_run(cls, run: TrainingRun, task: ControllerTask, maze: Maze, seed: int, episodes: int = 0,
+                 target_distance: float | None = None) -> tuple[WaypointController, int, list[float]]:
         """The best snapshot of `run`, its chunk index and the returns it was chosen by.
 
         With `episodes` 0 the returns are the run's own evaluations (SAC's, a few episodes each); otherwise every
@@ -200,10 +209,16 @@ class WaypointController:
         best = int(np.argmax(returns))
         model.policy.actor.load_state_dict(run.snapshot_actor(best))
         env.close()
-        return cls(model, maze, task.target_frame), best, returns
+        return cls(model, maze, task.target_frame, target_distance), best, returns
 
     def act(self, obs: np.ndarray, goal: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """(action (8,), waypoint (2,)) for the maze observation `obs` (29,) and the commanded goal x-y."""
         waypoint = self.maze.waypoint(obs[:2], goal)
-        action, _ = self.model.predict(controller_obs(obs, waypoint, self.target_frame), deterministic=deterministic)
+        target = waypoint
+        if self.target_distance is not None:
+            rel = waypoint - obs[:2]
+            norm = float(np.linalg.norm(rel))
+            if norm > 0:
+                target = obs[:2] + rel * (self.target_distance / norm)
+        action, _ = self.model.predict(controller_obs(obs, target, self.target_frame), deterministic=deterministic)
         return np.asarray(action, dtype=np.float64), waypoint

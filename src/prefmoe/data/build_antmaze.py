@@ -43,7 +43,13 @@ from tqdm.auto import tqdm
 
 from prefmoe import __version__
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
-from prefmoe.data.antmaze_controller import ControllerTask, WaypointController, controller_work_dir, train_controller
+from prefmoe.data.antmaze_controller import (
+    ControllerTask,
+    WaypointController,
+    controller_work_dir,
+    torso_up,
+    train_controller,
+)
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.sac_snapshots import SACTrainConfig
@@ -76,6 +82,10 @@ class AntMazeBuildConfig:
     """Half-width (m) of the uniform jitter of a commanded goal around its cell's centre (cells are 4 m)."""
     new_goal_on_reach: bool = True
     """Command another goal cell when the goal is reached (False: keep it for the episode, D4RL's script)."""
+    restart_when_flipped: bool = True
+    """End the episode when the ant lies on its back (a timeout: it cannot walk on, whatever it does) and go on
+    from a new random cell with a new goal, as D4RL's script reset on `done`; the 1000 steps of a play are then
+    split between episodes. False: the ant lies there until the play's end."""
     selection_episodes: int = 10
     """Deterministic episodes of the controller's task on which every snapshot is evaluated to pick the one that
     drives the data (0: the training run's own evaluations, `train.eval_episodes` each)."""
@@ -109,14 +119,16 @@ class AntMazeBuildConfig:
 
     def recipe(self, maze: Maze) -> str:
         goal_rule = "a new goal cell when one is reached" if self.new_goal_on_reach else "one goal per episode"
+        flips = (", restarting from another random cell when the ant lies on its back" if self.restart_when_flipped
+                 else "")
         return (
-            f"{self.episodes} episodes of {self.episode_steps} steps in the {maze.name} maze from a random free "
-            f"non-goal cell, commanding goals drawn from the cells {list(maze.play_goal_cells)} (+-{self.goal_noise} "
-            f"m), {goal_rule}; a BFS planner over the maze cells gives the next cell's centre as waypoint to a SAC "
-            f"goal-reaching ant ({self.train.total_steps} steps in open space, the snapshot of best mean return on "
-            f"{self.selection_episodes or self.train.eval_episodes} episodes), stochastic "
-            f"actions plus Gaussian noise std {self.action_noise}; rewards: 1 within {GOAL_RADIUS} of the evaluation "
-            f"goal cell {maze.goal_cell} (D4RL's relabeling), infos/goal the commanded goal"
+            f"{self.episodes} plays of {self.episode_steps} steps in the {maze.name} maze from a random free "
+            f"non-goal cell{flips}, commanding goals drawn from the cells {list(maze.play_goal_cells)} "
+            f"(+-{self.goal_noise} m), {goal_rule}; a BFS planner over the maze cells gives the next cell's "
+            f"centre as waypoint to a SAC goal-reaching ant ({self.train.total_steps} steps in open space, the "
+            f"snapshot of best mean return on {self.selection_episodes or self.train.eval_episodes} episodes), "
+            f"stochastic actions plus Gaussian noise std {self.action_noise}; rewards: 1 within {GOAL_RADIUS} of "
+            f"the evaluation goal cell {maze.goal_cell} (D4RL's relabeling), infos/goal the commanded goal"
         )
 
 
@@ -249,18 +261,29 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
                   seed: int, episode: int) -> dict[str, np.ndarray]:
     """One play episode; its randomness (cells, goals, noise, policy sampling, reset) comes from (seed, episode)."""
     rng = np.random.default_rng([seed, _PLAY_STREAM, episode])
-    episode_seed = int(rng.integers(2**31 - 1))
-    torch.manual_seed(episode_seed)
     goal_cells = maze.play_goal_cells
     starts = [c for c in maze.free_cells if c not in goal_cells]
-    goal_cell = goal_cells[int(rng.integers(len(goal_cells)))]
-    goal = maze.cell_xy(goal_cell) + rng.uniform(-1.0, 1.0, size=2) * config.goal_noise
-    obs, _ = env.reset(seed=episode_seed, options={"start_cell": starts[int(rng.integers(len(starts)))],
-                                                   "goal": goal})
+
+    def draw_goal(exclude: Any = None) -> tuple[Any, np.ndarray]:
+        cells = [c for c in goal_cells if c != exclude]
+        cell = cells[int(rng.integers(len(cells)))]
+        return cell, maze.cell_xy(cell) + rng.uniform(-1.0, 1.0, size=2) * config.goal_noise
+
+    def start() -> tuple[np.ndarray, Any, np.ndarray]:
+        episode_seed = int(rng.integers(2**31 - 1))
+        torch.manual_seed(episode_seed)
+        cell, goal = draw_goal()
+        obs, _ = env.reset(seed=episode_seed, options={"start_cell": starts[int(rng.integers(len(starts)))],
+                                                       "goal": goal})
+        return obs, cell, goal
+
+    obs, goal_cell, goal = start()
     eval_goal = maze.cell_xy(maze.goal_cell)
+    n = config.episode_steps
     cols: dict[str, list[Any]] = {k: [] for k in ("observations", "actions", "next_observations", "rewards",
                                                    "infos/goal", "infos/waypoint", "infos/goal_reached")}
-    for _ in range(config.episode_steps):
+    timeouts = np.zeros(n, bool)
+    for t in range(n):
         action, waypoint = controller.act(obs, goal)
         noise = rng.standard_normal(action.shape)
         action = np.clip(action + config.action_noise * noise, -1.0, 1.0)
@@ -270,24 +293,26 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
                            ("infos/goal", goal), ("infos/waypoint", waypoint),
                            ("infos/goal_reached", info["success"])):
             cols[key].append(value)
-        if info["success"] and config.new_goal_on_reach:
-            others = [c for c in goal_cells if c != goal_cell]
-            goal_cell = others[int(rng.integers(len(others)))]
-            goal = maze.cell_xy(goal_cell) + rng.uniform(-1.0, 1.0, size=2) * config.goal_noise
-            env.set_goal(goal)
         obs = next_obs
-    n = config.episode_steps
+        if config.restart_when_flipped and torso_up(next_obs) < 0.0 and t < n - 1:
+            timeouts[t] = True
+            obs, goal_cell, goal = start()
+        elif info["success"] and config.new_goal_on_reach:
+            goal_cell, goal = draw_goal(exclude=goal_cell)
+            env.set_goal(goal)
+    timeouts[n - 1] = True
     out = {k: np.asarray(v, dtype=bool if k == "infos/goal_reached" else np.float32) for k, v in cols.items()}
     out["infos/success"] = out["rewards"] > 0
     out["terminals"] = np.zeros(n, bool)
-    out["timeouts"] = np.arange(n) == n - 1
+    out["timeouts"] = timeouts
     return out
 
 
 def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int, arrays: dict[str, np.ndarray],
               dt: float) -> dict[str, Any]:
-    n = config.episode_steps
-    per_episode = arrays["infos/success"].reshape(-1, n).any(axis=1)  # (E,)
+    starts = np.concatenate([[0], np.flatnonzero(arrays["timeouts"] | arrays["terminals"])[:-1] + 1])
+    per_episode = np.maximum.reduceat(arrays["infos/success"], starts)  # (E,) whether each episode succeeded
+    plays = config.episodes
     return {
         "env_id": spec.env_id,
         "task": spec.name,
@@ -313,6 +338,8 @@ def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int,
         "play_goal_cells": [list(c) for c in maze.play_goal_cells],
         "n_commanded_goals_reached": int(arrays["infos/goal_reached"].sum()),
         "n_episodes_reaching_eval_goal": int(per_episode.sum()),
+        "n_episodes": int(len(starts)),
+        "n_flip_restarts": int(len(starts) - plays),
         "waypoint_speed": waypoint_speed(arrays, dt),
     }
 
