@@ -54,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     lo.add_argument("--threads", type=int, default=1, help="torch threads during the build (default 1)")
     am = p.add_argument_group("AntMaze options (also --hidden, --work-dir, --resume, --threads)")
     am.add_argument("--preset", choices=("smoke", "cpu", "paper"),
-                    help="budget: smoke (minutes), cpu (300k controller steps, 200k transitions; default), paper "
+                    help="budget: smoke (minutes), cpu (460k controller steps, 200k transitions; default), paper "
                          "(1M, 1M)")
     am.add_argument("--controller-steps", type=int,
                     help="SAC steps of the goal-reaching controller (more than a finished run extends it)")

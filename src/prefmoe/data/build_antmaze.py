@@ -61,7 +61,7 @@ _PLAY_STREAM = 7  # the SeedSequence stream of the play episodes (seed, stream, 
 
 
 def _default_train() -> SACTrainConfig:
-    return SACTrainConfig(total_steps=300_000, random_steps=10_000, eval_every=20_000, eval_episodes=2)
+    return SACTrainConfig(total_steps=460_000, random_steps=10_000, eval_every=20_000, eval_episodes=2)
 
 
 @dataclass(frozen=True)
