@@ -38,6 +38,7 @@ TINY = AntMazeBuildConfig(
     train=SACTrainConfig(total_steps=300, random_steps=100, eval_every=150, eval_episodes=1, net_arch=(32, 32)),
     transitions=200,
     episode_steps=100,
+    restart_after_flip=2,  # the untrained controller flips; two steps on its back restart it
 )
 FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 
@@ -94,13 +95,12 @@ def test_an_ant_on_its_back_ends_its_episode_and_play_goes_on_from_a_new_cell(bu
     ds = load_hdf5(built)
     flips = [t for t in np.flatnonzero(ds.timeouts) if t not in (99, 199)]
     assert ds.metadata["n_flip_restarts"] == len(flips) > 0  # the untrained tiny controller does flip
+    lie = TINY.restart_after_flip
+    up = np.array([torso_up(o) for o in ds.next_observations])
     for t in flips:
-        assert torso_up(ds.next_observations[t]) < 0.0
+        assert (up[t - lie + 1:t + 1] < 0.0).all()  # it lay on its back for `lie` steps, in the data
         assert torso_up(ds.observations[t + 1]) > 0.9  # a fresh reset: upright, elsewhere
         assert np.linalg.norm(ds.observations[t + 1, :2] - ds.next_observations[t, :2]) > 0.0
-    ends = np.flatnonzero(ds.timeouts)
-    inner = np.setdiff1d(np.arange(len(ds.timeouts)), ends)
-    assert (np.array([torso_up(o) for o in ds.next_observations[inner]]) >= 0.0).all()
 
 
 class _FlipsAtStep10:
@@ -124,14 +124,14 @@ class _FlipsAtStep10:
         pass
 
 
-@pytest.mark.parametrize("restart", [True, False])
-def test_a_flip_restarts_the_play_only_when_asked(restart: bool) -> None:
-    config = AntMazeBuildConfig(transitions=100, episode_steps=100, restart_when_flipped=restart)
-    env = _FlipsAtStep10()
+@pytest.mark.parametrize("lie", [1, 5, None])
+def test_a_flip_restarts_the_play_after_the_ant_has_lain_on_its_back(lie: int | None) -> None:
+    config = AntMazeBuildConfig(transitions=100, episode_steps=100, restart_after_flip=lie)
+    env = _FlipsAtStep10()  # on its back from the step with index 9 on
     out = play_episode(env, _StandStill(), get_maze("medium"), config, 0, 0)
-    assert np.flatnonzero(out["timeouts"]).tolist() == ([9, 99] if restart else [99])
-    assert env.resets == (2 if restart else 1)
-    assert (torso_up(out["next_observations"][-1]) < 0.0) is not restart
+    assert np.flatnonzero(out["timeouts"]).tolist() == ([99] if lie is None else [9 + lie - 1, 99])
+    assert env.resets == (1 if lie is None else 2)
+    assert (torso_up(out["next_observations"][-1]) < 0.0) is (lie is None)
 
 
 def test_rewards_are_d4rls_evaluation_goal_indicator_of_the_next_state(built: Path) -> None:
@@ -288,6 +288,8 @@ def test_bad_input_raises_a_clear_error(tmp_path: Path) -> None:
         AntMazeBuildConfig(transitions=1500)
     with pytest.raises(PrefMoEError, match="goal_noise"):
         AntMazeBuildConfig(goal_noise=3.0)
+    with pytest.raises(PrefMoEError, match="restart_after_flip"):
+        AntMazeBuildConfig(restart_after_flip=0)
     with pytest.raises(PrefMoEError, match="unknown AntMaze build preset"):
         preset_config("huge")
     with pytest.raises(PrefMoEError, match="chunk_episodes"):

@@ -82,10 +82,13 @@ class AntMazeBuildConfig:
     """Half-width (m) of the uniform jitter of a commanded goal around its cell's centre (cells are 4 m)."""
     new_goal_on_reach: bool = True
     """Command another goal cell when the goal is reached (False: keep it for the episode, D4RL's script)."""
-    restart_when_flipped: bool = True
-    """End the episode when the ant lies on its back (a timeout: it cannot walk on, whatever it does) and go on
-    from a new random cell with a new goal, as D4RL's script reset on `done`; the 1000 steps of a play are then
-    split between episodes. False: the ant lies there until the play's end."""
+    restart_after_flip: int | None = 20
+    """Once the ant has lain on its back for this many steps, end the episode (a timeout: it cannot walk on,
+    whatever it does) and go on from a new random cell with a new goal, as D4RL's script reset on `done`; the
+    1000 steps of a play are then split between episodes. The steps on its back stay in the data so that the
+    upside-down states are observations too: a learner bootstraps from the last one's successor, and with none of
+    them among the observations its value there is an unconstrained guess (IQL's Q diverged within 40k updates on
+    data that restarted at the first such step). None: the ant lies there until the play's end (D4RL's data)."""
     selection_episodes: int = 10
     """Deterministic episodes of the controller's task on which every snapshot is evaluated to pick the one that
     drives the data (0: the training run's own evaluations, `train.eval_episodes` each)."""
@@ -97,6 +100,8 @@ class AntMazeBuildConfig:
         if self.transitions % self.episode_steps:
             raise PrefMoEError(f"transitions ({self.transitions}) must be a multiple of episode_steps "
                                f"({self.episode_steps})")
+        if self.restart_after_flip is not None and self.restart_after_flip < 1:
+            raise PrefMoEError(f"restart_after_flip must be at least 1 (or None), got {self.restart_after_flip}")
         if self.selection_episodes < 0:
             raise PrefMoEError(f"selection_episodes must be >= 0, got {self.selection_episodes}")
         if self.action_noise < 0 or not 0 <= self.goal_noise < 2.0:
@@ -119,8 +124,8 @@ class AntMazeBuildConfig:
 
     def recipe(self, maze: Maze) -> str:
         goal_rule = "a new goal cell when one is reached" if self.new_goal_on_reach else "one goal per episode"
-        flips = (", restarting from another random cell when the ant lies on its back" if self.restart_when_flipped
-                 else "")
+        flips = ("" if self.restart_after_flip is None else f", restarting from another random cell once the ant "
+                 f"has lain on its back for {self.restart_after_flip} steps")
         return (
             f"{self.episodes} plays of {self.episode_steps} steps in the {maze.name} maze from a random free "
             f"non-goal cell{flips}, commanding goals drawn from the cells {list(maze.play_goal_cells)} "
@@ -283,6 +288,7 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
     cols: dict[str, list[Any]] = {k: [] for k in ("observations", "actions", "next_observations", "rewards",
                                                    "infos/goal", "infos/waypoint", "infos/goal_reached")}
     timeouts = np.zeros(n, bool)
+    on_back = 0  # consecutive steps the ant has ended on its back
     for t in range(n):
         action, waypoint = controller.act(obs, goal)
         noise = rng.standard_normal(action.shape)
@@ -294,8 +300,10 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
                            ("infos/goal_reached", info["success"])):
             cols[key].append(value)
         obs = next_obs
-        if config.restart_when_flipped and torso_up(next_obs) < 0.0 and t < n - 1:
+        on_back = on_back + 1 if torso_up(next_obs) < 0.0 else 0
+        if config.restart_after_flip is not None and on_back >= config.restart_after_flip and t < n - 1:
             timeouts[t] = True
+            on_back = 0
             obs, goal_cell, goal = start()
         elif info["success"] and config.new_goal_on_reach:
             goal_cell, goal = draw_goal(exclude=goal_cell)
