@@ -20,6 +20,12 @@ As in D4RL (and Minari's reproduction of it) the controller learns in open space
 
 In the maze, `WaypointController` gives it the BFS waypoint of `Maze.waypoint` (the next cell's centre, or the goal
 in the goal's own cell) as its target, D4RL's navigation policy.
+
+The cpu preset's run (these defaults, 460k steps, one core, about 5.5 min per 20k-step chunk) closed on its targets
+at 0.01-0.17 m/s up to 200k steps, 0.30 at 220k, 0.46 at 280k and 0.6-0.9 from 300k on (3 probe episodes per
+snapshot, `benchmarks/antmaze_controller_check.py`), but it still ends up on its back in most 1000-step maze
+episodes; the play data restarts such an ant (`AntMazeBuildConfig.restart_after_flip`), and `end_when_flipped`
+is the training-side remedy, not yet the default.
 """
 
 from __future__ import annotations

@@ -1,15 +1,18 @@
 """AntMaze 'play' datasets in the D4RL manner: a SAC walking controller steered by a BFS planner.
 
 Stage 1, the controller (antmaze_controller.py): SB3 SAC trained to walk to a target x-y in open space, in
-checkpointed chunks (sac_snapshots); its best-evaluated snapshot drives the data. One run serves both mazes.
+checkpointed chunks (sac_snapshots); the snapshot of best mean return on `selection_episodes` fresh episodes drives
+the data. One run serves both mazes.
 
-Stage 2, the play data: episodes of `episode_steps` steps in the task's maze (envs/antmaze.py). Each episode starts
+Stage 2, the play data: plays of `episode_steps` steps in the task's maze (envs/antmaze.py). Each play starts
 in a random free cell that is not a goal cell (D4RL's play files are `multistart_True`) and commands a goal drawn
 from the maze's hand-picked goal cells (D4RL's BIG_MAZE / HARDEST_MAZE `g` cells), jittered by +-goal_noise m;
 when the ant reaches it (within 0.5 m) another goal cell is commanded (`new_goal_on_reach`; D4RL's own script kept
 one goal per episode). The controller's stochastic action gets Gaussian noise of std `action_noise` (D4RL's
-`--noisy`: 0.2), clipped to [-1, 1]. Episodes are collected in checkpointed chunks; every episode draws its
-randomness from (seed, episode index) alone, so chunking and resuming never change the arrays.
+`--noisy`: 0.2), clipped to [-1, 1]. An ant that has lain on its back for `restart_after_flip` steps ends its
+episode (a timeout) and the play goes on from another random cell with another goal, so a play holds one episode or
+more. Plays are collected in checkpointed chunks; every play draws its randomness from (seed, play index) alone,
+so chunking and resuming never change the arrays.
 
 What is stored, following D4RL's antmaze files:
 - observations / next_observations: the 29-d observation (qpos[:15], qvel[:14]); the goal is not in it;
@@ -18,7 +21,7 @@ What is stored, following D4RL's antmaze files:
   not the commanded one: r_t = 1 when the next x-y is within 0.5 of the evaluation goal (here the centre of the
   goal cell, (6, 6) medium / (7, 9) large), else 0; infos/success holds the same indicator;
 - terminals: D4RL sets them equal to that reward while the trajectory runs on; here an episode ends at a terminal,
-  so terminals stay False and every episode ends with a timeout after `episode_steps` steps;
+  so terminals stay False and every episode ends with a timeout (at the play's end or at a flip restart);
 - infos/goal_reached (the commanded goal was reached at this step) and infos/waypoint (the controller's target).
 D4RL also stored infos/qpos and infos/qvel; here they equal the observation, so they are left out.
 """
