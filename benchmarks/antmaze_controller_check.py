@@ -3,13 +3,15 @@
 For each saved snapshot of the SAC controller (`prefmoe data build antmaze-*` trains it in checkpointed chunks),
 runs a few deterministic episodes of the controller's own training task (a target within `target_radius`, a new
 one once reached) and reports: targets reached, the mean speed (m/s) at which the torso closed on its target, and
-how many episodes ended with the ant unhealthy (flipped). A controller that walks makes about 1 m/s; the first cpu
-preset run (Ant-v5's reward weights, world-frame target) made 0.03-0.07 m/s at the snapshots probed (100k, 260k
-and 280k steps), which is how its failure was found.
-With `--maze`, it also drives the best-evaluated snapshot (the one the build uses) through each maze as the data's
-navigation policy, from the evaluation start to the evaluation goal, with the data's action noise and without:
+how many episodes ended early (torso height outside Ant-v5's range, or on its back where the task has
+`end_when_flipped`; an ant on its back is otherwise healthy, and the maze table counts those). A controller that
+walks makes about 1 m/s; the first cpu preset run (Ant-v5's reward weights, world-frame target) made 0.03-0.07
+m/s at the snapshots probed (100k, 260k and 280k steps), which is how its failure was found.
+With `--maze`, it also drives the snapshot the build picks (or `--chunk K`) through each maze as the data's
+navigation policy, from the evaluation start to the evaluation goal, the SAC policy's mean action with the data's
+Gaussian action noise and without (the data also samples SAC's own stochastic action):
 the fraction of episodes that reach the goal within the evaluation's 1000 steps and the median steps they took.
-The behaviour policy's own success bounds what an offline learner can copy from its data.
+The behaviour policy's own success says how often its data shows the whole way from start to goal.
 Writes OUT (JSON) and prints Markdown tables. Run it beside a build: it only reads the work folder.
 
     .venv/bin/python benchmarks/antmaze_controller_check.py --preset cpu --episodes 3 --maze 10 \\
@@ -31,7 +33,7 @@ from prefmoe.data.antmaze_controller import TargetReachAnt, WaypointController, 
 from prefmoe.data.build_antmaze import preset_config
 from prefmoe.data.locate import DataLocator
 from prefmoe.data.sac_snapshots import TrainingRun, make_sac
-from prefmoe.envs.antmaze import D4RLAntMaze, get_maze
+from prefmoe.envs.antmaze import D4RLAntMaze, Maze, get_maze
 
 
 def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
@@ -112,7 +114,7 @@ def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path,
     return rows
 
 
-def _cells_left(maze, xy: np.ndarray) -> int:
+def _cells_left(maze: Maze, xy: np.ndarray) -> int:
     """Cells between x-y's cell and the evaluation goal cell on the planner's path."""
     cell, n = maze.free_cell_of(xy), 0
     while cell != maze.goal_cell:
