@@ -33,7 +33,7 @@ from prefmoe.data.antmaze_controller import TargetReachAnt, WaypointController, 
 from prefmoe.data.build_antmaze import preset_config
 from prefmoe.data.locate import DataLocator
 from prefmoe.data.sac_snapshots import TrainingRun, make_sac
-from prefmoe.envs.antmaze import D4RLAntMaze, Maze, get_maze
+from prefmoe.envs.antmaze import D4RLAntMaze, get_maze
 
 
 def probe(preset: str, seed: int, episodes: int, steps: int, work_root: Path) -> list[dict]:
@@ -81,15 +81,16 @@ def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path,
     run.evals = [(int(s), float(r)) for s, r in load_checkpoint(run.work_dir / "state")[0]["evals"]]
     if chunk is not None:
         run.evals = run.evals[:chunk + 1]
+    # the snapshot is chosen once (the choice does not depend on the maze), then steered through each maze
+    chosen, used, _ = WaypointController.from_run(run, config.controller, get_maze("medium"), seed,
+                                                  0 if chunk is not None else config.selection_episodes)
+    if chunk is not None:
+        chosen.model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
+        used = chunk
     rows = []
     for name in ("medium", "large"):
         maze = get_maze(name)
-        controller, used, _ = WaypointController.from_run(run, config.controller, maze, seed,
-                                                          0 if chunk is not None else config.selection_episodes,
-                                                          target_distance)
-        if chunk is not None:
-            controller.model.policy.actor.load_state_dict(run.snapshot_actor(chunk))
-            used = chunk
+        controller = WaypointController(chosen.model, maze, config.controller.target_frame, target_distance)
         env = D4RLAntMaze(maze)
         for noise in (0.0, config.action_noise):
             rng = np.random.default_rng(seed)
@@ -104,7 +105,7 @@ def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path,
                         taken.append(t)
                         break
                 else:
-                    left.append(_cells_left(maze, obs[:2]))
+                    left.append(maze.cells_between(maze.free_cell_of(obs[:2]), maze.goal_cell))
                     flipped += torso_up(obs) < 0.0
             rows.append({"maze": name, "chunk": used, "action_noise": noise, "episodes": episodes,
                          "success": len(taken) / episodes,
@@ -112,14 +113,6 @@ def navigate(preset: str, seed: int, episodes: int, steps: int, work_root: Path,
                          "failed_cells_left": left, "failed_upside_down": flipped})
         env.close()
     return rows
-
-
-def _cells_left(maze: Maze, xy: np.ndarray) -> int:
-    """Cells between x-y's cell and the evaluation goal cell on the planner's path."""
-    cell, n = maze.free_cell_of(xy), 0
-    while cell != maze.goal_cell:
-        cell, n = maze.next_cell(cell, maze.goal_cell), n + 1
-    return n
 
 
 def main() -> None:

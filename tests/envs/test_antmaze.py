@@ -161,6 +161,8 @@ def test_planner_walks_a_shortest_path_of_free_neighbours() -> None:
         cell = nxt
         path.append(cell)
     assert len(path) - 1 == 10  # (1,1) (2,1) (2,2) (3,2) (3,3) (3,4) (4,4) (4,5) (4,6) (5,6) (6,6)
+    assert [maze.cells_between(c, maze.goal_cell) for c in path] == list(range(10, -1, -1))
+    assert MAZES["large"].cells_between(MAZES["large"].start_cell, MAZES["large"].goal_cell) == 14
     goal = maze.cell_xy(maze.goal_cell) + 0.7
     np.testing.assert_allclose(maze.waypoint(maze.cell_xy((5, 6)), goal), maze.cell_xy((6, 6)))
     np.testing.assert_allclose(maze.waypoint(maze.cell_xy((6, 6)) - 0.5, goal), goal)  # own cell: the goal itself

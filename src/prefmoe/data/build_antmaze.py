@@ -209,15 +209,15 @@ def build_antmaze(task: str, out: str | os.PathLike[str], config: AntMazeBuildCo
         arrays, dt = _collect(spec, maze, controller, config, seed, play_dir, resume, chunk_episodes, on_chunk,
                           progress, {"recipe_id": config.recipe_id(), "seed": seed, **controller_meta})
         infos = {k[len("infos/"):]: v for k, v in arrays.items() if k.startswith("infos/")}
-        metadata = _metadata(spec, maze, config, seed, arrays, dt)
-        metadata.update(controller_meta)
-        metadata["controller_evals"] = [list(e) for e in run.evals]
-        metadata["controller_work_dir"] = str(run.work_dir)
         dataset = OfflineDataset(
             observations=arrays["observations"], actions=arrays["actions"], rewards=arrays["rewards"],
             next_observations=arrays["next_observations"], terminals=arrays["terminals"],
-            timeouts=arrays["timeouts"], infos=infos, metadata=metadata, source=f"<build {spec.name}>",
+            timeouts=arrays["timeouts"], infos=infos, source=f"<build {spec.name}>",
         )
+        dataset.metadata.update(_metadata(spec, maze, config, seed, arrays, dt, dataset.episode_starts))
+        dataset.metadata.update(controller_meta)
+        dataset.metadata["controller_evals"] = [list(e) for e in run.evals]
+        dataset.metadata["controller_work_dir"] = str(run.work_dir)
         path = save_hdf5(dataset, out)
         shutil.rmtree(play_dir, ignore_errors=True)
         return path
@@ -320,10 +320,8 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
 
 
 def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int, arrays: dict[str, np.ndarray],
-              dt: float) -> dict[str, Any]:
-    starts = np.concatenate([[0], np.flatnonzero(arrays["timeouts"] | arrays["terminals"])[:-1] + 1])
-    per_episode = np.maximum.reduceat(arrays["infos/success"], starts)  # (E,) whether each episode succeeded
-    plays = config.episodes
+              dt: float, episode_starts: np.ndarray) -> dict[str, Any]:
+    per_episode = np.maximum.reduceat(arrays["infos/success"], episode_starts)  # (E,) whether each succeeded
     return {
         "env_id": spec.env_id,
         "task": spec.name,
@@ -349,8 +347,8 @@ def _metadata(spec: TaskSpec, maze: Maze, config: AntMazeBuildConfig, seed: int,
         "play_goal_cells": [list(c) for c in maze.play_goal_cells],
         "n_commanded_goals_reached": int(arrays["infos/goal_reached"].sum()),
         "n_episodes_reaching_eval_goal": int(per_episode.sum()),
-        "n_episodes": int(len(starts)),
-        "n_flip_restarts": int(len(starts) - plays),
+        "n_episodes": len(episode_starts),
+        "n_flip_restarts": len(episode_starts) - config.episodes,
         "waypoint_speed": waypoint_speed(arrays, dt),
     }
 

@@ -99,16 +99,25 @@ class Maze:
         centres = np.stack([self.cell_xy(c) for c in free])  # (F, 2)
         return free[int(np.argmin(np.linalg.norm(centres - np.asarray(xy)[None, :2], axis=1)))]
 
+    def cells_between(self, cell: Cell, goal_cell: Cell) -> int:
+        """Steps from `cell` to `goal_cell` on a shortest path through free cells (BFS; 0 in the goal cell)."""
+        return self._distances(cell, goal_cell)[cell]
+
     def next_cell(self, cell: Cell, goal_cell: Cell) -> Cell:
         """The neighbour of `cell` on a shortest path to `goal_cell` (BFS over free cells); the goal cell itself."""
         if cell == goal_cell:
             return cell
-        dist = _bfs_distances(self.layout, goal_cell)
-        if cell not in dist:
-            raise PrefMoEError(f"maze {self.name}: no path from cell {cell} to cell {goal_cell}")
+        dist = self._distances(cell, goal_cell)
         r, c = cell
         # fixed neighbour order (up, down, left, right) breaks ties the same way every time
         return min(((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)), key=lambda n: dist.get(n, 1 << 30))
+
+    def _distances(self, cell: Cell, goal_cell: Cell) -> dict[Cell, int]:
+        """BFS steps to `goal_cell` from every free cell; raises if `cell` has no path there."""
+        dist = _bfs_distances(self.layout, goal_cell)
+        if cell not in dist:
+            raise PrefMoEError(f"maze {self.name}: no path from cell {cell} to cell {goal_cell}")
+        return dist
 
     def waypoint(self, xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """(2,) where to walk next: the centre of the next cell towards `goal`, or `goal` in its own cell (D4RL)."""
