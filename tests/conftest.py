@@ -26,9 +26,13 @@ def make_dataset(n_episodes: int = 6, length: int = 40, obs_dim: int = 5, act_di
             terminals[end] = True
         else:
             timeouts[end] = True
+    actions = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+    rewards = rng.normal(size=n).astype(np.float32)
+    next_obs = obs[1:].copy()
+    # a terminated episode's last next observation is not the next episode's first one (that is a reset)
+    next_obs[terminals] = rng.normal(size=(int(terminals.sum()), obs_dim)).astype(np.float32)
     return OfflineDataset(
-        observations=obs[:-1], actions=rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32),
-        rewards=rng.normal(size=n).astype(np.float32), next_observations=obs[1:], terminals=terminals,
+        observations=obs[:-1], actions=actions, rewards=rewards, next_observations=next_obs, terminals=terminals,
         timeouts=timeouts, metadata={"env_id": "Toy-v0"}, source="toy",
     )
 

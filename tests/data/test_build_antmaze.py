@@ -68,7 +68,8 @@ def test_tiny_build_writes_the_d4rl_layout(built: Path) -> None:
     assert (ds.n_transitions, ds.obs_dim, ds.act_dim, ds.n_episodes) == (n, 29, 8, 2 + restarts)
     assert ds.infos["goal"].shape == (n, 2) and ds.infos["waypoint"].shape == (n, 2)
     ends = np.flatnonzero(ds.timeouts)
-    assert not ds.terminals.any() and {99, 199} <= set(ends.tolist()) and len(ends) == 2 + restarts
+    np.testing.assert_array_equal(ds.terminals, ds.rewards > 0)  # D4RL's goal terminals
+    assert {99, 199} <= set(ends.tolist()) and len(ends) == 2 + restarts
     inner = np.flatnonzero(~ds.timeouts)
     np.testing.assert_array_equal(ds.next_observations[inner], ds.observations[inner + 1])
     for key in ("env_id", "task", "recipe", "recipe_id", "behaviour_algorithm", "gymnasium_version",
@@ -140,6 +141,37 @@ def test_rewards_are_d4rls_evaluation_goal_indicator_of_the_next_state(built: Pa
     near = np.linalg.norm(ds.next_observations[:, :2] - maze.cell_xy(maze.goal_cell), axis=1) <= GOAL_RADIUS
     np.testing.assert_array_equal(ds.rewards, near.astype(np.float32))
     np.testing.assert_array_equal(ds.infos["success"], near)
+
+
+class _PassesTheGoal:
+    """A stand-in maze env whose ant stands on the evaluation goal at steps 4-6 and walks on."""
+
+    def __init__(self, goal_xy: np.ndarray) -> None:
+        self.t, self.goal_xy = 0, goal_xy
+
+    def reset(self, seed: int, options: dict) -> tuple[np.ndarray, dict]:
+        return np.zeros(29), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.t += 1
+        obs = np.zeros(29)
+        obs[:2] = self.goal_xy if 4 <= self.t <= 6 else self.goal_xy + 3.0 + self.t
+        return obs, 0.0, False, False, {"success": False}
+
+    def set_goal(self, goal: np.ndarray) -> None:
+        pass
+
+
+@pytest.mark.parametrize("goal_terminals", [True, False])
+def test_goal_steps_are_terminals_as_in_d4rl_and_the_episode_runs_on(goal_terminals: bool) -> None:
+    maze = MAZES["medium"]
+    config = AntMazeBuildConfig(transitions=10, episode_steps=10, goal_terminals=goal_terminals)
+    out = play_episode(_PassesTheGoal(maze.cell_xy(maze.goal_cell)), _StandStill(), maze, config, 0, 0)
+    assert np.flatnonzero(out["rewards"]).tolist() == [3, 4, 5]  # the next state is on the goal
+    assert np.flatnonzero(out["terminals"]).tolist() == ([3, 4, 5] if goal_terminals else [])
+    ds = OfflineDataset(out["observations"], out["actions"], out["rewards"], out["next_observations"],
+                        out["terminals"], out["timeouts"])
+    assert ds.n_episodes == 1  # the ant walked on, so the terminals did not split the episode
 
 
 def test_goal_info_holds_the_commanded_play_goal(built: Path) -> None:

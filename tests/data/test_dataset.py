@@ -40,6 +40,32 @@ def test_episode_boundaries_follow_terminals_and_timeouts() -> None:
     np.testing.assert_array_equal(ds.episode_lengths, [3, 1, 5, 4])
 
 
+def _walk(n: int, terminals: list[int], reset_after: list[int]) -> OfflineDataset:
+    """One trajectory of n steps whose next observation is the next row's, except after `reset_after` steps."""
+    obs = np.arange(n + 1, dtype=np.float32)[:, None].repeat(2, axis=1)
+    next_obs = obs[1:].copy()
+    next_obs[reset_after] = -1.0  # the episode ended there and the next row is a reset
+    flags = np.zeros(n, bool)
+    flags[terminals] = True
+    return OfflineDataset(obs[:-1], np.zeros((n, 1)), np.zeros(n, np.float32), next_obs, flags, np.zeros(n, bool))
+
+
+def test_a_terminal_the_trajectory_runs_on_from_does_not_end_the_episode() -> None:
+    # D4RL's AntMaze: terminals on the steps near the goal while the ant walks on; a reset after one ends it
+    ds = _walk(10, terminals=[2, 3, 6], reset_after=[6])
+    np.testing.assert_array_equal(ds.episode_starts, [0, 7])
+    np.testing.assert_array_equal(ds.episode_lengths, [7, 3])
+    assert ds.terminals[[2, 3]].all()  # still terminals: a learner does not bootstrap past them
+
+
+def test_a_timeout_ends_the_episode_even_when_the_trajectory_runs_on() -> None:
+    ds = _walk(6, terminals=[], reset_after=[])
+    timeouts = ds.timeouts.copy()
+    timeouts[2] = True
+    ds = OfflineDataset(ds.observations, ds.actions, ds.rewards, ds.next_observations, ds.terminals, timeouts)
+    np.testing.assert_array_equal(ds.episode_starts, [0, 3])
+
+
 def test_last_transition_ends_an_episode_without_a_flag() -> None:
     ds = _uneven()
     assert not (ds.terminals[-1] or ds.timeouts[-1])

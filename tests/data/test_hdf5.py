@@ -112,7 +112,28 @@ def test_corrupt_chunk_is_reported(tmp_path: Path, compression: str | None) -> N
         load_hdf5(path)
 
 
-@pytest.mark.parametrize("key", FIELDS)
+def test_a_d4rl_maze_file_without_next_observations_reads_them_from_the_next_row(tmp_path: Path) -> None:
+    # D4RL's AntMaze layout: no next_observations, terminals on the goal steps while the ant walks on
+    n = 12
+    obs = np.arange(n * 3, dtype=np.float32).reshape(n, 3)
+    terminals = np.zeros(n, bool)
+    terminals[[3, 4]] = True
+    timeouts = np.zeros(n, bool)
+    timeouts[[7, 11]] = True
+    path = tmp_path / "antmaze-medium-play-v2.hdf5"
+    with h5py.File(path, "w") as f:
+        for key, value in (("observations", obs), ("actions", np.zeros((n, 2), np.float32)),
+                           ("rewards", terminals.astype(np.float32)), ("terminals", terminals),
+                           ("timeouts", timeouts), ("infos/goal", np.zeros((n, 2))), ("infos/qpos", obs)):
+            f[key] = value
+    ds = load_hdf5(path)
+    np.testing.assert_array_equal(ds.next_observations[:7], obs[1:8])
+    np.testing.assert_array_equal(ds.next_observations[[7, 11]], obs[[7, 11]])  # successor not in the file
+    np.testing.assert_array_equal(ds.episode_starts, [0, 8])  # the goal terminals did not end the first episode
+    assert ds.terminals[[3, 4]].all() and "derived" in ds.metadata["next_observations"]
+
+
+@pytest.mark.parametrize("key", [k for k in FIELDS if k != "next_observations"])
 def test_missing_key_is_named(tmp_path: Path, key: str) -> None:
     path = write_raw(tmp_path / "partial.hdf5", drop=key)
     with pytest.raises(PrefMoEError, match=f"partial.hdf5: missing D4RL key\\(s\\) {key}$"):

@@ -64,12 +64,16 @@ def test_seeds_vary_the_reward_model_but_not_the_pool(button_press, tmp_path):
     assert not (tmp_path / "a" / "relabeled.hdf5").exists()
 
 
-def test_oracle_and_bc_skip_the_reward_stages(button_press, tmp_path):
-    for model in ("oracle", "bc"):
+def test_oracle_zero_and_bc_skip_the_reward_stages(button_press, tmp_path):
+    for model in ("oracle", "zero", "bc"):
         result = run_pipeline(_config(button_press, model=model), tmp_path / model, _locator(tmp_path),
                               log=lambda _m: None, progress=False)
         assert set(result["stages"]) == {"policy"}
         assert result["eval"]["algo"] == ("bc" if model == "bc" else "iql")
+    policy = json.loads((tmp_path / "zero" / "policy" / "config.json").read_text())
+    assert policy["reward_scaling"]["scale"] == 1.0  # IQL saw the constant reward, not the task's
+    oracle = json.loads((tmp_path / "oracle" / "policy" / "config.json").read_text())
+    assert oracle["reward_scaling"]["scale"] != 1.0
 
 
 def test_a_run_folder_with_other_settings_is_refused(button_press, tmp_path):

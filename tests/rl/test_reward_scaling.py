@@ -37,10 +37,19 @@ def test_antmaze_subtracts_one_and_none_keeps_rewards() -> None:
 
 
 def test_constant_episode_returns_raise_naming_the_dataset() -> None:
-    ds = make_dataset()
-    flat = ds.with_rewards(np.zeros(ds.n_transitions))
+    ds = make_dataset()  # episodes of 40 steps: +1, -1, ... sums to 0 in every one
+    flat = ds.with_rewards(np.tile([1.0, -1.0], ds.n_transitions // 2))
     with pytest.raises(PrefMoEError, match="toy: every episode has the same return"):
         fit_reward_scaling("corl", flat, get_task("hopper-medium"))
+
+
+@pytest.mark.parametrize(("name", "shift"), [("corl", 0.0), ("pt", PT_SHIFT)])
+def test_a_constant_reward_keeps_scale_one_and_the_shift(name: str, shift: float) -> None:
+    # the `zero` control: every return is the same, but a constant reward needs no return range
+    ds = make_dataset().with_rewards(np.zeros(240))
+    scaling = fit_reward_scaling(name, ds, get_task("hopper-medium"))
+    assert (scaling.scale, scaling.shift) == (1.0, shift)
+    assert fit_reward_scaling(name, ds, get_task("antmaze-medium-play")).shift == -1.0
 
 
 def test_unknown_scaling_name_raises() -> None:

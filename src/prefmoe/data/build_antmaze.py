@@ -20,8 +20,11 @@ What is stored, following D4RL's antmaze files:
 - rewards: D4RL relabels its files (relabel_antmaze_rewards.py) with the sparse reward of the *evaluation* goal,
   not the commanded one: r_t = 1 when the next x-y is within 0.5 of the evaluation goal (here the centre of the
   goal cell, (6, 6) medium / (7, 9) large), else 0; infos/success holds the same indicator;
-- terminals: D4RL sets them equal to that reward while the trajectory runs on; here an episode ends at a terminal,
-  so terminals stay False and every episode ends with a timeout (at the play's end or at a flip restart);
+- terminals: D4RL sets them equal to that reward while the trajectory runs on, and so does this builder
+  (`goal_terminals`): IQL and the other learners stop bootstrapping at the goal, so its value is the reward there
+  rather than one more step of walking on. The episode is not split there (OfflineDataset ends an episode at a
+  terminal only when the trajectory does not run on); every episode ends with a timeout (at the play's end or at
+  a flip restart);
 - infos/goal_reached (the commanded goal was reached at this step) and infos/waypoint (the controller's target).
 D4RL also stored infos/qpos and infos/qvel; here they equal the observation, so they are left out.
 """
@@ -92,6 +95,11 @@ class AntMazeBuildConfig:
     upside-down states are observations too: a learner bootstraps from the last one's successor, and with none of
     them among the observations its value there is an unconstrained guess (IQL's Q diverged within 40k updates on
     data that restarted at the first such step). None: the ant lies there until the play's end (D4RL's data)."""
+    goal_terminals: bool = True
+    """Set `terminals` on every step that earns the sparse reward, as D4RL's AntMaze files do (the ant walks on, so
+    the episode goes on too); False: no terminals at all. To a bootstrapping learner on rewards r - 1, a goal step
+    without a terminal is worth one step's reward more than walking past; with one it ends the cost of time, so
+    values rise from about -1/(1 - discount) far from the goal to 0 at it."""
     selection_episodes: int = 10
     """Deterministic episodes of the controller's task on which every snapshot is evaluated to pick the one that
     drives the data (0: the training run's own evaluations, `train.eval_episodes` each)."""
@@ -136,7 +144,9 @@ class AntMazeBuildConfig:
             f"centre as waypoint to a SAC goal-reaching ant ({self.train.total_steps} steps in open space, the "
             f"snapshot of best mean return on {self.selection_episodes or self.train.eval_episodes} episodes), "
             f"stochastic actions plus Gaussian noise std {self.action_noise}; rewards: 1 within {GOAL_RADIUS} of "
-            f"the evaluation goal cell {maze.goal_cell} (D4RL's relabeling), infos/goal the commanded goal"
+            f"the evaluation goal cell {maze.goal_cell} (D4RL's relabeling)"
+            f"{', terminals on the same steps' if self.goal_terminals else ', no terminals'}, infos/goal the "
+            f"commanded goal"
         )
 
 
@@ -314,7 +324,7 @@ def play_episode(env: D4RLAntMaze, controller: WaypointController, maze: Maze, c
     timeouts[n - 1] = True
     out = {k: np.asarray(v, dtype=bool if k == "infos/goal_reached" else np.float32) for k, v in cols.items()}
     out["infos/success"] = out["rewards"] > 0
-    out["terminals"] = np.zeros(n, bool)
+    out["terminals"] = out["infos/success"].copy() if config.goal_terminals else np.zeros(n, bool)
     out["timeouts"] = timeouts
     return out
 

@@ -18,8 +18,11 @@ FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals"
 class OfflineDataset:
     """Transitions of an offline dataset in D4RL's key layout.
 
-    An episode ends at a transition whose `terminals` (true termination) or `timeouts` (time limit, or the end
-    of the collected data) flag is set; the last transition always ends an episode. `infos` holds per-transition
+    An episode ends at a transition whose `timeouts` flag (time limit, or the end of the collected data) is set,
+    or whose `terminals` flag (true termination: a learner does not bootstrap past it) is set and after which the
+    trajectory does not run on, i.e. the next row's observation is not this row's next observation; the last
+    transition always ends an episode. D4RL's AntMaze files set terminals on every step near the goal while the
+    ant walks on, so those terminals stop bootstrapping without splitting the episode. `infos` holds per-transition
     extras (`infos/success`, `infos/goal`, `infos/x_position`, ...), `metadata` JSON-serializable attributes
     (env id, recipe, ...), and `source` the file it came from, for error messages.
     """
@@ -42,7 +45,9 @@ class OfflineDataset:
         self.terminals = np.asarray(self.terminals)
         self.timeouts = np.asarray(self.timeouts)
         self.validate()
-        ends = np.flatnonzero(self.terminals | self.timeouts) + 1
+        runs_on = np.zeros(self.n_transitions, dtype=bool)  # the next row continues this transition
+        runs_on[:-1] = (self.observations[1:] == self.next_observations[:-1]).all(axis=1)
+        ends = np.flatnonzero(self.timeouts | (self.terminals & ~runs_on)) + 1
         if ends.size == 0 or ends[-1] != self.n_transitions:
             ends = np.append(ends, self.n_transitions)
         self._ends = ends.astype(np.int64)  # exclusive episode ends

@@ -16,7 +16,15 @@ from prefmoe.errors import PrefMoEError
 
 
 def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
-    """Read a D4RL-layout file. Missing, truncated or corrupt files and missing keys raise PrefMoEError."""
+    """Read a D4RL-layout file. Missing, truncated or corrupt files and missing keys raise PrefMoEError.
+
+    D4RL's maze files (AntMaze, Maze2D) leave `next_observations` out: the next row holds it. They are read as
+    D4RL's `qlearning_dataset` reads them, the next row's observation being the next observation, except after a
+    timeout and at the last row, where the successor is not in the file and the observation itself stands in
+    (D4RL drops those rows instead; here they stay so that row indices keep the file's order). A terminal is then
+    always followed by its trajectory (AntMaze's goal terminals), so only timeouts end episodes; metadata
+    `next_observations` records that they were derived.
+    """
     path = Path(path)
     if not path.exists():
         raise PrefMoEError(f"{path}: no such file")
@@ -24,10 +32,11 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
         raise PrefMoEError(f"{path}: not a file")
     try:
         with h5py.File(path, "r") as f:
-            missing = [k for k in FIELDS if k not in f]
+            derive_next = "next_observations" not in f and "observations" in f
+            missing = [k for k in FIELDS if k not in f and not (derive_next and k == "next_observations")]
             if missing:
                 raise PrefMoEError(f"{path}: missing D4RL key(s) {', '.join(missing)}")
-            arrays = {k: _read(f, k, path) for k in FIELDS}
+            arrays = {k: _read(f, k, path) for k in FIELDS if not (derive_next and k == "next_observations")}
             infos = {}
             if "infos" in f:
                 for k, v in f["infos"].items():
@@ -41,7 +50,25 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise PrefMoEError(f"{path}: not a readable HDF5 file ({_short(exc)})") from None
+    if derive_next:
+        arrays["next_observations"] = _next_from_rows(arrays["observations"], arrays["timeouts"], path)
+        metadata["next_observations"] = ("derived from the next row (the file has none); the observation itself "
+                                         "after a timeout and at the last row")
     return OfflineDataset(**arrays, infos=infos, metadata=metadata, source=str(path))
+
+
+def _next_from_rows(obs: np.ndarray, timeouts: np.ndarray, path: Path) -> np.ndarray:
+    """(N, obs_dim) next observations of a file that stores none: the next row's, or the row's own where the
+    successor is not in the file (after a timeout, at the last row)."""
+    obs, timeouts = np.asarray(obs), np.asarray(timeouts).reshape(-1)
+    if obs.ndim != 2 or timeouts.shape[0] != obs.shape[0] or obs.shape[0] == 0:
+        raise PrefMoEError(f"{path}: field 'observations' (shape {obs.shape}) and 'timeouts' ({timeouts.shape[0]} "
+                           f"rows) cannot give next observations")
+    nxt = obs.copy()
+    follows = np.zeros(obs.shape[0], dtype=bool)
+    follows[:-1] = ~timeouts[:-1].astype(bool)
+    nxt[:-1][follows[:-1]] = obs[1:][follows[:-1]]
+    return nxt
 
 
 def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression: str | None = "gzip") -> Path:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
 
 from prefmoe import __version__
@@ -40,8 +41,9 @@ from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
 
 ORACLE = "oracle"  # IQL on the dataset's true reward
+ZERO = "zero"  # IQL on a constant reward: what the data's terminals and the behaviour teach without any reward
 BC = "bc"  # behaviour cloning: no reward at all
-REFERENCE_METHODS = (ORACLE, BC)
+REFERENCE_METHODS = (ORACLE, ZERO, BC)
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,9 @@ class PipelineConfig(ConfigDict):
     task: str = "button-press"
     """Registry name of the task."""
     model: str = "prefmoe"
-    """A reward model name (`prefmoe reward train --help` lists them), `oracle` (true reward) or `bc`."""
+    """A reward model name (`prefmoe reward train --help` lists them), `oracle` (true reward), `zero` (a constant 0
+    on every transition: the control a learned reward must beat, since IQL still stops at the data's terminals, which
+    on AntMaze mark the goal) or `bc`."""
     preset: str = "cpu"
     """Budget of every stage: `smoke`, `cpu` or `paper` (reward model, segment length and IQL schedule)."""
     seed: int = 0
@@ -200,6 +204,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     result: dict[str, Any] = {"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}}
 
     policy_data = dataset
+    if config.model == ZERO:
+        policy_data = dataset.with_rewards(np.zeros(dataset.n_transitions, np.float32),
+                                           {"reward": "zero: a constant 0 on every transition (the control)"})
     if config.model not in REFERENCE_METHODS:
         pool_path, reward_dir, relabeled = root / "pool.safetensors", root / "reward", root / "relabeled.hdf5"
         stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))

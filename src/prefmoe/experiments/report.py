@@ -1,6 +1,6 @@
 """Reports of a sweep folder: Table 1-style tables (Markdown, LaTeX, CSV), paired comparisons, reward metrics, plots.
 
-A column is a reward model (or `oracle` / `bc`) plus the values of the other settings that vary across the
+A column is a reward model (or `oracle` / `zero` / `bc`) plus the values of the other settings that vary across the
 sweep's cells (`prefmoe K=2`, `mr flip=0.1`); rows are tasks, grouped by domain. Each cell shows mean +- std over
 seeds. Sweeps run with `--stage reward` have no policy score: their main table is the reward model's accuracy on
 the task reward (ground-truth accuracy), in percent.
@@ -95,7 +95,7 @@ class SweepData:
         return "policy score" if self.stage == "all" else "task-reward accuracy of the reward model (%)"
 
     def columns(self) -> list[str]:
-        """Method columns in a fixed model order (baselines first, PrefMoE last), then oracle and BC."""
+        """Method columns in a fixed model order (baselines first, PrefMoE last), then oracle, zero and BC."""
         keys = {r.column: (_model_rank(r.model), json.dumps(r.context, default=str), r.column) for r in self.rows}
         return sorted(keys, key=keys.__getitem__)
 
@@ -503,7 +503,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     written: dict[str, Path] = {}
     spec_name = data.spec.get("name", data.root.name)
     caption = (f"{spec_name}: {data.metric_name}, mean ± std over seeds; bold: best method per task "
-               f"(oracle and BC are references)")
+               f"(oracle, zero and BC are references)")
     write_text(out / "table.tex", table_latex(table, caption))
     write_text(out / "table.csv", table_csv(table))
     write_text(out / "cells.csv", _cells_csv(data))

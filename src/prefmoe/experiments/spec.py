@@ -127,7 +127,7 @@ def resolve_cells(spec: Spec, overrides: dict[str, Any] | None = None, tasks: li
                   seeds: list[int] | None = None, models: list[str] | None = None) -> list[Cell]:
     """Every cell of the spec, in spec order, after overrides; `tasks`/`seeds`/`models` keep only those.
 
-    At stage `reward` the oracle and BC cells are left out: they train no reward model.
+    At stage `reward` the oracle, zero and BC cells are left out: they train no reward model.
     """
     overrides = dict(overrides or {})
     if tasks is not None:
@@ -149,7 +149,7 @@ def resolve_cells(spec: Spec, overrides: dict[str, Any] | None = None, tasks: li
                 if models is not None and cell.config.model not in models:
                     continue
                 if cell.config.stage == "reward" and cell.config.model in REFERENCE_METHODS:
-                    continue  # oracle and BC have no reward model: nothing to measure at that stage
+                    continue  # oracle, zero and BC have no reward model: nothing to measure at that stage
                 if cell.cell_id not in seen:
                     seen.add(cell.cell_id)
                     cells.append(cell)

@@ -56,6 +56,9 @@ def fit_reward_scaling(name: str, dataset: OfflineDataset, task: TaskSpec) -> Re
         return RewardScaling(name, 1.0, -1.0)
     if transform != "locomotion_scale":
         raise PrefMoEError(f"task {task.name}: unknown reward_transform {transform!r}")
+    shift = PT_SHIFT if name == "pt" and task.domain == LOCOMOTION else 0.0
+    if np.ptp(dataset.rewards) == 0.0:  # a constant reward (the `zero` control): any scale gives the same problem
+        return RewardScaling(name, 1.0, shift)
     returns = dataset.episode_returns()
     spread = float(returns.max() - returns.min())
     if spread <= 0.0:
@@ -63,5 +66,4 @@ def fit_reward_scaling(name: str, dataset: OfflineDataset, task: TaskSpec) -> Re
             f"{dataset.source}: every episode has the same return {float(returns[0]):.4g}; "
             "the return-range scaling is undefined (use --reward-scaling none)"
         )
-    shift = PT_SHIFT if name == "pt" and task.domain == LOCOMOTION else 0.0
     return RewardScaling(name, task.horizon / spread, shift)
