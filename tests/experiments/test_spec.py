@@ -16,8 +16,9 @@ def test_packaged_specs_are_table1_experts_noise_and_annotators():
 
 def test_table1_crosses_13_tasks_six_methods_and_five_seeds_with_the_papers_crowd_sizes():
     cells = resolve_cells(load_spec("table1"), {"preset": "smoke", "threads": 1})
-    assert len(cells) == 13 * 6 * 5
-    assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe", "oracle", "bc"}
+    assert len(cells) == 13 * 6 * 5 + 2 * 5  # and the zero-reward control on the two AntMaze tasks
+    assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe", "oracle", "bc", "zero"}
+    assert {c.config.task for c in cells if c.config.model == "zero"} == {"antmaze-large-play", "antmaze-medium-play"}
     from prefmoe.envs.tasks import get_task
 
     sizes = {get_task(c.config.task).domain: c.config.crowd_size(get_task(c.config.task)) for c in cells}
