@@ -31,9 +31,18 @@ def test_sizes_and_returns() -> None:
     assert (s["return_min"], s["return_max"]) == (pytest.approx(returns.min()), pytest.approx(returns.max()))
     assert (s["episode_length_mean"], s["episode_length_min"], s["episode_length_max"]) == (40.0, 40, 40)
     assert s["terminal_fraction"] == pytest.approx(2 / 6)
-    assert (s["n_terminals"], s["n_timeouts"]) == (2, 4)
+    assert (s["n_terminals"], s["n_timeouts"], s["n_terminals_run_on"]) == (2, 4, 0)
     assert s["fingerprint"] == ds.fingerprint()
     assert s["env_id"] == "Toy-v0"
+
+
+def test_terminals_inside_episodes_are_counted_apart() -> None:
+    ds = make_dataset(n_episodes=2, length=10, terminate_every=5)  # two timeouts, no terminal ends
+    terminals = ds.terminals.copy()
+    terminals[[3, 4, 15]] = True  # the trajectory runs on past them (D4RL's AntMaze goal steps)
+    s = summarize(OfflineDataset(ds.observations, ds.actions, ds.rewards, ds.next_observations, terminals,
+                                 ds.timeouts))
+    assert (s["n_episodes"], s["n_terminals"], s["n_terminals_run_on"], s["terminal_fraction"]) == (2, 3, 3, 0.0)
 
 
 def test_summary_is_json_serializable() -> None:

@@ -79,6 +79,12 @@ def _is_path(text: str) -> bool:
     return False
 
 
+def _run_on(s: dict[str, Any]) -> str:
+    """Terminals that the trajectory runs on from (D4RL's AntMaze goal steps), if any."""
+    n = s["n_terminals_run_on"]
+    return f"; {_fmt(n)} terminal steps inside episodes (the trajectory runs on)" if n else ""
+
+
 def _fmt(value: Any, digits: int = 1) -> str:
     if value is None:
         return "-"
@@ -99,7 +105,8 @@ def _table(s: dict[str, Any]) -> str:
         ("dims", f"obs {s['obs_dim']}, act {s['act_dim']}"),
         ("episode return", f"mean {_fmt(s['return_mean'])} +- {_fmt(s['return_std'])} "
                            f"(min {_fmt(s['return_min'])}, max {_fmt(s['return_max'])})"),
-        ("episode ends", f"{_fmt(s['terminal_fraction'] * 100)}% terminal, {_fmt(s['n_timeouts'])} timeouts"),
+        ("episode ends", f"{_fmt(s['terminal_fraction'] * 100)}% terminal, {_fmt(s['n_timeouts'])} timeouts"
+                         f"{_run_on(s)}"),
     ]
     if s["normalized_score_mean"] is not None:
         rows.append(("normalized score", f"mean {_fmt(s['normalized_score_mean'])} "

@@ -77,6 +77,7 @@ def summarize(dataset: OfflineDataset, task: TaskSpec | None = None) -> dict[str
         "episode_length_min": int(lengths.min()),
         "episode_length_max": int(lengths.max()),
         "n_terminals": int(dataset.terminals.sum()),
+        "n_terminals_run_on": int(dataset.terminals.sum() - dataset.terminals[ends].sum()),  # inside episodes
         "n_timeouts": int(dataset.timeouts.sum()),
         "terminal_fraction": float(dataset.terminals[ends].mean()),
         "normalized_score_mean": None,
