@@ -30,6 +30,15 @@ def test_info_json_on_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "return_mean" in s and "success_rate" in s
 
 
+def test_info_counts_terminals_inside_episodes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ds = make_dataset(n_episodes=2, length=10, terminate_every=5)  # two timeouts
+    ds.terminals[[3, 4]] = True  # the trajectory runs on past them (D4RL's AntMaze goal steps)
+    path = save_hdf5(ds, tmp_path / "goal.hdf5")
+    assert main(["data", "info", str(path)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("episode ends"))
+    assert line.endswith("0.0% terminal, 2 timeouts; 2 terminal steps inside episodes (the trajectory runs on)")
+
+
 def test_info_finds_a_task_in_prefmoe_data(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                            monkeypatch: pytest.MonkeyPatch) -> None:
     save_hdf5(make_dataset(n_episodes=3, length=10), tmp_path / "data" / "hopper-medium-replay.hdf5")

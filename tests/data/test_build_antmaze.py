@@ -172,6 +172,7 @@ def test_goal_steps_are_terminals_as_in_d4rl_and_the_episode_runs_on(goal_termin
     ds = OfflineDataset(out["observations"], out["actions"], out["rewards"], out["next_observations"],
                         out["terminals"], out["timeouts"])
     assert ds.n_episodes == 1  # the ant walked on, so the terminals did not split the episode
+    assert AntMazeBuildConfig().goal_terminals and PRESETS["cpu"].goal_terminals  # D4RL's layout by default
 
 
 def test_goal_info_holds_the_commanded_play_goal(built: Path) -> None:

@@ -133,8 +133,9 @@ def test_a_d4rl_maze_file_without_next_observations_reads_them_from_the_next_row
     assert ds.terminals[[3, 4]].all() and "derived" in ds.metadata["next_observations"]
 
 
-@pytest.mark.parametrize("key", [k for k in FIELDS if k != "next_observations"])
+@pytest.mark.parametrize("key", FIELDS)
 def test_missing_key_is_named(tmp_path: Path, key: str) -> None:
+    # a file without infos/goal is not a maze file: its next observations cannot be read from the next row
     path = write_raw(tmp_path / "partial.hdf5", drop=key)
     with pytest.raises(PrefMoEError, match=f"partial.hdf5: missing D4RL key\\(s\\) {key}$"):
         load_hdf5(path)

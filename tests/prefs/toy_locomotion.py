@@ -35,10 +35,12 @@ def make_locomotion_dataset(n_episodes: int = 40, length: int = 120, seed: int =
         obs_l.append(obs), act_l.append(act), rew_l.append(rew), term_l.append(term), tout_l.append(tout)
     obs = np.concatenate(obs_l).astype(np.float32)
     next_obs = np.concatenate([obs[1:], obs[-1:]])
+    terminals = np.concatenate(term_l)
+    next_obs[terminals] = obs[terminals]  # the fallen state, not the next episode's reset
     return OfflineDataset(
         observations=obs, actions=np.concatenate(act_l).astype(np.float32),
         rewards=np.concatenate(rew_l).astype(np.float32), next_observations=next_obs,
-        terminals=np.concatenate(term_l), timeouts=np.concatenate(tout_l), metadata={"env_id": "Hopper-v5"},
+        terminals=terminals, timeouts=np.concatenate(tout_l), metadata={"env_id": "Hopper-v5"},
         source="toy-hopper",
     )
 

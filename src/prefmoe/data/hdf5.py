@@ -18,12 +18,14 @@ from prefmoe.errors import PrefMoEError
 def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
     """Read a D4RL-layout file. Missing, truncated or corrupt files and missing keys raise PrefMoEError.
 
-    D4RL's maze files (AntMaze, Maze2D) leave `next_observations` out: the next row holds it. They are read as
-    D4RL's `qlearning_dataset` reads them, the next row's observation being the next observation, except after a
-    timeout and at the last row, where the successor is not in the file and the observation itself stands in
-    (D4RL drops those rows instead; here they stay so that row indices keep the file's order). A terminal is then
-    always followed by its trajectory (AntMaze's goal terminals), so only timeouts end episodes; metadata
-    `next_observations` records that they were derived.
+    D4RL's maze files (AntMaze, Maze2D: they hold `infos/goal`) leave `next_observations` out: the next row holds
+    it. They are read as D4RL's `qlearning_dataset` reads them, the next row's observation being the next
+    observation, except after a timeout and at the last row, where the successor is not in the file and the
+    observation itself stands in (D4RL drops those rows instead; here they stay so that row indices keep the
+    file's order, and a learner sees about one such self-loop per 1000 rows). A terminal is then always followed by
+    its trajectory (AntMaze's goal terminals), so only timeouts end episodes; metadata `next_observations` records
+    that they were derived. Any other file without `next_observations` is refused: there a terminal may be a fall
+    followed by a reset, which the next row cannot tell.
     """
     path = Path(path)
     if not path.exists():
@@ -32,7 +34,7 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
         raise PrefMoEError(f"{path}: not a file")
     try:
         with h5py.File(path, "r") as f:
-            derive_next = "next_observations" not in f and "observations" in f
+            derive_next = "next_observations" not in f and "observations" in f and "infos/goal" in f
             missing = [k for k in FIELDS if k not in f and not (derive_next and k == "next_observations")]
             if missing:
                 raise PrefMoEError(f"{path}: missing D4RL key(s) {', '.join(missing)}")

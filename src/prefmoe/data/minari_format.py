@@ -111,7 +111,9 @@ def save_minari(dataset: OfflineDataset, root: str | os.PathLike[str], dataset_i
     """Write `dataset` as Minari dataset `dataset_id` under `root` with minari.create_dataset_from_buffers.
 
     Needs next_observations[t] == observations[t + 1] inside every episode (Minari stores T+1 observations per
-    episode). The OfflineDataset's metadata goes to metadata.json under "prefmoe". Written in a temporary root
+    episode). Terminals inside an episode (D4RL's AntMaze goal steps) are written as terminations inside it,
+    which Minari does not check and `load_minari` reads back. The OfflineDataset's metadata goes to metadata.json
+    under "prefmoe". Written in a temporary root
     and moved into place, so a failure leaves no partial dataset; an existing dataset is never overwritten.
     """
     import gymnasium as gym

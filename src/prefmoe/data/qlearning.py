@@ -27,7 +27,7 @@ def full_from_qlearning(dataset: OfflineDataset, q_starts: np.ndarray, length: i
 
     With `length`, also require that each segment's `length` qlearning rows are consecutive rows of the full
     dataset, i.e. the segment skips no dropped timeout step (it would span two episodes otherwise). A segment
-    can still run past a `terminals` step; `dataset.check_segments(starts, length)` rejects those.
+    can still run past a terminal that ends an episode; `dataset.check_segments(starts, length)` rejects those.
     """
     idx = qlearning_indices(dataset)
     q = np.asarray(q_starts, dtype=np.int64).reshape(-1)

@@ -57,7 +57,7 @@ def fit_reward_scaling(name: str, dataset: OfflineDataset, task: TaskSpec) -> Re
     if transform != "locomotion_scale":
         raise PrefMoEError(f"task {task.name}: unknown reward_transform {transform!r}")
     shift = PT_SHIFT if name == "pt" and task.domain == LOCOMOTION else 0.0
-    if np.ptp(dataset.rewards) == 0.0:  # a constant reward (the `zero` control): any scale gives the same problem
+    if not dataset.rewards.any():  # the `zero` control: every scale of 0 is 0, so no return range is needed
         return RewardScaling(name, 1.0, shift)
     returns = dataset.episode_returns()
     spread = float(returns.max() - returns.min())
