@@ -45,9 +45,10 @@ class OfflineDataset:
         self.terminals = np.asarray(self.terminals)
         self.timeouts = np.asarray(self.timeouts)
         self.validate()
-        runs_on = np.zeros(self.n_transitions, dtype=bool)  # the next row continues this transition
-        runs_on[:-1] = (self.observations[1:] == self.next_observations[:-1]).all(axis=1)
-        ends = np.flatnonzero(self.timeouts | (self.terminals & ~runs_on)) + 1
+        ending = self.timeouts | self.terminals
+        t = np.flatnonzero(self.terminals[:-1] & ~self.timeouts[:-1])  # terminals the next row may continue
+        ending[t[(self.observations[t + 1] == self.next_observations[t]).all(axis=1)]] = False
+        ends = np.flatnonzero(ending) + 1
         if ends.size == 0 or ends[-1] != self.n_transitions:
             ends = np.append(ends, self.n_transitions)
         self._ends = ends.astype(np.int64)  # exclusive episode ends

@@ -35,10 +35,11 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
     try:
         with h5py.File(path, "r") as f:
             derive_next = "next_observations" not in f and "observations" in f and "infos/goal" in f
-            missing = [k for k in FIELDS if k not in f and not (derive_next and k == "next_observations")]
+            stored = [k for k in FIELDS if not (derive_next and k == "next_observations")]
+            missing = [k for k in stored if k not in f]
             if missing:
                 raise PrefMoEError(f"{path}: missing D4RL key(s) {', '.join(missing)}")
-            arrays = {k: _read(f, k, path) for k in FIELDS if not (derive_next and k == "next_observations")}
+            arrays = {k: _read(f, k, path) for k in stored}
             infos = {}
             if "infos" in f:
                 for k, v in f["infos"].items():
@@ -67,9 +68,8 @@ def _next_from_rows(obs: np.ndarray, timeouts: np.ndarray, path: Path) -> np.nda
         raise PrefMoEError(f"{path}: field 'observations' (shape {obs.shape}) and 'timeouts' ({timeouts.shape[0]} "
                            f"rows) cannot give next observations")
     nxt = obs.copy()
-    follows = np.zeros(obs.shape[0], dtype=bool)
-    follows[:-1] = ~timeouts[:-1].astype(bool)
-    nxt[:-1][follows[:-1]] = obs[1:][follows[:-1]]
+    follows = ~timeouts[:-1].astype(bool)  # (N - 1,) the next row continues this one
+    nxt[:-1][follows] = obs[1:][follows]
     return nxt
 
 
