@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import platform
+from pathlib import Path
+
 import torch
 
 from prefmoe.errors import PrefMoEError
@@ -16,3 +20,20 @@ def resolve_device(device: str) -> torch.device:
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise PrefMoEError(f"device {device!r} requested but torch sees no CUDA GPU; use --device cpu or auto")
     return torch.device(device)
+
+
+def machine_name() -> str:
+    """`<CPU model>, <N> cores` (plus the GPU where torch sees one): recorded with every timing, since machines differ
+    between sessions (AMD EPYC without AMX, Intel Xeon with AMX) and a time means little without its machine."""
+    cpu = platform.processor() or platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text(errors="replace").splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    name = f"{cpu}, {cores} cores"
+    if torch.cuda.is_available():
+        name += f", {torch.cuda.get_device_name(0)}"
+    return name

@@ -48,6 +48,8 @@ def test_sweep_writes_one_result_per_cell_and_a_rerun_runs_nothing(button_press,
     results = load_records(tmp_path / "sw", "results")
     assert {r["config"]["model"] for r in results} == {"mr", "bc"}
     assert all(r["result"]["eval"]["metric"] == "success_rate" for r in results)
+    assert all(r["timings"]["machine"].endswith("cores") for r in results)  # every timing names its machine
+    assert (tmp_path / "sw" / ".gitignore").read_text().startswith("# Written by prefmoe")
     missing = load_records(tmp_path / "sw", "missing")
     assert "prefmoe data build antmaze-medium-play" in missing[0]["reason"]
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()}
@@ -162,3 +164,27 @@ def test_a_cell_held_by_another_runner_is_left_to_it_and_not_recorded_as_failed(
     lock.unlink()  # that runner is gone: the next call runs the cell
     again = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
     assert again.done == [held.cell_id] and again.skipped == 1 and again.elsewhere == []
+
+
+def test_a_sweep_folder_ignores_its_large_files_for_git(tmp_path):
+    """The folder can live in a repository: checkpoints, pools and relabeled datasets stay out, records go in."""
+    import subprocess
+
+    from prefmoe.experiments.sweep import GITIGNORE, SweepLayout
+
+    root = tmp_path / "sweep"
+    (root / "cells" / "c" / "policy" / "checkpoints").mkdir(parents=True)
+    (root / "results").mkdir()
+    (root / ".gitignore").write_text(GITIGNORE)
+    kept = [root / "results" / "c.json", root / "cells" / "c" / "policy" / "metrics.csv",
+            root / "cells" / "c" / "log.txt", root / "cells" / "c" / "policy" / "policy.json"]
+    dropped = [root / "cells" / "c" / "policy" / "checkpoints" / "latest.json",
+               root / "cells" / "c" / "policy" / "policy.safetensors", root / "cells" / "c" / "relabeled.hdf5",
+               root / "cells" / "c" / "pool.safetensors", root / "cells" / "c" / ".lock"]
+    for path in kept + dropped:
+        path.write_text("x")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    listed = subprocess.run(["git", "-C", str(tmp_path), "ls-files", "--others", "--exclude-standard"],
+                            check=True, capture_output=True, text=True).stdout.split()
+    assert sorted(listed) == sorted(str(p.relative_to(tmp_path)) for p in kept + [root / ".gitignore"])
+    assert SweepLayout(root).result("c") == kept[0]

@@ -8,12 +8,19 @@ Layout of a sweep folder:
     results/<cell_id>.json    one finished run: config, result, timings (written atomically, never rewritten)
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
+    .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
+                              and locks stay out, the records and the cells' JSON, CSV and log files go in
 
 A cell with a result file is skipped, so a killed sweep restarted with the same command redoes no finished run.
 Several runners may share one folder (two `prefmoe bench` calls with overlapping cells, or machines on a shared
 disk): a cell another runner holds, or finishes meanwhile, is left to it and counted as `elsewhere`.
-A result holds nothing that depends on where or when it ran except `timings`; the local and Ray backends write
-the same bytes elsewhere.
+A result holds nothing that depends on where or when it ran except `timings` (which name the machine); the local
+and Ray backends write the same bytes elsewhere.
+
+Results that outlive a machine: commit the sweep folder (its .gitignore leaves out everything large). On another
+machine, `prefmoe bench SPEC --out FOLDER` with the same options reads `results/` and runs only the cells without a
+record; `prefmoe report FOLDER` needs nothing but the records. The cell ids include the thread count and the device,
+so a rerun with other `--threads` or on a GPU makes new cells instead of reusing these.
 """
 
 from __future__ import annotations
@@ -27,8 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from prefmoe.atomic import write_json
+from prefmoe.atomic import write_json, write_text
 from prefmoe.data.locate import DataLocator
+from prefmoe.device import machine_name
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock
 from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
@@ -36,6 +44,13 @@ from prefmoe.experiments.spec import Cell, Spec
 
 BACKENDS = ("local", "ray")
 RESULTS, FAILURES, MISSING, CELLS = "results", "failures", "missing", "cells"
+GITIGNORE = """# Written by prefmoe's sweep runner: records and the cells' small files stay, large files stay out.
+cells/**/checkpoints/
+cells/**/*.safetensors
+cells/**/*.hdf5
+cells/**/.lock
+cells/**/events.out.tfevents.*
+"""
 
 
 @dataclass(frozen=True)
@@ -115,11 +130,12 @@ def _run_held_cell(cell: Cell, out: Path, locator: DataLocator) -> dict[str, Any
             log(traceback.format_exc())
             return {"cell_id": cell.cell_id, "status": "failed", "config": cell.config.to_dict(),
                     "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(),
-                    "timings": {"started": t0, "wall_s": round(time.time() - t0, 2)}}
+                    "timings": {"started": t0, "wall_s": round(time.time() - t0, 2), "machine": machine_name()}}
     result = _relative_to(dict(result), str(out) + "/")
     stages = result.pop("stages", {})
     return {"cell_id": cell.cell_id, "status": "done", "config": cell.config.to_dict(), "result": result,
-            "timings": {"started": t0, "wall_s": round(time.time() - t0, 2), "stages": stages}}
+            "timings": {"started": t0, "wall_s": round(time.time() - t0, 2), "stages": stages,
+                        "machine": machine_name()}}
 
 
 def _relative_to(obj: Any, prefix: str) -> Any:
@@ -209,6 +225,8 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
         raise PrefMoEError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     layout = SweepLayout(Path(out))
     layout.root.mkdir(parents=True, exist_ok=True)
+    if not (layout.root / ".gitignore").exists():
+        write_text(layout.root / ".gitignore", GITIGNORE)
     write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {},
                                            "cells": [c.cell_id for c in cells]})
     summary = SweepSummary(total=len(cells))
