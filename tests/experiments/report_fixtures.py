@@ -51,3 +51,26 @@ def write_noise_sweep(root: Path) -> Path:
                 write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     write_json(root / "spec.json", {"name": "mini-noise", "vary": "flip_rate"})
     return root
+
+
+def write_headroom_sweep(root: Path) -> Path:
+    """oracle / zero / bc on three tasks: button-press with headroom (3 seeds), door-open without any (1 seed),
+    hopper-medium-replay near the threshold (1 seed); walker2d missing its dataset."""
+    scores = {"button-press": {"oracle": [90.0, 94.0, 98.0], "zero": [50.0, 52.0, 54.0], "bc": [60.0, 54.0, 48.0]},
+              "door-open": {"oracle": [80.0], "zero": [82.0], "bc": [70.0]},
+              "hopper-medium-replay": {"oracle": [30.0], "zero": [22.0], "bc": [18.0]}}
+    for task, methods in scores.items():
+        for model, values in methods.items():
+            for seed, score in enumerate(values):
+                rec = _record(task, model, seed, score)
+                rec["result"]["eval"].update({"ci95": [score - 5.0, score + 5.0], "episodes": 50})
+                rec["result"]["dataset"] = ({"normalized_score_mean": 13.0} if task.startswith("hopper")
+                                            else {"success_rate": 0.43})
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    for model in ("oracle", "zero", "bc"):
+        missing = _record("walker2d-medium-replay", model, 0, None, {"stage": "all"})
+        write_json(root / "missing" / f"walker-{model}.json", {
+            "cell_id": missing["cell_id"], "status": "missing", "config": missing["config"],
+            "reason": "walker2d-medium-replay: no dataset found"})
+    write_json(root / "spec.json", {"name": "mini-headroom"})
+    return root

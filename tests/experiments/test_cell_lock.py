@@ -48,3 +48,31 @@ def test_a_lock_from_another_host_or_unreadable_is_respected(tmp_path: Path) -> 
     (tmp_path / LOCK_NAME).write_text("{half a reco")
     with cell_lock(tmp_path) as holder:
         assert holder == {}
+
+
+def test_held_lock_waits_for_the_holder_and_then_holds_the_folder(tmp_path):
+    import json
+    import os
+    import socket
+    import threading
+    import time
+
+    from prefmoe.experiments.cell_lock import LOCK_NAME, held_lock, read_holder
+
+    folder = tmp_path / "reward"
+    folder.mkdir()
+    (folder / LOCK_NAME).write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid()}))  # alive
+    events: list[str] = []
+
+    def waiter() -> None:
+        with held_lock(folder, log=events.append, poll_s=0.02):
+            events.append("held")
+            assert read_holder(folder)["started"] > 0  # its own record, not the one it waited for
+
+    thread = threading.Thread(target=waiter)
+    thread.start()
+    time.sleep(0.2)
+    assert events and events[0].startswith("waiting for") and "held" not in events
+    (folder / LOCK_NAME).unlink()  # the other runner finishes
+    thread.join(timeout=5)
+    assert events[-1] == "held" and read_holder(folder) is None

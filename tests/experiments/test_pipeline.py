@@ -123,12 +123,18 @@ def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged(
                "policy_steps": None, "pool_seed": 0, "preset": "cpu", "reward_epochs": None, "seed": 0,
                "segment_len": None, "stage": "all", "subsample": None, "task": "button-press", "threads": 1}
     config = PipelineConfig.from_dict(earlier)  # written by 0.1.0 before relabel_stride existed
-    assert config.relabel_stride == 1 and config.to_dict() == earlier
+    assert config.relabel_stride == 1 and config.readout == "last" and config.to_dict() == earlier
     assert cell_id(config) == "button-press--oracle--s0--72d0406a4b"  # the id 0.1.0 gave this cell
     strided = config.replace(relabel_stride=20)
     assert strided.to_dict()["relabel_stride"] == 20 and cell_id(strided) != cell_id(config)
     with pytest.raises(PrefMoEError, match="relabel_stride"):
         PipelineConfig(relabel_stride=0).validate()
+    windowed = config.replace(readout="window")
+    assert windowed.to_dict()["readout"] == "window" and cell_id(windowed) != cell_id(config)
+    with pytest.raises(PrefMoEError, match="unknown readout"):
+        PipelineConfig(readout="middle").validate()
+    with pytest.raises(PrefMoEError, match="`last` readout only"):
+        PipelineConfig(readout="tiled", relabel_stride=5).validate()
 
 
 def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path):
@@ -136,3 +142,33 @@ def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path
                           _locator(tmp_path), log=lambda _m: None, progress=False)
     meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
     assert meta["stride"] == 20 and meta["exact"] is False and result["config"]["relabel_stride"] == 20
+
+
+def test_the_pipeline_relabels_with_the_configured_readout(button_press, tmp_path):
+    result = run_pipeline(_config(button_press, model="pt", readout="window"), tmp_path / "run",
+                          _locator(tmp_path), log=lambda _m: None, progress=False)
+    meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
+    assert meta["readout"] == "window" and result["config"]["readout"] == "window"
+    assert set(result["relabel"]) == {"spearman_step", "spearman_return", "spearman_segment"}
+
+
+def test_cells_differing_only_in_post_reward_fields_share_one_reward_model(button_press, tmp_path):
+    from prefmoe.experiments.spec import reward_id
+
+    last, window = _config(button_press, model="pt"), _config(button_press, model="pt", readout="window")
+    assert reward_id(last) == reward_id(window)
+    assert reward_id(last) != reward_id(last.replace(seed=1))
+    shared, logs = tmp_path / "rewards" / reward_id(last), []
+    first = run_pipeline(last, tmp_path / "a", _locator(tmp_path), log=lambda _m: None, progress=False,
+                         reward_root=shared)
+    second = run_pipeline(window, tmp_path / "b", _locator(tmp_path), log=logs.append, progress=False,
+                          reward_root=shared)
+    assert "[reward] reused reward_metrics.json" in logs  # trained once, by the first cell
+    assert first["reward"] == second["reward"]
+    assert not (tmp_path / "b" / "reward").exists() and (shared / "reward").is_dir()
+    assert json.loads((shared / "config.json").read_text())["model"] == "pt"
+    readouts = [load_dataset(tmp_path / c / "relabeled.hdf5").metadata["relabel"]["readout"] for c in "ab"]
+    assert readouts == ["last", "window"]
+    with pytest.raises(PrefMoEError, match="other settings"):
+        run_pipeline(last.replace(pairs=61), tmp_path / "c", _locator(tmp_path), log=lambda _m: None,
+                     progress=False, reward_root=shared)

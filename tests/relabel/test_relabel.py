@@ -8,7 +8,7 @@ from prefmoe.errors import PrefMoEError
 from prefmoe.relabel.relabel import TRUE_REWARD, relabel_dataset, relabel_fidelity, relabel_horizon, relabel_rewards
 from prefmoe.relabel.windows import stride_targets
 from tests.conftest import make_dataset
-from tests.relabel.relabel_fixtures import H, tiny_model
+from tests.relabel.relabel_fixtures import H, hand_window, tiny_model
 
 MODELS = ("mr", "pt", "prefmmt", "prefmoe")
 
@@ -16,21 +16,9 @@ MODELS = ("mr", "pt", "prefmmt", "prefmoe")
 def _loop_rewards(net, ds, horizon: int) -> np.ndarray:
     """The plain per-transition loop: each window built by hand, one forward each, reward at the last position."""
     out = np.empty(len(ds), dtype=np.float32)
-    for e in range(ds.n_episodes):
-        s, end = int(ds.episode_starts[e]), int(ds.episode_ends[e])
-        for t in range(s, end):
-            lo = max(s, t - horizon + 1)
-            n = t - lo + 1
-            obs = torch.zeros(1, horizon, ds.obs_dim)
-            act = torch.zeros(1, horizon, ds.act_dim)
-            obs[0, horizon - n:] = torch.from_numpy(ds.observations[lo : t + 1])
-            act[0, horizon - n:] = torch.from_numpy(ds.actions[lo : t + 1])
-            mask = torch.zeros(1, horizon, dtype=torch.bool)
-            mask[0, horizon - n:] = True
-            timesteps = torch.zeros(1, horizon, dtype=torch.long)
-            timesteps[0, horizon - n:] = torch.arange(1, n + 1)
-            with torch.no_grad():
-                out[t] = net(obs, act, timesteps, mask).rewards[0, -1].item()
+    with torch.no_grad():
+        for t in range(len(ds)):
+            out[t] = net(*hand_window(ds, t, horizon)).rewards[0, -1].item()
     return out
 
 
@@ -103,7 +91,8 @@ def test_relabel_dataset_keeps_true_rewards_and_records_provenance(data) -> None
     meta = out.metadata["relabel"]
     assert (meta["model"], meta["horizon"], meta["stride"], meta["run_dir"]) == ("prefmoe", H, 1, "runs/r")
     assert meta["dataset_fingerprint"] == data.fingerprint()
-    assert set(meta["fidelity"]) == {"spearman_step", "spearman_return"}
+    assert meta["readout"] == "last"
+    assert set(meta["fidelity"]) == {"spearman_step", "spearman_return", "spearman_segment"}
     # relabeling a relabeled file keeps the original truth, not the first model's rewards
     again = relabel_dataset(net, config, out)
     np.testing.assert_array_equal(again.infos[TRUE_REWARD], data.rewards)

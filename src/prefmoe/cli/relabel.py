@@ -16,14 +16,20 @@ from prefmoe.errors import PrefMoEError
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "relabel", help="relabel a dataset's rewards with a trained reward model (true rewards kept)",
-        description="Markovian models score each transition; sequence models the causal window of the last H "
-                    "transitions (H = the run's segment length), reading the per-step output at its last position. "
-                    "The true rewards go to infos/true_reward; provenance and fidelity to the 'relabel' metadata.",
+        description="Markovian models score each transition; sequence models see causal windows of H transitions "
+                    "(H = the run's segment length), read out by --readout. The true rewards go to "
+                    "infos/true_reward; provenance and fidelity to the 'relabel' metadata.",
     )
+    from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS
     p.add_argument("run", metavar="RUN", help="a reward-model run directory written by `reward train`")
     p.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the dataset to relabel")
     p.add_argument("--out", required=True, metavar="PATH", help="the relabeled dataset file (HDF5) to write")
     p.add_argument("--batch-size", type=int, default=256, metavar="B", help="windows per forward pass (default 256)")
+    p.add_argument("--readout", default=DEFAULT_READOUT, choices=READOUTS,
+                   help="how a sequence model's window outputs become per-step rewards: last (the output at the "
+                        "window's last position), tiled (training-length windows tiling each episode), window (the "
+                        "window's score over its steps), covering (the mean over the windows covering a step); "
+                        f"default {DEFAULT_READOUT}")
     p.add_argument("--stride", type=int, default=1, metavar="S",
                    help="approximate, sequence models only: one window per S steps gives its last S rewards "
                         "(default 1 = exact)")
@@ -76,7 +82,7 @@ def run_relabel(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         out = relabel_dataset(model, config, dataset, run_dir=args.run, batch_size=args.batch_size,
-                              stride=args.stride, progress=bar)
+                              stride=args.stride, progress=bar, readout=args.readout)
     finally:
         if bar is not None:
             bar.close()
@@ -89,12 +95,15 @@ def run_relabel(args: argparse.Namespace) -> int:
         print(json.dumps({"out": str(path), **meta}, indent=2))
         return 0
     fid = meta["fidelity"]
-    how = "exact" if meta["exact"] else f"stride {meta['stride']} (approximate)"
+    how = "exact" if meta["readout"] in ("last", "markovian") else f"readout {meta['readout']}"
+    if meta["stride"] > 1:
+        how = f"stride {meta['stride']} (approximate)"
     print(f"{path}: {dataset.n_transitions} transitions in {dataset.n_episodes} episodes relabeled by "
           f"{meta['model']} (window {meta['horizon']}, {how}) in {seconds:.1f} s "
           f"({meta['transitions_per_s']:.0f} transitions/s)")
-    print(f"  fidelity vs true rewards: Spearman per step {_fmt(fid['spearman_step'])}, "
-          f"per episode return {_fmt(fid['spearman_return'])}")
+    print(f"  fidelity vs true rewards: Spearman per step {_fmt(fid['spearman_step'])}, per "
+          f"{meta['horizon']}-step segment {_fmt(fid.get('spearman_segment'))}, per episode return "
+          f"{_fmt(fid['spearman_return'])}")
     return 0
 
 

@@ -12,7 +12,7 @@ import json
 import os
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -80,3 +80,20 @@ def cell_lock(cell_dir: Path) -> Iterator[dict[str, Any] | None]:
         holder = read_holder(cell_dir)
         if holder is not None and holder.get("pid") == me["pid"] and holder.get("host") == me["host"]:
             path.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def held_lock(folder: Path, log: Callable[[str], None] = print, poll_s: float = 10.0) -> Iterator[None]:
+    """Hold `folder`'s lock for the `with` block, waiting while another runner holds it (a reward model that cells
+    of one sweep share: the second runner waits, then reuses what the first finished)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    told = False
+    while True:
+        with cell_lock(folder) as holder:
+            if holder is None:
+                yield
+                return
+        if not told:
+            log(f"waiting for {folder} (held by {holder.get('host', '?')} pid {holder.get('pid', '?')})")
+            told = True
+        time.sleep(poll_s)

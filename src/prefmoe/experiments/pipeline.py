@@ -7,6 +7,7 @@ pool is simulated from a fixed pool seed: the run seed varies the reward model a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -28,13 +29,14 @@ from prefmoe.data.locate import DataLocator, cache_path, load_dataset
 from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.cell_lock import held_lock
 from prefmoe.models.registry import model_names
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import crowd_config, simulate_pool, subsample
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
-from prefmoe.relabel.relabel import relabel_dataset
+from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, relabel_dataset
 from prefmoe.rl.config import preset_config
 from prefmoe.rl.policy_run import train_policy
 from prefmoe.training.metrics import evaluate_reward_model
@@ -98,7 +100,14 @@ class PipelineConfig(ConfigDict):
     """Relabel stride: 1 (exact sliding window, the default); S > 1 gives each window's last S rewards, and S = the
     segment length tiles episodes into training-like segments (`prefmoe relabel --stride`)."""
 
-    later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1}  # added after 0.1.0: earlier cell ids stay valid
+    readout: str = DEFAULT_READOUT
+    """How a sequence model's window outputs become per-step rewards: `last`, `tiled`, `window` or `covering` (see
+    prefmoe.relabel.relabel; Markovian models ignore it)."""
+
+    # added after 0.1.0, with the value every earlier run used: earlier cell ids and run folders stay valid
+    later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1, "readout": "last"}
+    post_reward_fields: ClassVar[tuple[str, ...]] = ("stage", "readout", "relabel_stride", "policy_steps")
+    """Fields that act after the reward model's metrics: cells differing only in them share one reward model."""
 
     def validate(self) -> TaskSpec:
         task = get_task(self.task)
@@ -111,7 +120,15 @@ class PipelineConfig(ConfigDict):
             raise PrefMoEError(f"unknown stage {self.stage!r} (choose `all` or `reward`)")
         if self.relabel_stride < 1:
             raise PrefMoEError(f"relabel_stride must be at least 1, got {self.relabel_stride}")
+        if self.readout not in READOUTS:
+            raise PrefMoEError(f"unknown readout {self.readout!r} (choose from {', '.join(READOUTS)})")
+        if self.relabel_stride > 1 and self.readout != "last":
+            raise PrefMoEError(f"relabel_stride {self.relabel_stride} applies to the `last` readout only")
         return task
+
+    def reward_config(self) -> dict[str, Any]:
+        """The fields that decide the pool and the reward model (everything but `post_reward_fields`)."""
+        return {k: v for k, v in self.to_dict().items() if k not in self.post_reward_fields}
 
     def pool_segment_len(self, task: TaskSpec) -> int:
         if self.segment_len is not None:
@@ -178,14 +195,8 @@ class Stages:
         self.log(f"[{name}] done in {self.done[name]['seconds']:.1f} s")
 
 
-def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
-                 log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) one cell into `out`; returns result.json's content."""
-    task = config.validate()
-    root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
-    resolved = {**config.to_dict(), "prefmoe_version": __version__,
-                "threads": config.threads or torch.get_num_threads()}
+def _claim_folder(root: Path, resolved: dict[str, Any]) -> None:
+    """Write `resolved` as the folder's config.json, or check that the folder's run has the same settings."""
     config_path = root / "config.json"
     if config_path.exists():
         previous = json.loads(config_path.read_text())
@@ -194,6 +205,23 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             raise PrefMoEError(f"{root}: holds a run with other settings ({', '.join(changed)}); use another --out")
     else:
         write_json(config_path, resolved)
+
+
+def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
+                 log: Callable[[str], None] = print, progress: bool = True,
+                 reward_root: str | Path | None = None) -> dict[str, Any]:
+    """Run (or resume) one cell into `out`; returns result.json's content.
+
+    `reward_root`, when given, is the folder of the pool and reward model (default: `out`). Cells that differ only
+    in `post_reward_fields` (the readout, say) can share one: it is held by one runner at a time (a `.lock`), the
+    others wait, then reuse its finished stages.
+    """
+    task = config.validate()
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    threads = config.threads or torch.get_num_threads()
+    resolved = {**config.to_dict(), "prefmoe_version": __version__, "threads": threads}
+    _claim_folder(root, resolved)
     if config.threads:
         torch.set_num_threads(config.threads)
     stages = Stages(root, log)
@@ -208,33 +236,44 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         policy_data = dataset.with_rewards(np.zeros(dataset.n_transitions, np.float32),
                                            {"reward": "zero: a constant 0 on every transition (the control)"})
     if config.model not in REFERENCE_METHODS:
-        pool_path, reward_dir, relabeled = root / "pool.safetensors", root / "reward", root / "relabeled.hdf5"
-        stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))
-        pool = PreferencePool.load(pool_path, dataset)
+        shared = reward_root is not None and Path(reward_root) != root
+        reward_home = Path(reward_root) if shared else root
+        pool_path, reward_dir = reward_home / "pool.safetensors", reward_home / "reward"
+        metrics_path = reward_home / "reward_metrics.json"
+        with held_lock(reward_home, log) if shared else contextlib.nullcontext():
+            reward_stages = stages
+            if shared:
+                _claim_folder(reward_home, {**config.reward_config(), "prefmoe_version": __version__,
+                                            "threads": threads})
+                reward_stages = Stages(reward_home, log)
+            reward_stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))
+            pool = PreferencePool.load(pool_path, dataset)
+            model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
+            train_overrides = {"epochs": config.reward_epochs}
+
+            def reward_stage() -> None:
+                run = train_reward_model(dataset, pool, model=config.model, preset=config.preset, out=reward_dir,
+                                         seed=config.seed, model_overrides=model_overrides,
+                                         train_overrides=train_overrides, device=config.device, progress=progress)
+                write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
+
+            reward_stages.run("reward", metrics_path, reward_stage)
+            if shared:
+                stages.done.update({f"shared {k}": v for k, v in reward_stages.done.items()})
         result["pool"] = {k: v for k, v in pool_stats(pool).items()
                           if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling")}
-        model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
-        train_overrides = {"epochs": config.reward_epochs}
-        metrics_path = root / "reward_metrics.json"
-
-        def reward_stage() -> None:
-            run = train_reward_model(dataset, pool, model=config.model, preset=config.preset, out=reward_dir,
-                                     seed=config.seed, model_overrides=model_overrides,
-                                     train_overrides=train_overrides, device=config.device, progress=progress)
-            write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
-
-        stages.run("reward", metrics_path, reward_stage)
         result["reward"] = json.loads(metrics_path.read_text())
         if config.stage == "reward":
             write_json(root / "result.json", result)
             return result
+        relabeled = root / "relabeled.hdf5"
 
         def relabel_stage() -> None:
             from prefmoe.training.run import load_reward_model
 
             model, model_config = load_reward_model(reward_dir, device=config.device)
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
-                                      stride=config.relabel_stride), relabeled)
+                                      stride=config.relabel_stride, readout=config.readout), relabeled)
 
         stages.run("relabel", relabeled, relabel_stage)
         policy_data = load_dataset(relabeled)

@@ -22,6 +22,7 @@ import numpy as np
 from prefmoe.atomic import write_text
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.pipeline import REFERENCE_METHODS
 from prefmoe.experiments.published import PUBLISHED_CAVEAT, published
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
@@ -61,6 +62,10 @@ class Row:
     score: float | None = None
     reward: dict[str, Any] = field(default_factory=dict)
     reason: str = ""
+    evaluation: dict[str, Any] = field(default_factory=dict)
+    """The policy's final evaluation (score, ci95, episodes); empty at stage `reward`."""
+    dataset: dict[str, Any] = field(default_factory=dict)
+    """The behaviour data's summary (success_rate or normalized_score_mean, sizes)."""
 
     @property
     def task(self) -> str:
@@ -130,6 +135,8 @@ def load_sweep(root: str | Path) -> SweepData:
                   reason=rec.get("reason") or rec.get("error") or "")
         result = rec.get("result") or {}
         row.reward = result.get("reward") or {}
+        row.evaluation = result.get("eval") or {}
+        row.dataset = result.get("dataset") or {}
         if result.get("eval") and result["eval"].get("score") is not None:
             row.score = float(result["eval"]["score"])
         rows.append(row)
@@ -556,6 +563,13 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             [[r["task"], r["column"], str(r["n"]), str(r["experts"]), _ms(r["mutual_information"], 1, 4),
               _ms(r["entropy"], 1, 3), _ms(r["max_load"], 1, 3), _ms(r["ami_type"], 1, 3),
               _ms(r["ami_annotator"], 1, 3), _ms(r["ami_corrupted"], 1, 3)] for r in routing])
+    headroom = headroom_rows(data)
+    if headroom:
+        md += headroom_markdown(headroom)
+        if plots:
+            from prefmoe.experiments.report_plots import plot_headroom, save_figure
+
+            figures.append(save_figure(plot_headroom(headroom), out / "plots" / "headroom.png"))
     if figures:
         md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
     md += ["## Files", "", "`table.tex`, `table.csv` (the main table), `cells.csv` (every cell), `paired.csv`.", ""]

@@ -12,6 +12,7 @@ import numpy as np
 from prefmoe.atomic import atomic_path
 
 if TYPE_CHECKING:
+    from prefmoe.experiments.headroom import HeadroomRow
     from prefmoe.experiments.report import Row, SweepData
 
 AXIS_LABELS = {"experts": "number of experts K", "flip_rate": "extra label flip rate", "subsample":
@@ -35,6 +36,11 @@ def write_plots(data: SweepData, out: Path) -> list[Path]:
     if any(r.reward.get("val_accuracy") is not None for r in data.rows):
         written.append(_save(plot_reward_metrics(data), out / "reward_metrics.png"))
     return written
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Write `fig` as a PNG atomically and close it."""
+    return _save(fig, path)
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -200,5 +206,46 @@ def plot_reward_metrics(data: SweepData) -> Any:
     tasks = sorted({r.task for r in data.rows if r.reward})
     fig.suptitle(f"reward-model metrics per run ({len(tasks)} task{'s' if len(tasks) > 1 else ''}: "
                  f"{', '.join(tasks[:4])}{' ...' if len(tasks) > 4 else ''})", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_headroom(rows: list[HeadroomRow]) -> Any:
+    """Left: oracle, zero and BC per task with their 95% intervals; right: headroom per task against the threshold."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from prefmoe.experiments.headroom import HEADROOM_THRESHOLD, METHODS
+
+    rows = [r for r in rows if r.headroom is not None or any(r.estimates.values())]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 0.45 * len(rows) + 2.2), sharey=True,
+                                      gridspec_kw={"width_ratios": [3, 2]})
+    y = np.arange(len(rows))
+    for i, method in enumerate(METHODS):
+        means, err = [], [[], []]
+        for r in rows:
+            e = r.estimates.get(method)
+            means.append(np.nan if e is None else e.mean)
+            err[0].append(0.0 if e is None else e.mean - e.lo)
+            err[1].append(0.0 if e is None else e.hi - e.mean)
+        left.errorbar(means, y + (i - 1) * 0.22, xerr=err, fmt="o", capsize=3, label=method, markersize=5)
+    behaviour = [np.nan if r.behaviour is None else r.behaviour for r in rows]
+    left.scatter(behaviour, y, marker="|", s=200, color="grey", label="behaviour data", zorder=3)
+    left.set_yticks(y, [r.task for r in rows])
+    left.invert_yaxis()
+    left.set_xlabel("final policy score (normalized score or success %), 95% interval")
+    left.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12 - 0.3 / max(len(rows), 1)), ncol=4, frameon=False)
+    heads = [np.nan if r.headroom is None else r.headroom for r in rows]
+    colors = ["tab:green" if h >= HEADROOM_THRESHOLD else "tab:red" for h in np.nan_to_num(heads, nan=-1e9)]
+    right.barh(y, np.nan_to_num(heads), color=colors)
+    right.axvline(HEADROOM_THRESHOLD, color="black", linestyle="--", linewidth=1)
+    right.axvline(0, color="grey", linewidth=0.8)
+    right.set_xlabel(f"headroom = oracle - max(zero, BC), points (dashed: {HEADROOM_THRESHOLD:g})")
+    for yi, r in zip(y, rows, strict=True):
+        if r.headroom is None:
+            right.text(0, yi, "  not run: " + r.verdict, va="center", fontsize=8, color="grey")
+    fig.suptitle("Headroom per task at this budget")
     fig.tight_layout()
     return fig

@@ -169,6 +169,15 @@ def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
 
 def cell_id(config: PipelineConfig) -> str:
     """Readable prefix plus a hash of every field (thread count included): equal ids mean equal runs."""
-    blob = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
-    digest = hashlib.sha256(blob.encode()).hexdigest()[:10]
-    return f"{config.task}--{config.model}--s{config.seed}--{digest}"
+    return f"{config.task}--{config.model}--s{config.seed}--{_digest(config.to_dict())}"
+
+
+def reward_id(config: PipelineConfig) -> str:
+    """The id of the cell's pool and reward model: a hash of every field but the post-reward ones (readout, relabel
+    stride, policy steps, stage), so cells that differ only in those share one reward model."""
+    return f"{config.task}--{config.model}--s{config.seed}--{_digest(config.reward_config())}"
+
+
+def _digest(values: dict[str, Any]) -> str:
+    blob = json.dumps(values, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:10]

@@ -5,6 +5,8 @@ Layout of a sweep folder:
     spec.json                 the spec and the run-time overrides of the latest call
     cells/<cell_id>/          the cell's pipeline run folder (stages resume inside it) and its log.txt; a
                               `.lock` while a runner holds the cell (cell_lock.py)
+    rewards/<reward_id>/      the pool and reward model of every cell with that reward id: cells that differ only
+                              in what happens after the reward model (the readout, say) train it once
     results/<cell_id>.json    one finished run: config, result, timings (written atomically, never rewritten)
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
@@ -39,17 +41,17 @@ from prefmoe.data.locate import DataLocator
 from prefmoe.device import machine_name
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock
-from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
-from prefmoe.experiments.spec import Cell, Spec
+from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, run_pipeline
+from prefmoe.experiments.spec import Cell, Spec, reward_id
 
 BACKENDS = ("local", "ray")
-RESULTS, FAILURES, MISSING, CELLS = "results", "failures", "missing", "cells"
+RESULTS, FAILURES, MISSING, CELLS, REWARDS = "results", "failures", "missing", "cells", "rewards"
 GITIGNORE = """# Written by prefmoe's sweep runner: records and the cells' small files stay, large files stay out.
-cells/**/checkpoints/
-cells/**/*.safetensors
-cells/**/*.hdf5
-cells/**/.lock
-cells/**/events.out.tfevents.*
+**/checkpoints/
+*.safetensors
+*.hdf5
+.lock
+events.out.tfevents.*
 """
 
 
@@ -70,6 +72,9 @@ class SweepLayout:
 
     def cell_dir(self, cell_id: str) -> Path:
         return self.root / CELLS / cell_id
+
+    def reward_dir(self, reward_id: str) -> Path:
+        return self.root / REWARDS / reward_id
 
 
 @dataclass
@@ -113,10 +118,11 @@ def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[st
     with cell_lock(out) as holder:
         if holder is not None or layout.result(cell.cell_id).exists():
             return {"cell_id": cell.cell_id, "status": "elsewhere", "holder": holder}
-        return _run_held_cell(cell, out, locator)
+        return _run_held_cell(cell, layout, locator)
 
 
-def _run_held_cell(cell: Cell, out: Path, locator: DataLocator) -> dict[str, Any]:
+def _run_held_cell(cell: Cell, layout: SweepLayout, locator: DataLocator) -> dict[str, Any]:
+    out = layout.cell_dir(cell.cell_id)
     t0 = time.time()
     with (out / "log.txt").open("a") as log_file:
         def log(message: str) -> None:
@@ -125,13 +131,15 @@ def _run_held_cell(cell: Cell, out: Path, locator: DataLocator) -> dict[str, Any
 
         log(f"== {time.strftime('%Y-%m-%d %H:%M:%S')} cell {cell.cell_id}")
         try:
-            result = run_pipeline(cell.config, out, locator, log=log, progress=False)
+            shared = None if cell.config.model in REFERENCE_METHODS else layout.reward_dir(reward_id(cell.config))
+            result = run_pipeline(cell.config, out, locator, log=log, progress=False, reward_root=shared)
         except Exception as exc:  # noqa: BLE001  (a failed cell is recorded; the sweep goes on)
             log(traceback.format_exc())
             return {"cell_id": cell.cell_id, "status": "failed", "config": cell.config.to_dict(),
                     "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(),
                     "timings": {"started": t0, "wall_s": round(time.time() - t0, 2), "machine": machine_name()}}
-    result = _relative_to(dict(result), str(out) + "/")
+    # paths inside the cell folder relative to it, others inside the sweep folder (rewards/...) relative to that
+    result = _relative_to(_relative_to(dict(result), str(out) + "/"), str(layout.root) + "/")
     stages = result.pop("stages", {})
     return {"cell_id": cell.cell_id, "status": "done", "config": cell.config.to_dict(), "result": result,
             "timings": {"started": t0, "wall_s": round(time.time() - t0, 2), "stages": stages,

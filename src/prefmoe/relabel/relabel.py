@@ -1,16 +1,29 @@
 """Relabel every transition of an offline dataset with a trained reward model.
 
-Markovian models score each (s, a) on its own. Sequence models score the causal window of the last H transitions
-ending at each transition (see windows.py) and the transition's reward is the per-step output at the window's last
-position (RewardModel.last_step_rewards); PrefMoE evaluates its router once per window.
+Markovian models score each (s, a) on its own. A sequence model sees causal windows of H transitions (H = its
+training segment length, see windows.py), and a *readout* says how a window's outputs become one reward per
+transition. Bradley-Terry training on segment scores identifies a segment's score (up to a constant), not how that
+score is split among its positions: a per-position offset of r_t cancels in every preference, so an output read at
+one position carries an offset the data never pinned down. The readouts (`READOUTS`):
 
-`stride` S > 1 is an opt-in approximation: one window every S steps supplies the rewards of its last S positions.
-Their outputs stay causal, but the S - 1 earlier positions see up to S - 1 fewer steps of context, at shifted
-timesteps, than their own window would give (and PrefMoE's gates come from a window reaching S - 1 steps past
-them). It does S times fewer window evaluations; its fidelity against the exact relabel is measured, not assumed.
-It is poor in practice: preferences between equal-length segments cannot identify a per-position offset of r_t (it
-cancels in the Bradley-Terry difference), so outputs read at different window positions carry different arbitrary
-offsets, which the exact relabel (always the last position) never mixes.
+- `last`: the per-step output at the last position of the window ending at t (RewardModel.last_step_rewards); exact
+  and causal, one window per transition. The offset of the last position is whatever training left there.
+- `tiled`: each episode cut into consecutive windows of H steps with timesteps 1..H from its first step, as training
+  segments are; every position gives its own output. An episode's remainder (its last L mod H steps) is read from
+  the last H steps of the episode (the final full window, overlapping the one before it), so each of those steps
+  also sits in a full, training-like window; an episode shorter than H is one short window with timesteps 1..L.
+- `window`: the trained quantity itself, r_t = score(window ending at t) / n, n = the window's real steps (H, except
+  in an episode's first H - 1 steps, whose shorter windows are left-padded as training segments at an episode start
+  are). A moving average of the learned per-step reward over the last H steps; its only free constant is the
+  segment score's, one number for every t.
+- `covering`: the mean over every window covering t (those ending at t .. t + H - 1 inside the episode) of that
+  window's output at t's position; the position offsets average into one constant, and each output keeps its own
+  position's content. One window per transition, as `last`.
+
+`stride` S > 1 (with `last` only) is an older opt-in approximation: one window every S steps supplies the rewards
+of its last S positions (S = H is `tiled`); its positions mix offsets, as `tiled` does.
+
+Which readout is the default is measured, not assumed: see docs/results/readout-cpu/.
 """
 
 from __future__ import annotations
@@ -32,6 +45,8 @@ from prefmoe.models.base import RewardModel
 from prefmoe.relabel.windows import iter_windows, stride_targets
 
 TRUE_REWARD = "true_reward"  # infos key the relabeled file keeps the dataset's own rewards under
+READOUTS = ("last", "tiled", "window", "covering")
+DEFAULT_READOUT = "last"
 
 
 class Progress(Protocol):
@@ -60,29 +75,51 @@ def check_dims(model: RewardModel, dataset: OfflineDataset) -> None:
 
 @torch.inference_mode()
 def relabel_rewards(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int = 256,
-                    stride: int = 1, progress: Progress | None = None) -> np.ndarray:
+                    stride: int = 1, progress: Progress | None = None, readout: str = DEFAULT_READOUT
+                    ) -> np.ndarray:
     """(N,) learned reward of every transition, in the dataset's order; `batch_size` windows per forward.
 
-    stride 1 (default) is exact; stride S > 1 takes the last S per-step outputs of one window per S steps. A
-    Markovian model is scored per transition (its windows are one step; stride does not apply).
+    `readout` is one of READOUTS (module docstring); `stride` S > 1 applies to `last` only. A Markovian model is
+    scored per transition (its windows are one step; readout and stride do not apply).
     """
     check_dims(model, dataset)
     if horizon < 1:
         raise PrefMoEError(f"relabel horizon must be positive, got {horizon}")
+    if readout not in READOUTS:
+        raise PrefMoEError(f"unknown readout {readout!r} (choose from {', '.join(READOUTS)})")
     if stride < 1 or stride > horizon:
         raise PrefMoEError(f"stride must be in 1..{horizon} (the window length), got {stride}")
+    if stride > 1 and readout != "last":
+        raise PrefMoEError(f"stride {stride} applies to the `last` readout only, not to {readout!r}")
     model.eval()
     device = next(model.parameters()).device
     out = np.empty(dataset.n_transitions, dtype=np.float32)
     if model.markovian:
         # one-step windows; as many steps per forward as a batch of full windows holds
-        horizon, stride, batch_size = 1, 1, batch_size * horizon
-    if stride == 1:
+        horizon, readout, stride, batch_size = 1, "last", 1, batch_size * horizon
+    if readout == "tiled":
+        readout, stride = "last", horizon
+    if readout == "last" and stride == 1:
         for wb in iter_windows(dataset, horizon, batch_size=batch_size):
             out[wb.targets] = model.last_step_rewards(*wb.tensors(device)).float().cpu().numpy()
             if progress is not None:
                 progress.update(wb.targets.size)
         return out
+    if readout == "window":
+        for wb in iter_windows(dataset, horizon, batch_size=batch_size):
+            score = model(*wb.tensors(device)).score.float().cpu().numpy()  # (B,)
+            out[wb.targets] = score / wb.mask.sum(axis=1)
+            if progress is not None:
+                progress.update(wb.targets.size)
+        return out
+    if readout == "covering":
+        return _covering(model, dataset, horizon, batch_size, device, progress)
+    return _strided(model, dataset, horizon, batch_size, stride, device, progress, out)
+
+
+def _strided(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int, stride: int,
+             device: torch.device, progress: Progress | None, out: np.ndarray) -> np.ndarray:
+    """One window per `stride` steps (and one at each episode's end) gives the rewards of its last positions."""
     ends, counts = stride_targets(dataset, stride)
     offset = np.arange(stride)  # position j of the window's last S covers transition end - (S - 1) + j
     lo = 0
@@ -96,6 +133,21 @@ def relabel_rewards(model: RewardModel, dataset: OfflineDataset, horizon: int, b
         if progress is not None:
             progress.update(int(c.sum()))
     return out
+
+
+def _covering(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int, device: torch.device,
+              progress: Progress | None) -> np.ndarray:
+    """Mean over the windows covering each transition of their output at its position."""
+    total = np.zeros(dataset.n_transitions, dtype=np.float64)
+    count = np.zeros(dataset.n_transitions, dtype=np.int64)
+    for wb in iter_windows(dataset, horizon, batch_size=batch_size):
+        r = model(*wb.tensors(device)).rewards.float().cpu().numpy()  # (B, H), 0 at padding
+        idx = wb.targets[:, None] - (horizon - 1) + np.arange(horizon)[None, :]  # (B, H) transition per position
+        np.add.at(total, idx[wb.mask], r[wb.mask])
+        np.add.at(count, idx[wb.mask], 1)
+        if progress is not None:
+            progress.update(wb.targets.size)
+    return (total / count).astype(np.float32)  # every transition is covered by its own window at least
 
 
 def true_rewards(dataset: OfflineDataset) -> np.ndarray | None:
@@ -113,17 +165,37 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float | None:
     return float(spearmanr(a, b).statistic)
 
 
-def relabel_fidelity(dataset: OfflineDataset, learned: np.ndarray, reference: np.ndarray | None = None
-                     ) -> dict[str, float | None]:
-    """Spearman correlation of `learned` per-step rewards vs `reference` (default: the true rewards) and of the
-    episode returns; None where undefined (constant rewards, fewer than 3 episodes)."""
+def segment_returns(dataset: OfflineDataset, rewards: np.ndarray, horizon: int) -> np.ndarray:
+    """(S,) sums of `rewards` over each episode's consecutive full segments of `horizon` steps from its first step
+    (training-length segments; an episode's remainder shorter than `horizon` is left out)."""
+    starts = np.repeat(dataset.episode_starts, dataset.episode_lengths)
+    position = np.arange(dataset.n_transitions) - starts  # step within its episode
+    length = np.repeat(dataset.episode_lengths, dataset.episode_lengths)
+    full = position < (length // horizon) * horizon
+    segment = np.cumsum(np.r_[True, np.diff(starts[full] + position[full] // horizon * horizon) != 0]) - 1
+    return np.bincount(segment, weights=np.asarray(rewards, dtype=np.float64)[full]) if full.any() else np.empty(0)
+
+
+def relabel_fidelity(dataset: OfflineDataset, learned: np.ndarray, reference: np.ndarray | None = None,
+                     horizon: int | None = None) -> dict[str, float | None]:
+    """Spearman correlation of `learned` per-step rewards vs `reference` (default: the true rewards), of the episode
+    returns and, given `horizon`, of the returns over training-length segments (`segment_returns`: what the
+    preferences compared); None where undefined (constant rewards, fewer than 3 episodes or segments)."""
     ref = true_rewards(dataset) if reference is None else np.asarray(reference, dtype=np.float64)
     if ref is None:
-        return {"spearman_step": None, "spearman_return": None}
-    return {
-        "spearman_step": spearman(np.asarray(learned, dtype=np.float64), ref),
+        fidelity: dict[str, float | None] = {"spearman_step": None, "spearman_return": None}
+        if horizon is not None:
+            fidelity["spearman_segment"] = None
+        return fidelity
+    learned = np.asarray(learned, dtype=np.float64)
+    fidelity = {
+        "spearman_step": spearman(learned, ref),
         "spearman_return": spearman(dataset.episode_returns(learned), dataset.episode_returns(ref)),
     }
+    if horizon is not None:
+        fidelity["spearman_segment"] = spearman(segment_returns(dataset, learned, horizon),
+                                                segment_returns(dataset, ref, horizon))
+    return fidelity
 
 
 def _task_name(dataset: OfflineDataset) -> str | None:
@@ -139,11 +211,13 @@ def _task_name(dataset: OfflineDataset) -> str | None:
 
 def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: OfflineDataset,
                     run_dir: str | Path | None = None, batch_size: int = 256, stride: int = 1,
-                    progress: Progress | None = None) -> OfflineDataset:
-    """`dataset` with the learned rewards of `model` (config: its run's config.json), the true rewards kept in
-    `infos/true_reward`, and metadata `relabel` = provenance and fidelity (and `task`, where it can be told)."""
+                    progress: Progress | None = None, readout: str = DEFAULT_READOUT) -> OfflineDataset:
+    """`dataset` with the learned rewards of `model` (config: its run's config.json) read out by `readout`, the true
+    rewards kept in `infos/true_reward`, and metadata `relabel` = provenance and fidelity (and `task`, where it can
+    be told)."""
     horizon = relabel_horizon(config)
-    learned = relabel_rewards(model, dataset, horizon, batch_size=batch_size, stride=stride, progress=progress)
+    learned = relabel_rewards(model, dataset, horizon, batch_size=batch_size, stride=stride, progress=progress,
+                              readout=readout)
     truth = dataset.infos.get(TRUE_REWARD, dataset.rewards)
     provenance: dict[str, Any] = {
         "run_dir": None if run_dir is None else str(run_dir),
@@ -151,12 +225,13 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
         "config_hash": config_hash(config),
         "horizon": 1 if model.markovian else horizon,
         "stride": 1 if model.markovian else stride,
-        "exact": model.markovian or stride == 1,
+        "readout": "markovian" if model.markovian else readout,
+        "exact": model.markovian or (stride == 1 and readout != "tiled"),
         "dataset": str(dataset.source),
         "dataset_fingerprint": dataset.fingerprint(),
         "trained_on_fingerprint": config.get("dataset_fingerprint"),
         "prefmoe_version": __version__,
-        "fidelity": relabel_fidelity(dataset, learned),
+        "fidelity": relabel_fidelity(dataset, learned, horizon=horizon),
     }
     metadata: dict[str, Any] = {"relabel": provenance}
     task = _task_name(dataset)

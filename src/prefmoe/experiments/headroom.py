@@ -1,0 +1,140 @@
+"""Headroom: whether a task can rank reward models at a budget.
+
+A comparison of reward models means something only where a policy trained on the true reward clearly beats what
+needs no reward: IQL on a constant reward (`zero`: what the data's terminals and behaviour teach) and behaviour
+cloning (`bc`). Per task, headroom = oracle - max(zero, BC) in points of the task's metric. A task below
+HEADROOM_THRESHOLD ranks noise; one within HEADROOM_MARGIN of it on fewer than three seeds gets seeds 1-2 before
+it is called either way. Intervals: one seed gives its final evaluation's 95% interval (over episodes); several
+give a t interval over the seeds' scores.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import stats
+
+from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
+
+if TYPE_CHECKING:
+    from prefmoe.experiments.report import Row, SweepData
+
+METHODS = (ORACLE, ZERO, BC)
+HEADROOM_THRESHOLD = 10.0
+"""Points of headroom a task needs before its policy scores can rank reward models."""
+HEADROOM_MARGIN = 10.0
+"""Within this many points of the threshold, a task gets three seeds before it is called."""
+SEEDS_TO_CALL = 3
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A method's score on a task: mean over seeds and its 95% interval."""
+
+    mean: float
+    lo: float
+    hi: float
+    seeds: int
+    episodes: int
+
+
+@dataclass
+class HeadroomRow:
+    task: str
+    behaviour: float | None
+    """The behaviour data's score in the task's metric (success % or normalized score)."""
+    estimates: dict[str, Estimate | None] = field(default_factory=dict)
+    headroom: float | None = None
+    separated: bool | None = None
+    """The oracle's interval lies wholly above the best no-reward method's."""
+    verdict: str = ""
+
+
+def estimate(rows: list[Row]) -> Estimate | None:
+    """Mean and 95% interval of finished runs' final scores (one seed: the evaluation's own interval)."""
+    done = [r for r in rows if r.score is not None]
+    if not done:
+        return None
+    scores = np.array([r.score for r in done], dtype=np.float64)
+    episodes = sum(int(r.evaluation.get("episodes") or 0) for r in done)
+    if len(done) == 1:
+        ci = done[0].evaluation.get("ci95") or [scores[0], scores[0]]
+        return Estimate(float(scores[0]), float(ci[0]), float(ci[1]), 1, episodes)
+    half = float(stats.t.ppf(0.975, len(done) - 1) * scores.std(ddof=1) / np.sqrt(len(done)))
+    mean = float(scores.mean())
+    return Estimate(mean, mean - half, mean + half, len(done), episodes)
+
+
+def _behaviour(rows: list[Row]) -> float | None:
+    for r in rows:
+        if r.dataset.get("success_rate") is not None:
+            return 100.0 * float(r.dataset["success_rate"])
+        if r.dataset.get("normalized_score_mean") is not None:
+            return float(r.dataset["normalized_score_mean"])
+    return None
+
+
+def headroom_rows(data: SweepData) -> list[HeadroomRow]:
+    """One row per task that has an oracle cell (run or not) and a zero or BC cell; [] for other sweeps."""
+    by_task: dict[str, dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
+    for row in data.rows:
+        if row.model in METHODS:
+            by_task[row.task][row.model].append(row)
+    out = []
+    for task in data.tasks():
+        methods = by_task.get(task, {})
+        if ORACLE not in methods or not ({ZERO, BC} & set(methods)):
+            continue
+        row = HeadroomRow(task, _behaviour([r for rows in methods.values() for r in rows]))
+        row.estimates = {m: estimate(methods.get(m, [])) for m in METHODS}
+        oracle = row.estimates[ORACLE]
+        floor = [e for m, e in row.estimates.items() if m != ORACLE and e is not None]
+        if oracle is None or not floor:
+            reasons = {r.reason.splitlines()[0] for rows in methods.values() for r in rows if r.reason}
+            row.verdict = "; ".join(sorted(reasons)) or "not run yet"
+            out.append(row)
+            continue
+        best = max(floor, key=lambda e: e.mean)
+        row.headroom = oracle.mean - best.mean
+        row.separated = oracle.lo > best.hi
+        seeds = min(e.seeds for e in [oracle, *floor])
+        if abs(row.headroom - HEADROOM_THRESHOLD) < HEADROOM_MARGIN and seeds < SEEDS_TO_CALL:
+            row.verdict = f"within {HEADROOM_MARGIN:g} of the threshold on {seeds} seed(s): add seeds 1-2"
+        elif row.headroom >= HEADROOM_THRESHOLD:
+            row.verdict = "ranks reward models" + ("" if row.separated else " (intervals overlap)")
+        else:
+            row.verdict = "no headroom at this budget"
+        out.append(row)
+    return out
+
+
+def headroom_markdown(rows: list[HeadroomRow]) -> list[str]:
+    """The report's headroom section: the table, the threshold rule and the command that adds seeds."""
+
+    def cell(e: Estimate | None) -> str:
+        return "-" if e is None else f"{e.mean:.1f} [{e.lo:.1f}, {e.hi:.1f}] ({e.seeds} s.)"
+
+    lines = ["## Headroom", "",
+             f"Headroom = oracle - max(zero, BC), in points of the task's metric (success % on MetaWorld, normalized "
+             f"score elsewhere); a task needs {HEADROOM_THRESHOLD:g} points before its policy scores can rank reward "
+             f"models. Each method: final score, 95% interval (one seed: over its evaluation episodes; several: a t "
+             f"interval over seeds), seeds. 'separated': the oracle's interval lies above the better no-reward "
+             f"method's.", "",
+             "| task | behaviour data | oracle | zero | BC | headroom | separated | verdict |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        behaviour = "-" if r.behaviour is None else f"{r.behaviour:.1f}"
+        head = "-" if r.headroom is None else f"**{r.headroom:+.1f}**"
+        sep = "-" if r.separated is None else ("yes" if r.separated else "no")
+        lines.append(f"| {r.task} | {behaviour} | {cell(r.estimates.get(ORACLE))} | {cell(r.estimates.get(ZERO))} | "
+                     f"{cell(r.estimates.get(BC))} | {head} | {sep} | {r.verdict} |")
+    more = [r.task for r in rows if r.verdict.endswith("add seeds 1-2")]
+    ranked = [r.task for r in rows if r.verdict.startswith("ranks")]
+    lines += ["", f"Tasks that rank reward models: {len(ranked)} ({', '.join(ranked) or 'none yet'})."]
+    if more:
+        lines += ["", "Seeds 1-2 for the tasks near the threshold: `prefmoe bench headroom --seeds 1 2 --tasks "
+                  f"{' '.join(more)} --out FOLDER`."]
+    return lines + [""]

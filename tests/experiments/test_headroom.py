@@ -1,0 +1,38 @@
+"""The headroom report: oracle against the better of zero and BC, per task, with intervals and a verdict."""
+
+from __future__ import annotations
+
+import pytest
+
+from prefmoe.experiments.headroom import headroom_rows
+from prefmoe.experiments.report import load_sweep, write_report
+from tests.experiments.report_fixtures import write_headroom_sweep, write_table_sweep
+
+
+def test_headroom_is_the_oracle_minus_the_better_no_reward_method_with_a_verdict_per_task(tmp_path):
+    rows = {r.task: r for r in headroom_rows(load_sweep(write_headroom_sweep(tmp_path)))}
+    bp = rows["button-press"]
+    assert bp.headroom == pytest.approx(94.0 - 54.0)  # max(zero 52, BC 54) over three seeds
+    assert bp.estimates["oracle"].seeds == 3 and bp.estimates["oracle"].lo < 94.0 < bp.estimates["oracle"].hi
+    assert bp.separated is True and bp.verdict == "ranks reward models"
+    assert bp.behaviour == pytest.approx(43.0)
+    assert rows["door-open"].headroom == pytest.approx(-2.0) and rows["door-open"].verdict.startswith("no headroom")
+    hopper = rows["hopper-medium-replay"]
+    assert hopper.headroom == pytest.approx(8.0) and hopper.verdict.endswith("add seeds 1-2")
+    assert (hopper.estimates["oracle"].lo, hopper.estimates["oracle"].hi) == (25.0, 35.0)  # the episodes' interval
+    walker = rows["walker2d-medium-replay"]
+    assert walker.headroom is None and "no dataset found" in walker.verdict
+
+
+def test_a_sweep_without_reference_methods_has_no_headroom_rows(tmp_path):
+    rows = headroom_rows(load_sweep(write_table_sweep(tmp_path)))
+    assert rows == []  # oracle but neither zero nor BC: nothing to compare against
+
+
+def test_the_report_has_a_headroom_section_plot_and_the_command_for_more_seeds(tmp_path):
+    written = write_report(write_headroom_sweep(tmp_path / "sweep"), tmp_path / "report")
+    md = written["report.md"].read_text()
+    assert "## Headroom" in md and "| button-press | 43.0 | 94.0" in md and "**+40.0**" in md
+    assert "Tasks that rank reward models: 1 (button-press)" in md
+    assert "prefmoe bench headroom --seeds 1 2 --tasks hopper-medium-replay --out FOLDER" in md
+    assert "plots/headroom.png" in written and written["plots/headroom.png"].stat().st_size > 10_000
