@@ -74,3 +74,19 @@ def write_headroom_sweep(root: Path) -> Path:
             "reason": "walker2d-medium-replay: no dataset found"})
     write_json(root / "spec.json", {"name": "mini-headroom"})
     return root
+
+
+def write_readout_sweep(root: Path) -> Path:
+    """button-press: prefmoe relabeled `last` and `window` from the same reward models over 3 seeds (window
+    higher by 30 + seed), and MR."""
+    for seed in range(3):
+        for readout, score, step in (("last", 40.0, 0.2), ("window", 70.0 + seed, 0.8)):
+            rec = _record("button-press", "prefmoe", seed, score, {"readout": readout})
+            rec["result"]["eval"].update({"ci95": [score - 9, score + 9], "episodes": 50})
+            rec["result"]["relabel"] = {"spearman_step": step, "spearman_segment": 0.9, "spearman_return": 0.85}
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+        rec = _record("button-press", "mr", seed, 90.0, {"readout": "last"})
+        rec["result"]["relabel"] = {"spearman_step": 0.85, "spearman_segment": 0.95, "spearman_return": 0.9}
+        write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-readout", "vary": "readout"})
+    return root

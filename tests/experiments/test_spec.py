@@ -79,3 +79,14 @@ def test_set_assignment_reads_json_values_and_rejects_unknown_fields():
 def test_reward_stage_leaves_out_oracle_and_bc_which_train_no_reward_model():
     cells = resolve_cells(load_spec("table1"), {"stage": "reward", "threads": 1}, seeds=[0])
     assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe"}
+
+
+def test_cell_labels_name_the_settings_that_tell_cells_apart():
+    from prefmoe.experiments.spec import cell_labels, load_spec, resolve_cells
+
+    cells = resolve_cells(load_spec("experts"), {"threads": 1, "device": "cpu"})
+    labels = cell_labels(cells)
+    prefmoe = sorted(labels[c.cell_id] for c in cells if c.config.model == "prefmoe" and c.config.seed == 0)
+    assert len(set(prefmoe)) == len(prefmoe)  # K = 1, 2, 4 (and the others) read differently
+    assert any("experts=2" in label for label in prefmoe)
+    assert all("seed=" not in label and "threads=" not in label for label in labels.values())

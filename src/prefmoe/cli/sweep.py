@@ -76,7 +76,7 @@ def run_spec_command(target: str, argv: Sequence[str]) -> int:
 def run_spec(target: str, args: argparse.Namespace) -> int:
     from prefmoe.data.locate import DataLocator
     from prefmoe.errors import PrefMoEError
-    from prefmoe.experiments.spec import load_spec, parse_assignment, resolve_cells
+    from prefmoe.experiments.spec import cell_labels, load_spec, parse_assignment, resolve_cells
     from prefmoe.experiments.sweep import SweepLayout, run_sweep
 
     spec = load_spec(target)
@@ -92,10 +92,11 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
         raise PrefMoEError(f"{spec.source}: no cells left after --tasks/--models filters")
     if args.list:
         layout = SweepLayout(Path(args.out))
+        labels = cell_labels(cells)
         for cell in cells:
             state = ("done" if layout.result(cell.cell_id).exists() else
                      "failed" if layout.failure(cell.cell_id).exists() else "todo")
-            print(f"{state:6s} {cell.cell_id}")
+            print(f"{state:6s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip())
         return 0
     show = not args.quiet and sys.stderr.isatty()
     summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,

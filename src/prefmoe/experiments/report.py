@@ -25,6 +25,8 @@ from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.pipeline import REFERENCE_METHODS
 from prefmoe.experiments.published import PUBLISHED_CAVEAT, published
+from prefmoe.experiments.readouts import readout_markdown, readout_rows
+from prefmoe.experiments.statistics import bootstrap_ci
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
 
 DOMAINS = (LOCOMOTION, ANTMAZE, METAWORLD)
@@ -66,6 +68,8 @@ class Row:
     """The policy's final evaluation (score, ci95, episodes); empty at stage `reward`."""
     dataset: dict[str, Any] = field(default_factory=dict)
     """The behaviour data's summary (success_rate or normalized_score_mean, sizes)."""
+    relabel: dict[str, Any] = field(default_factory=dict)
+    """The relabeled rewards' fidelity against the true ones (Spearman per step, segment, episode return)."""
 
     @property
     def task(self) -> str:
@@ -137,6 +141,7 @@ def load_sweep(root: str | Path) -> SweepData:
         row.reward = result.get("reward") or {}
         row.evaluation = result.get("eval") or {}
         row.dataset = result.get("dataset") or {}
+        row.relabel = result.get("relabel") or {}
         if result.get("eval") and result["eval"].get("score") is not None:
             row.score = float(result["eval"]["score"])
         rows.append(row)
@@ -343,14 +348,6 @@ def table_csv(table: MainTable) -> str:
 
 def _csv_num(v: float | None) -> str:
     return "" if v is None else f"{v:.4f}"
-
-
-def bootstrap_ci(diffs: np.ndarray, n_resamples: int = 5000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile bootstrap interval of the mean of `diffs` (resampling matched pairs)."""
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, diffs.size, size=(n_resamples, diffs.size))
-    means = diffs[idx].mean(axis=1)
-    return float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 
 def paired_comparisons(data: SweepData) -> list[dict[str, Any]]:
@@ -563,6 +560,9 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             [[r["task"], r["column"], str(r["n"]), str(r["experts"]), _ms(r["mutual_information"], 1, 4),
               _ms(r["entropy"], 1, 3), _ms(r["max_load"], 1, 3), _ms(r["ami_type"], 1, 3),
               _ms(r["ami_annotator"], 1, 3), _ms(r["ami_corrupted"], 1, 3)] for r in routing])
+    readouts = readout_rows(data)
+    if readouts:
+        md += readout_markdown(readouts)
     headroom = headroom_rows(data)
     if headroom:
         md += headroom_markdown(headroom)

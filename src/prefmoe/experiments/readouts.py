@@ -1,0 +1,87 @@
+"""The readout comparison: one reward model per (task, model, seed) relabeled by each readout, then IQL.
+
+Per (task, model, readout): the policy score (mean over seeds with a t interval), the relabeled rewards' fidelity
+(Spearman with the true reward per step, per training-length segment and per episode return), and the paired
+difference against the `last` readout over matched seeds (same reward model, same policy seed) with a 95%
+percentile bootstrap interval. A Markovian model (MR) has one readout; it is the reference row.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from prefmoe.experiments.headroom import Estimate, estimate
+from prefmoe.experiments.statistics import bootstrap_ci
+
+if TYPE_CHECKING:
+    from prefmoe.experiments.report import Row, SweepData
+
+BASE_READOUT = "last"
+FIDELITY_KEYS = ("spearman_step", "spearman_segment", "spearman_return")
+
+
+@dataclass
+class ReadoutRow:
+    task: str
+    model: str
+    readout: str
+    score: Estimate | None
+    fidelity: dict[str, float | None] = field(default_factory=dict)
+    """Mean over seeds of each FIDELITY_KEYS number."""
+    diff: float | None = None
+    """Mean of (this readout - last) over matched seeds."""
+    diff_ci: tuple[float, float] | None = None
+    matched: int = 0
+
+
+def readout_rows(data: SweepData) -> list[ReadoutRow]:
+    """Rows for a sweep whose cells vary `readout`; [] otherwise."""
+    if "readout" not in data.varying:
+        return []
+    groups: dict[tuple[str, str, str], list[Row]] = defaultdict(list)
+    for row in data.rows:
+        if row.status == "done" and row.score is not None:
+            groups[(row.task, row.model, row.config.get("readout") or BASE_READOUT)].append(row)
+    out = []
+    for (task, model, readout), rows in sorted(groups.items(), key=lambda kv: (data.tasks().index(kv[0][0]),
+                                                                             kv[0][1], kv[0][2] != BASE_READOUT,
+                                                                             kv[0][2])):
+        entry = ReadoutRow(task, model, readout, estimate(rows))
+        for key in FIDELITY_KEYS:
+            vals = [float(r.relabel[key]) for r in rows if r.relabel.get(key) is not None]
+            entry.fidelity[key] = float(np.mean(vals)) if vals else None
+        base = {r.seed: r.score for r in groups.get((task, model, BASE_READOUT), [])}
+        if readout != BASE_READOUT and base:
+            diffs = np.array([r.score - base[r.seed] for r in rows if r.seed in base], dtype=np.float64)
+            if diffs.size:
+                entry.diff, entry.matched = float(diffs.mean()), int(diffs.size)
+                entry.diff_ci = bootstrap_ci(diffs) if diffs.size > 1 else None
+        out.append(entry)
+    return out
+
+
+def readout_markdown(rows: list[ReadoutRow]) -> list[str]:
+    def num(v: float | None, digits: int = 2) -> str:
+        return "-" if v is None else f"{v:.{digits}f}"
+
+    lines = ["## Readouts", "",
+             "Policy score per task, model and readout (mean over seeds, 95% interval), the relabeled rewards' "
+             "Spearman correlation with the true reward (per step / per training-length segment / per episode "
+             "return, mean over seeds) and the paired difference against `last` over matched seeds (the same "
+             "reward model relabeled two ways; 95% percentile bootstrap).", "",
+             "| task | model | readout | seeds | IQL score | Spearman step | segment | return | minus `last` | 95% CI"
+             " |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        score = "-" if r.score is None else f"{r.score.mean:.1f} [{r.score.lo:.1f}, {r.score.hi:.1f}]"
+        diff = "-" if r.diff is None else f"{r.diff:+.1f} ({r.matched})"
+        ci = "-" if r.diff_ci is None else f"{r.diff_ci[0]:+.1f} to {r.diff_ci[1]:+.1f}"
+        seeds = "-" if r.score is None else str(r.score.seeds)
+        lines.append(f"| {r.task} | {r.model} | {r.readout} | {seeds} | {score} | "
+                     f"{num(r.fidelity['spearman_step'])} | {num(r.fidelity['spearman_segment'])} | "
+                     f"{num(r.fidelity['spearman_return'])} | {diff} | {ci} |")
+    return lines + [""]
