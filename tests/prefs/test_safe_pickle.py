@@ -89,3 +89,105 @@ def test_truncated_pickle_is_a_clear_error(tmp_path):
     path.write_bytes(pickle.dumps(np.arange(100))[:40])
     with pytest.raises(PrefMoEError, match="x.pkl: not a readable pickle"):
         load_array(path)
+
+
+NUMERIC = ["?", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "f2", "f4", "f8", ">i4", ">f8", ">u2"]
+
+
+def _layouts(dtype: str) -> dict[str, np.ndarray]:
+    base = (np.arange(24) % 7).astype(dtype)
+    return {"1d": base, "3d": base.reshape(2, 3, 4), "fortran": np.asfortranarray(base.reshape(4, 6)),
+            "strided": base.reshape(4, 6)[:, ::2], "0d": np.array(base[3]), "empty": base[:0].reshape(0, 3)}
+
+
+@pytest.mark.parametrize("protocol", range(0, pickle.HIGHEST_PROTOCOL + 1))
+@pytest.mark.parametrize("dtype", NUMERIC)
+def test_every_numeric_dtype_and_layout_loads_equal_to_what_was_pickled(protocol, dtype, tmp_path):
+    for name, arr in _layouts(dtype).items():
+        path = tmp_path / f"{name}.pkl"
+        path.write_bytes(pickle.dumps(arr, protocol=protocol))
+        back = load_array(path)
+        assert back.dtype == arr.dtype and back.shape == arr.shape, name
+        np.testing.assert_array_equal(back, arr)
+        fortran_only = arr.flags.f_contiguous and not arr.flags.c_contiguous
+        assert back.flags.f_contiguous if fortran_only else back.flags.c_contiguous, name
+        assert back.flags.writeable and back.flags.owndata, name
+
+
+@pytest.mark.parametrize("protocol", [0, 2])
+def test_numpy_1x_module_names_load_too(protocol, tmp_path):
+    arr = np.arange(6, dtype=np.float32).reshape(2, 3)
+    raw = pickle.dumps(arr, protocol=protocol)
+    assert b"numpy._core.multiarray" in raw
+    path = tmp_path / "old.pkl"
+    path.write_bytes(raw.replace(b"numpy._core.multiarray", b"numpy.core.multiarray"))
+    np.testing.assert_array_equal(load_array(path), arr)
+
+
+def test_protocol_5_numpy_1x_frombuffer_name_loads(tmp_path):
+    arr = np.arange(5, dtype=np.int16)
+    raw = pickle.dumps(arr, protocol=5)
+    old = raw.replace(b"\x8c\x13numpy._core.numeric", b"\x8c\x12numpy.core.numeric")
+    assert old != raw
+    path = tmp_path / "old5.pkl"
+    path.write_bytes(old)
+    np.testing.assert_array_equal(load_array(path), arr)
+
+
+@pytest.mark.parametrize("protocol", range(0, pickle.HIGHEST_PROTOCOL + 1))
+def test_numpy_scalars_of_every_numeric_dtype_load_with_their_dtype(protocol):
+    for dtype in NUMERIC:
+        value = np.array([5], dtype=dtype)[0]
+        back = SafeUnpickler(io.BytesIO(pickle.dumps(value, protocol=protocol)), "s").load()
+        assert isinstance(back, np.generic) and back.dtype == value.dtype and back == value
+
+
+@pytest.mark.parametrize("protocol", range(0, pickle.HIGHEST_PROTOCOL + 1))
+def test_plain_containers_of_arrays_numbers_and_strings_load_as_written(protocol):
+    value = {"labels": np.array([0, 1, -1]), "n": 3, "name": "hopper-medium-replay-v2", "ratio": 0.5,
+             "pairs": [(1, 2), (3, 4)], "none": None, "flag": True, 7: b"raw", "nested": {"a": [np.zeros(2)]}}
+    back = SafeUnpickler(io.BytesIO(pickle.dumps(value, protocol=protocol)), "s").load()
+    assert set(back) == set(value)
+    np.testing.assert_array_equal(back["labels"], value["labels"])
+    assert {k: v for k, v in back.items() if k not in ("labels", "nested")} == {
+        k: v for k, v in value.items() if k not in ("labels", "nested")}
+    np.testing.assert_array_equal(back["nested"]["a"][0], np.zeros(2))
+
+
+def test_a_shared_array_keeps_its_identity_within_one_file():
+    arr = np.arange(3)
+    back = SafeUnpickler(io.BytesIO(pickle.dumps([arr, arr], protocol=2)), "s").load()
+    assert back[0] is back[1]
+
+
+@pytest.mark.parametrize("protocol", [0, 2, 4])
+def test_a_pickled_list_of_numbers_loads_as_an_array(protocol, tmp_path):
+    path = tmp_path / "x.pkl"
+    path.write_bytes(pickle.dumps([[1, 0], [0.5, 0.5]], protocol=protocol))
+    np.testing.assert_array_equal(load_array(path), np.array([[1, 0], [0.5, 0.5]]))
+
+
+def test_a_list_of_text_is_refused_as_not_numbers(tmp_path):
+    path = tmp_path / "x.pkl"
+    path.write_bytes(pickle.dumps(["a", "b"]))
+    with pytest.raises(PrefMoEError, match=r"x.pkl: holds an array of <U1 values, expected numbers"):
+        load_array(path)
+
+
+def test_a_missing_file_is_a_clear_error(tmp_path):
+    with pytest.raises(PrefMoEError, match="nope.pkl: no such file"):
+        load_array(tmp_path / "nope.pkl")
+
+
+def test_loading_never_calls_pickle_machinery(tmp_path, monkeypatch):
+    # The reader interprets opcodes itself: a pickle.Unpickler (or numpy's reconstruct) is never involved.
+    def fail(*_a, **_k):
+        raise AssertionError("pickle machinery was called")
+
+    path = tmp_path / "x.pkl"
+    path.write_bytes(pickle.dumps(np.arange(4), protocol=2))
+    monkeypatch.setattr(pickle, "Unpickler", fail)
+    monkeypatch.setattr(pickle, "loads", fail)
+    monkeypatch.setattr(pickle, "load", fail)
+    monkeypatch.setattr(np._core.multiarray, "_reconstruct", fail)
+    np.testing.assert_array_equal(load_array(path), np.arange(4))
