@@ -1,7 +1,9 @@
 """Atomic file writes: write to a temporary file in the target's folder, then rename it into place.
 
 A crash or a kill never leaves a half-written file at the target path, and an existing file is only replaced
-by a complete new one.
+by a complete new one. A write the file system refuses (full, read-only, no permission, a folder in the way) is
+one PrefMoEError naming the target, and the temporary file is gone. New files get the mode the umask gives (0644
+under umask 022), like any file a program opens for writing.
 """
 
 from __future__ import annotations
@@ -9,27 +11,43 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from prefmoe.errors import PrefMoEError
+
 
 @contextlib.contextmanager
-def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path next to `target`; on success it is renamed onto `target`, on error removed."""
+def atomic_path(target: str | os.PathLike[str], suffix: str | None = None, what: str = "it") -> Iterator[Path]:
+    """Yield a temporary path next to `target`; on success it is renamed onto `target`, on error removed.
+
+    An OSError raised while the file is made (by the caller's writing too) becomes a PrefMoEError
+    "TARGET: cannot write WHAT (reason)".
+    """
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or ".tmp", dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    if target.is_dir():
+        raise PrefMoEError(f"{target}: is a folder; give the name of a file to write")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp_path = _new_temp_file(target, suffix or ".tmp")
+    except OSError as exc:
+        raise PrefMoEError(f"{target}: cannot write {what} ({os_error_text(exc)})") from None
     try:
         yield tmp_path
         os.replace(tmp_path, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             tmp_path.unlink()
+        if isinstance(exc, OSError):
+            raise PrefMoEError(f"{target}: cannot write {what} ({os_error_text(exc)}); the file is unchanged") from None
         raise
+
+
+def write_bytes(target: str | os.PathLike[str], data: bytes, what: str = "it") -> None:
+    with atomic_path(target, what=what) as tmp:
+        tmp.write_bytes(data)
 
 
 def write_text(target: str | os.PathLike[str], text: str) -> None:
@@ -37,8 +55,30 @@ def write_text(target: str | os.PathLike[str], text: str) -> None:
         tmp.write_text(text)
 
 
+def json_text(obj: Any) -> str:
+    """The text `write_json` writes for `obj`."""
+    return json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
+
+
 def write_json(target: str | os.PathLike[str], obj: Any) -> None:
-    write_text(target, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+    write_text(target, json_text(obj))
+
+
+def os_error_text(exc: OSError) -> str:
+    """What the file system said, without the temporary file's name."""
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+def _new_temp_file(target: Path, suffix: str) -> Path:
+    """An empty new file `.NAME.RANDOM.SUFFIX` beside `target`, created with mode 0666 less the umask."""
+    for _ in range(100):
+        path = target.with_name(f".{target.name}.{secrets.token_hex(4)}{suffix}")
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"no free temporary name beside {target}")
 
 
 def _json_default(value: Any) -> Any:

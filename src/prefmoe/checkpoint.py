@@ -1,11 +1,15 @@
 """Checkpoints without pickle: tensors in safetensors, everything else in JSON.
 
 `flatten_state` splits a nested state (model and optimizer state dicts, RNG states, counters) into a flat dict of
-tensors and a JSON skeleton that points at them; `unflatten_state` puts it back together.
+tensors and a JSON skeleton that points at them; `unflatten_state` puts it back together. The safetensors file
+records the SHA-256 of its tensors and of the JSON file beside it (digest.py); a pair that no longer matches them
+(a flipped byte, a truncated or replaced file) is a PrefMoEError when it is loaded. Pairs written before
+checksums load unchecked.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -13,12 +17,15 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import SafetensorError
+from safetensors.torch import load, save
 
-from prefmoe.atomic import atomic_path, write_json
+from prefmoe import digest
+from prefmoe.atomic import json_text, write_bytes, write_text
 from prefmoe.errors import PrefMoEError
 
 _TENSOR = "__tensor__"
+JSON_DIGEST_KEY = "prefmoe_json_sha256"  # in the safetensors metadata: the SHA-256 of the JSON file's text
 
 
 def flatten_state(state: Any, prefix: str = "") -> tuple[dict[str, torch.Tensor], Any]:
@@ -64,30 +71,42 @@ def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, An
     """Write `<path>.safetensors` and `<path>.json` atomically (the JSON last: it marks the pair complete)."""
     base = Path(path)
     tensors, skeleton = flatten_state(state)
-    st_path = base.with_name(base.name + ".safetensors")
-    with atomic_path(st_path, suffix=".safetensors") as tmp:
-        save_file(tensors, str(tmp))
-    write_json(base.with_name(base.name + ".json"), {"skeleton": skeleton, "meta": meta or {}})
+    text = json_text({"skeleton": skeleton, "meta": meta or {}})
+    data = digest.with_digest(lambda md: save(tensors, metadata=md), {JSON_DIGEST_KEY: _sha256(text)})
+    write_bytes(base.with_name(base.name + ".safetensors"), data)
+    write_text(base.with_name(base.name + ".json"), text)
     return base
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
-    """(state, meta) from a pair written by save_checkpoint; a missing or broken pair raises PrefMoEError."""
+    """(state, meta) from a pair written by save_checkpoint; a missing, broken or altered pair raises
+    PrefMoEError."""
     base = Path(path)
     js, st = base.with_name(base.name + ".json"), base.with_name(base.name + ".safetensors")
     if not js.exists() or not st.exists():
         raise PrefMoEError(f"{base}: checkpoint not found (expected {js.name} and {st.name})")
     try:
-        doc = json.loads(js.read_text())
-        tensors = load_file(str(st))
+        text, data = js.read_text(), st.read_bytes()
+        tensors = load(data)
+        digest.verify(data, str(st))
+        recorded = digest.metadata(data).get(JSON_DIGEST_KEY)
+        if recorded is not None and recorded != _sha256(text):
+            raise PrefMoEError(f"{js}: does not match {st.name} (altered, or left by a save that was cut short); "
+                               "restore the pair, or delete both files to start that run over")
+        doc = json.loads(text)
         return unflatten_state(tensors, doc["skeleton"]), doc.get("meta", {})
-    except (OSError, ValueError, KeyError) as exc:
-        raise PrefMoEError(f"{base}: corrupt checkpoint ({str(exc).splitlines()[0][:120]})") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, SafetensorError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise PrefMoEError(f"{base}: corrupt checkpoint ({first[:120]})") from None
 
 
 def checkpoint_exists(path: str | os.PathLike[str]) -> bool:
     base = Path(path)
     return base.with_name(base.name + ".json").exists() and base.with_name(base.name + ".safetensors").exists()
+
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _key_json(key: Any) -> Any:

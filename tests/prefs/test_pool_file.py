@@ -100,3 +100,43 @@ def test_invalid_pool_is_not_written(toy_dataset, tmp_path):
     with pytest.raises(PrefMoEError):
         pool.save(tmp_path / "p.pool")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_flipped_byte_of_a_pool_file_is_an_error_or_loads_the_same_pool(toy_dataset, tmp_path):
+    pool = make_pool(toy_dataset)
+    pool.save(tmp_path / "p.pool")
+    original = (tmp_path / "p.pool").read_bytes()
+    errors, tried = 0, range(0, len(original), 3)  # every third byte: header, padding and each array
+    for i in tried:
+        flipped = bytearray(original)
+        flipped[i] ^= 0x10
+        (tmp_path / "p.pool").write_bytes(bytes(flipped))
+        try:
+            back = PreferencePool.load(tmp_path / "p.pool")
+        except PrefMoEError as exc:
+            assert "\n" not in str(exc) and "p.pool" in str(exc)
+            errors += 1
+            continue
+        for name in ("start0", "start1", "label", *OPTIONAL_ARRAYS):
+            np.testing.assert_array_equal(getattr(back, name), getattr(pool, name), err_msg=f"byte {i}")
+        assert back.segment_len == pool.segment_len and back.metadata == pool.metadata, f"byte {i}"
+    assert errors > 0.9 * len(tried)
+
+
+def test_a_flipped_label_byte_is_refused_as_not_matching_the_checksum(toy_dataset, tmp_path):
+    make_pool(toy_dataset).save(tmp_path / "p.pool")
+    data = bytearray((tmp_path / "p.pool").read_bytes())
+    data[-3] ^= 0x01  # inside the last array's bytes: still a valid number
+    (tmp_path / "p.pool").write_bytes(bytes(data))
+    with pytest.raises(PrefMoEError, match=r"p.pool: corrupt file: its content does not match the checksum"):
+        PreferencePool.load(tmp_path / "p.pool")
+
+
+def test_a_pool_written_before_checksums_still_loads(toy_dataset, tmp_path):
+    pool = make_pool(toy_dataset)
+    header = {"format": "prefmoe-pool", "format_version": 1, "segment_len": pool.segment_len,
+              "n_labels": pool.n_labels, "metadata": pool.metadata}
+    arrays = {"start0": pool.start0, "start1": pool.start1, "label": pool.label.astype(np.float32)}
+    save_file(arrays, str(tmp_path / "old.pool"), metadata={HEADER_KEY: json.dumps(header)})
+    back = PreferencePool.load(tmp_path / "old.pool", toy_dataset)
+    np.testing.assert_array_equal(back.label, pool.label)

@@ -43,6 +43,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115  (output piped into `head`)
         return 0
+    except OSError as exc:  # the file system refused something no library call named a file for
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"prefmoe: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("prefmoe: interrupted", file=sys.stderr)
         return 130

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from pathlib import Path
@@ -10,7 +11,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from prefmoe.atomic import atomic_path
+from prefmoe.atomic import write_bytes
 from prefmoe.data.dataset import FIELDS, OfflineDataset
 from prefmoe.errors import PrefMoEError
 
@@ -74,10 +75,14 @@ def _next_from_rows(obs: np.ndarray, timeouts: np.ndarray, path: Path) -> np.nda
 
 
 def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression: str | None = "gzip") -> Path:
-    """Write `dataset` atomically in D4RL's layout; metadata goes to file attributes (JSON for non-scalars)."""
+    """Write `dataset` atomically in D4RL's layout; metadata goes to file attributes (JSON for non-scalars).
+
+    The file is made in memory and written as bytes: HDF5 writing straight into a full disk crashes the process.
+    """
     path = Path(path)
+    image = io.BytesIO()
     try:
-        with atomic_path(path, suffix=".hdf5") as tmp, h5py.File(tmp, "w") as f:
+        with h5py.File(image, "w") as f:
             # fletcher32: a checksum per chunk, so a flipped byte is a read error rather than a silently wrong value
             for name in FIELDS:
                 f.create_dataset(name, data=getattr(dataset, name), compression=compression, fletcher32=True)
@@ -87,6 +92,7 @@ def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression
                 f.attrs[key] = _to_attr(value)
     except (OSError, TypeError) as exc:
         raise PrefMoEError(f"{path}: cannot write the dataset ({_short(exc)})") from None
+    write_bytes(path, image.getvalue(), what="the dataset")
     return path
 
 

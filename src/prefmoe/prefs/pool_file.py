@@ -1,8 +1,9 @@
 """The pool file: one safetensors file holding the per-label arrays and a JSON header.
 
-The safetensors metadata (str -> str) has one key, `prefmoe_pool`, whose JSON value holds the format version,
+The safetensors metadata (str -> str) has the key `prefmoe_pool`, whose JSON value holds the format version,
 the segment length and the pool's metadata (dataset fingerprint, source, env id, task, the crowd configuration
-that made it, provenance). Arrays that are None are simply absent. No pickle anywhere.
+that made it, provenance), and the SHA-256 of the arrays (digest.py), checked on load (pools written before
+checksums have none and load unchecked). Arrays that are None are simply absent. No pickle anywhere.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from safetensors import SafetensorError
-from safetensors.numpy import load_file, save_file
+from safetensors.numpy import load, save
 
-from prefmoe.atomic import _json_default, atomic_path
+from prefmoe import digest
+from prefmoe.atomic import _json_default, os_error_text, write_bytes
 from prefmoe.data.hdf5 import _short
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.pool import ARRAY_DTYPES, OPTIONAL_ARRAYS, PreferencePool
@@ -44,8 +46,7 @@ def save_pool(pool: PreferencePool, path: str | os.PathLike[str]) -> Path:
         text = json.dumps(header, sort_keys=True, default=_json_default)
     except TypeError as exc:
         raise PrefMoEError(f"{path}: pool metadata is not JSON-serializable ({exc})") from None
-    with atomic_path(path, suffix=".safetensors") as tmp:
-        save_file(arrays, str(tmp), metadata={HEADER_KEY: text})
+    write_bytes(path, digest.with_digest(lambda meta: save(arrays, metadata=meta), {HEADER_KEY: text}))
     return path
 
 
@@ -56,11 +57,13 @@ def load_pool(path: str | os.PathLike[str], dataset: OfflineDataset | None = Non
         raise PrefMoEError(f"{path}: no such pool file")
     if not path.is_file():
         raise PrefMoEError(f"{path}: not a file")
-    header = read_header(path)
+    data = _read(path)
     try:
-        arrays = load_file(str(path))
-    except (SafetensorError, OSError, ValueError) as exc:
+        arrays = load(data)
+    except (SafetensorError, ValueError) as exc:
         raise PrefMoEError(f"{path}: not a readable pool file, truncated or corrupt ({_short(exc)})") from None
+    header = _header(data, path)
+    digest.verify(data, str(path))
     unknown = sorted(set(arrays) - set(ARRAY_DTYPES))
     if unknown:
         raise PrefMoEError(f"{path}: unknown array(s) {', '.join(unknown)} in the pool file")
@@ -84,13 +87,21 @@ def load_pool(path: str | os.PathLike[str], dataset: OfflineDataset | None = Non
 
 
 def read_header(path: Path) -> dict[str, Any]:
-    """The JSON header of a pool file, without reading the arrays."""
-    from safetensors import safe_open
+    """The JSON header of a pool file."""
+    return _header(_read(path), path)
 
+
+def _read(path: Path) -> bytes:
     try:
-        with safe_open(str(path), framework="numpy") as f:
-            meta = f.metadata() or {}
-    except (SafetensorError, OSError, ValueError) as exc:
+        return path.read_bytes()
+    except OSError as exc:
+        raise PrefMoEError(f"{path}: cannot read the pool file ({os_error_text(exc)})") from None
+
+
+def _header(data: bytes, path: Path) -> dict[str, Any]:
+    try:
+        meta = digest.metadata(data)
+    except ValueError as exc:
         raise PrefMoEError(f"{path}: not a readable pool file, truncated or corrupt ({_short(exc)})") from None
     if HEADER_KEY not in meta:
         raise PrefMoEError(f"{path}: a safetensors file but not a prefmoe pool (no '{HEADER_KEY}' header)")
