@@ -127,3 +127,62 @@ def test_missing_dataset_fails_cleanly(tmp_path, capsys):
     assert main(["labels", "import-csv", str(tmp_path / "h.csv"), "--dataset", str(tmp_path / "no.hdf5"),
                  "--out", str(tmp_path / "x.pool")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def _one_line_error(capsys, code: int, needle: str) -> None:
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.startswith("prefmoe: error:") and err.count("\n") == 1 and needle in err, err
+    assert "Traceback" not in err
+
+
+def _write_unchecked_pool(path, start0, segment_len, n_transitions):
+    """A pool file as an older prefmoe (or another tool) could write it: no checksum, not validated."""
+    from safetensors.numpy import save_file
+
+    from prefmoe.prefs.pool_file import HEADER_KEY
+
+    n = len(start0)
+    header = {"format": "prefmoe-pool", "format_version": 1, "segment_len": segment_len, "n_labels": n,
+              "metadata": {"dataset_transitions": n_transitions}}
+    arrays = {"start0": np.asarray(start0, np.int64), "start1": np.zeros(n, np.int64),
+              "label": np.ones(n, np.float32)}
+    save_file(arrays, str(path), metadata={HEADER_KEY: json.dumps(header)})
+
+
+@pytest.mark.parametrize(("start0", "segment_len", "needle"), [
+    ([0, -4], 10, "start0 of label 1 is -4"),
+    ([0, 500], 10, "start0 of label 1 is 500, so its 10-step segment ends past the 240 transitions"),
+    ([0, 1], 10**7, "segment_len must be an integer from 1 to 10000"),
+])
+@pytest.mark.parametrize("command", ["info", "flip"])
+def test_info_and_flip_refuse_a_pool_that_cannot_index_its_dataset(tmp_path, capsys, start0, segment_len, needle,
+                                                                   command):
+    _write_unchecked_pool(tmp_path / "bad.pool", start0, segment_len, 240)
+    extra = ["--rate", "0.5", "--out", str(tmp_path / "out.pool")] if command == "flip" else []
+    _one_line_error(capsys, main(["labels", command, str(tmp_path / "bad.pool"), *extra]), needle)
+    assert not (tmp_path / "out.pool").exists()
+
+
+def test_flip_out_naming_a_folder_is_one_line(pool_file, tmp_path, capsys):
+    (tmp_path / "adir").mkdir()
+    code = main(["labels", "flip", str(pool_file), "--rate", "0.1", "--out", str(tmp_path / "adir")])
+    _one_line_error(capsys, code, "adir: is a folder; give the name of a file to write")
+
+
+def test_a_pool_with_a_flipped_byte_is_refused(pool_file, capsys):
+    data = bytearray(pool_file.read_bytes())
+    data[-5] ^= 0x04
+    pool_file.write_bytes(bytes(data))
+    _one_line_error(capsys, main(["labels", "info", str(pool_file)]), "does not match the checksum")
+
+
+def test_import_unirlhf_refuses_labels_for_another_environment_unless_allowed(toy_file, tmp_path, capsys):
+    from prefmoe.data.hdf5 import load_hdf5
+
+    folder = tmp_path / "walker2d-medium-replay-v2"
+    write_unirlhf(folder, load_hdf5(toy_file), teacher=False)
+    args = ["labels", "import-unirlhf", str(folder), "--dataset", str(toy_file), "--out", str(tmp_path / "u.pool")]
+    _one_line_error(capsys, main(args), "labels for walker2d-medium-replay")
+    assert main([*args, "--allow-env-mismatch"]) == 0
+    assert (tmp_path / "u.pool").exists()

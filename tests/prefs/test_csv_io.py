@@ -66,3 +66,39 @@ def test_csv_missing_column_is_named(toy_dataset, tmp_path):
     (tmp_path / "h.csv").write_text("start0,label\n0,1\n")
     with pytest.raises(PrefMoEError, match="missing column.*start1"):
         import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_a_byte_order_mark_does_not_hide_the_first_column(toy_dataset, tmp_path):
+    pool = make_pool(toy_dataset, redundancy=2)
+    export_csv(pool, tmp_path / "p.csv")
+    (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + (tmp_path / "p.csv").read_bytes())
+    back = import_csv(tmp_path / "bom.csv", toy_dataset)
+    np.testing.assert_array_equal(back.pair_id, pool.pair_id)
+
+
+def test_spaces_around_column_names_are_ignored(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text(" start0 , start1,label \n0,45,1\n")
+    assert import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10).n_labels == 1
+
+
+def test_a_header_without_a_needed_column_is_refused(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start_1,label\n0,45,1\n")
+    with pytest.raises(PrefMoEError, match=r"h.csv: missing column\(s\) start1"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_a_repeated_column_is_refused(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label,label\n0,45,1,0\n")
+    with pytest.raises(PrefMoEError, match=r"h.csv: column\(s\) 'label' appear more than once"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_a_row_with_more_filled_cells_than_columns_is_refused(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1\n50,130,0.5,7\n")
+    with pytest.raises(PrefMoEError, match=r"h.csv: line 3 has 4 cells, the header names 3 columns"):
+        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
+
+
+def test_blank_lines_and_trailing_empty_cells_are_still_accepted(toy_dataset, tmp_path):
+    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1,\n\n50,130,0.5\n\n")
+    np.testing.assert_array_equal(import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10).label, [1, 0.5])

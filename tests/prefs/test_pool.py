@@ -116,3 +116,36 @@ def test_with_labels_replaces_labels_and_validates(toy_dataset):
     assert flipped.source == "x"
     with pytest.raises(PrefMoEError, match="labels must be"):
         pool.with_labels(np.full(pool.n_labels, 2.0))
+
+
+def test_a_negative_start_is_refused_without_a_dataset(toy_dataset):
+    pool = make_pool(toy_dataset)
+    pool.start1[4] = -3
+    with pytest.raises(PrefMoEError, match=r"start1 of label 4 is -3; segment starts must be 0 or more"):
+        pool.validate()
+
+
+def test_a_segment_past_the_recorded_dataset_size_is_refused_without_a_dataset(toy_dataset):
+    pool = make_pool(toy_dataset)
+    pool.start0[7] = toy_dataset.n_transitions - 5
+    with pytest.raises(PrefMoEError, match=r"start0 of label 7 is 235, so its 10-step segment ends past the 240 "
+                                           r"transitions"):
+        pool.validate()
+
+
+@pytest.mark.parametrize("length", [0, -5, 10**9, True, 2.5])
+def test_an_absurd_segment_length_is_refused(toy_dataset, length):
+    pool = make_pool(toy_dataset)
+    pool.segment_len = length
+    with pytest.raises(PrefMoEError, match=r"segment_len must be an integer from 1 to 10000"):
+        pool.validate()
+
+
+def test_a_pool_that_records_no_dataset_size_only_checks_the_starts_are_not_negative(toy_dataset):
+    pool = make_pool(toy_dataset)
+    del pool.metadata["dataset_transitions"]
+    pool.start0[0] = 10**6
+    pool.validate()
+    pool.start0[0] = -1
+    with pytest.raises(PrefMoEError, match="must be 0 or more"):
+        pool.validate()

@@ -144,3 +144,62 @@ def test_import_onto_the_wrong_dataset_is_refused(tmp_path):
     write_unirlhf(tmp_path, make_dataset(n_episodes=6, length=40), teacher=False)
     with pytest.raises(PrefMoEError, match="right dataset"):
         import_unirlhf(tmp_path, small)
+
+
+def _rename_env(folder, old: str, new: str) -> None:
+    for f in folder.iterdir():
+        f.rename(f.with_name(f.name.replace(old, new)))
+
+
+def test_labels_whose_file_names_name_another_environment_are_refused(toy_dataset, tmp_path):
+    write_unirlhf(tmp_path, toy_dataset)
+    _rename_env(tmp_path, "toy-v0", "walker2d-medium-replay-v2")
+    with pytest.raises(PrefMoEError, match=r"_label_.*\.pkl: labels for walker2d-medium-replay-v2, but toy is "
+                                           r"Toy-v0; .*--allow-env-mismatch"):
+        import_unirlhf(tmp_path, toy_dataset)
+
+
+def test_labels_in_a_folder_named_for_another_task_are_refused(toy_dataset, tmp_path):
+    folder = tmp_path / "walker2d-medium-replay-v2_human_labels"
+    write_unirlhf(folder, toy_dataset)
+    with pytest.raises(PrefMoEError, match=r"folder walker2d-medium-replay-v2_human_labels: labels for "
+                                           r"walker2d-medium-replay"):
+        import_unirlhf(folder, toy_dataset)
+
+
+def test_an_environment_mismatch_can_be_allowed_and_is_recorded(toy_dataset, tmp_path):
+    write_unirlhf(tmp_path, toy_dataset)
+    _rename_env(tmp_path, "toy-v0", "walker2d-medium-replay-v2")
+    pool = import_unirlhf(tmp_path, toy_dataset, check_env=False)
+    assert pool.n_labels == 30 and pool.metadata["provenance"]["env_checked"] is False
+
+
+def test_labels_named_for_the_dataset_task_are_accepted(toy_dataset, tmp_path):
+    toy_dataset.metadata["task"] = "hopper-medium-replay"
+    folder = tmp_path / "hopper-medium-replay-v2"
+    write_unirlhf(folder, toy_dataset)
+    _rename_env(folder, "toy-v0", "hopper-medium-replay-v2")
+    assert import_unirlhf(folder, toy_dataset).n_labels == 30
+
+
+def test_labels_of_another_dataset_of_the_same_robot_are_refused(toy_dataset, tmp_path):
+    toy_dataset.metadata["task"] = "hopper-medium-replay"
+    write_unirlhf(tmp_path, toy_dataset)
+    _rename_env(tmp_path, "toy-v0", "hopper-medium-v2")
+    with pytest.raises(PrefMoEError, match="labels for hopper-medium-v2, but toy is hopper-medium-replay"):
+        import_unirlhf(tmp_path, toy_dataset)
+
+
+@pytest.mark.parametrize("labels", [np.array(1), np.zeros((30, 2, 2)), np.zeros((30, 3))])
+def test_label_arrays_of_another_shape_are_a_clear_error(toy_dataset, tmp_path, labels):
+    write_unirlhf(tmp_path, toy_dataset, teacher=False)
+    dump_pickle(next(tmp_path.glob("human_label_*.pkl")), labels)
+    with pytest.raises(PrefMoEError, match=r"human_label_.*\.pkl: "):
+        import_unirlhf(tmp_path, toy_dataset)
+
+
+def test_a_structured_label_array_is_refused(toy_dataset, tmp_path):
+    write_unirlhf(tmp_path, toy_dataset, teacher=False)
+    dump_pickle(next(tmp_path.glob("human_label_*.pkl")), np.zeros(30, dtype=[("a", "i4"), ("b", "f4")]))
+    with pytest.raises(PrefMoEError, match=r"human_label_.*\.pkl: refused to unpickle dtype 'V8'"):
+        import_unirlhf(tmp_path, toy_dataset)

@@ -28,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--match", default=None, help="use only label sets whose file names contain this text")
     p.add_argument("--on-crossing", choices=ON_CROSSING, default="drop",
                    help="pairs whose segment crosses an episode end: drop them (default) or fail")
+    p.add_argument("--allow-env-mismatch", action="store_true",
+                   help="import even when the file or folder name names another environment than the dataset's")
     p.set_defaults(func=_import_unirlhf)
 
     p = labels_sub.add_parser("info", help="statistics of a pool")
@@ -63,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _import_unirlhf(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.dataset)
     pool = import_unirlhf(args.folder, dataset, segment_len=args.segment_len, teacher_dir=args.teacher,
-                          match=args.match, on_crossing=args.on_crossing)
+                          match=args.match, on_crossing=args.on_crossing, check_env=not args.allow_env_mismatch)
     pool.save(args.out)
     prov = pool.metadata["provenance"]
     gt = "with" if pool.has_ground_truth else "without"

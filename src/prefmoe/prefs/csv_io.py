@@ -55,13 +55,7 @@ def import_csv(path: str | os.PathLike[str], dataset: OfflineDataset, segment_le
     path = Path(path)
     if not path.is_file():
         raise PrefMoEError(f"{path}: no such file")
-    try:
-        rows = list(csv.DictReader(path.read_text().splitlines()))
-    except (UnicodeDecodeError, csv.Error) as exc:
-        raise PrefMoEError(f"{path}: not a readable CSV file ({exc})") from None
-    if not rows:
-        raise PrefMoEError(f"{path}: no label rows")
-    header = list(rows[0].keys())
+    rows, header = _read_rows(path)
     missing = [c for c in ("start0", "start1", "label") if c not in header]
     if missing:
         raise PrefMoEError(f"{path}: missing column(s) {', '.join(missing)} (has: {', '.join(header)})")
@@ -98,6 +92,30 @@ def import_csv(path: str | os.PathLike[str], dataset: OfflineDataset, segment_le
     return pool
 
 
+def _read_rows(path: Path) -> tuple[list[dict[str, str]], list[str]]:
+    """(rows as {column: text}, column names) of a CSV file; a UTF-8 byte-order mark and spaces around column names
+    are dropped, a repeated column or a row with more filled cells than the header has columns is refused."""
+    try:
+        lines = list(csv.reader(path.read_text(encoding="utf-8-sig").splitlines()))
+    except OSError as exc:
+        raise PrefMoEError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise PrefMoEError(f"{path}: not a readable CSV file ({exc})") from None
+    lines = [cells for cells in lines if cells]  # blank lines, as csv.DictReader skips them
+    if len(lines) < 2:
+        raise PrefMoEError(f"{path}: no label rows")
+    header = [name.strip() for name in lines[0]]
+    repeated = sorted({name for name in header if header.count(name) > 1})
+    if repeated:
+        raise PrefMoEError(f"{path}: column(s) {', '.join(map(repr, repeated))} appear more than once in the header")
+    rows = []
+    for i, cells in enumerate(lines[1:]):
+        if len(cells) > len(header) and any(c.strip() for c in cells[len(header):]):
+            raise PrefMoEError(f"{path}: line {i + 2} has {len(cells)} cells, the header names {len(header)} columns")
+        rows.append(dict(zip(header, cells, strict=False)))
+    return rows, header
+
+
 def _cell(arr: np.ndarray | None, i: int, column: str) -> str:
     if arr is None:
         return ""
@@ -110,7 +128,7 @@ def _cell(arr: np.ndarray | None, i: int, column: str) -> str:
     return "" if math.isnan(value) else repr(value)
 
 
-def _column(rows: list[dict[str, str | None]], column: str, path: Path) -> np.ndarray:
+def _column(rows: list[dict[str, str]], column: str, path: Path) -> np.ndarray:
     """(N,) float64 values of a column; empty cells are NaN, anything non-numeric is an error naming the line."""
     out = np.empty(len(rows), dtype=np.float64)
     for i, row in enumerate(rows):

@@ -23,6 +23,9 @@ FIRST = 0.0  # the first segment is preferred
 SECOND = 1.0  # the second segment is preferred
 TIE = 0.5
 LABEL_VALUES = (FIRST, TIE, SECOND)
+# Longer than any episode of the paper's datasets (D4RL 1000 steps, MetaWorld 500) ten times over: a longer segment
+# is a corrupt or mistyped value, whose windows would not even fit in memory.
+MAX_SEGMENT_LEN = 10_000
 
 # Per-label arrays besides start0 / start1 / label, in file order; each is None or has one row per label.
 OPTIONAL_ARRAYS = ("annotator", "query_order", "pair_id", "gt_label", "annotator_type", "corrupted", "p_second")
@@ -59,11 +62,14 @@ class PreferencePool:
 
     # ----------------------------------------------------------------- validation
     def validate(self, dataset: OfflineDataset | None = None) -> None:
-        """Raise PrefMoEError unless arrays agree, labels are in {0, 0.5, 1} and, given `dataset`, the pool
-        indexes it: same fingerprint when one is recorded, segments inside the dataset and inside one episode."""
+        """Raise PrefMoEError unless arrays agree, labels are in {0, 0.5, 1}, segments start at 0 or later and end
+        inside the dataset size the pool records, and, given `dataset`, the pool indexes it: same fingerprint when
+        one is recorded, segments inside the dataset and inside one episode."""
         where = self.source
-        if not isinstance(self.segment_len, int | np.integer) or int(self.segment_len) < 1:
-            raise PrefMoEError(f"{where}: segment_len must be a positive integer, got {self.segment_len!r}")
+        if (isinstance(self.segment_len, bool) or not isinstance(self.segment_len, int | np.integer)
+                or not 1 <= int(self.segment_len) <= MAX_SEGMENT_LEN):
+            raise PrefMoEError(f"{where}: segment_len must be an integer from 1 to {MAX_SEGMENT_LEN}, got "
+                               f"{self.segment_len!r}")
         m = None
         for name in ("start0", "start1", "label", *OPTIONAL_ARRAYS):
             arr = getattr(self, name)
@@ -101,7 +107,28 @@ class PreferencePool:
                 i = int(np.flatnonzero(bad)[0])
                 raise PrefMoEError(f"{where}: p_second {i} is {p[i]!r}; must be a probability in [0, 1] or NaN")
         if dataset is not None:
-            self.check_dataset(dataset)
+            self.check_dataset(dataset)  # checks the segments against the dataset itself
+        else:
+            self._check_starts()
+
+    def _check_starts(self) -> None:
+        """Segments start at 0 or later and, where the pool records its dataset's size, end inside it."""
+        size = self.metadata.get("dataset_transitions")
+        known = isinstance(size, int) and not isinstance(size, bool)
+        for name in ("start0", "start1"):
+            starts = np.asarray(getattr(self, name))
+            if starts.size == 0:
+                continue
+            low = int(np.argmin(starts))
+            if starts[low] < 0:
+                raise PrefMoEError(f"{self.source}: {name} of label {low} is {int(starts[low])}; segment starts "
+                                   "must be 0 or more")
+            high = int(np.argmax(starts))
+            if known and int(starts[high]) + int(self.segment_len) > size:
+                raise PrefMoEError(
+                    f"{self.source}: {name} of label {high} is {int(starts[high])}, so its {int(self.segment_len)}-"
+                    f"step segment ends past the {size} transitions of the dataset the pool was built for"
+                )
 
     def check_dataset(self, dataset: OfflineDataset) -> None:
         """Raise unless this pool was built for `dataset` (fingerprint) and its segments lie inside its episodes."""

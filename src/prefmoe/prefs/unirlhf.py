@@ -5,7 +5,10 @@ index of segment 1 and 2, in D4RL's qlearning order) and one label file `<prefix
 `human_label_domain_mujoco_env_hopper-medium-replay-v2_num_2000_len_200_<uuid>.pkl`. A crowd label file holds
 (N,) labels 0 (segment 1 preferred), 1 (segment 2) or -1 (equal); a scripted-teacher file holds (N, 2) soft labels
 ([1, 0] = segment 1, [0.5, 0.5] = tie). The teacher's rows come in another order, so the two are joined on the
-index pair (idx1, idx2), never by row. Every pickle is read through `SafeUnpickler`.
+index pair (idx1, idx2), never by row. Every pickle is read through `SafeUnpickler`, which runs nothing.
+
+The indices only make sense on the dataset they were drawn from, so the environment a file name (`env_<E>_num_`)
+or the label folder's name gives (a task name such as `walker2d-medium-replay-v2`) must be the dataset's.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prefmoe.data.qlearning import full_from_qlearning, qlearning_indices
+from prefmoe.envs.tasks import TASKS, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.pool import PreferencePool, dataset_metadata
 from prefmoe.prefs.safe_pickle import load_array
@@ -27,6 +31,8 @@ if TYPE_CHECKING:
     from prefmoe.data.dataset import OfflineDataset
 
 _LEN_RE = re.compile(r"(?:^|_)len_(\d+)(?:_|$)")
+_ENV_RE = re.compile(r"(?:^|_)env_(.+?)_num_")
+_VERSION_RE = re.compile(r"-v\d+$")
 ON_CROSSING = ("drop", "error")
 
 
@@ -47,6 +53,12 @@ class LabelFileSet:
         """The `len_<L>` in the file name, if any."""
         match = _LEN_RE.search(self.suffix)
         return int(match.group(1)) if match else None
+
+    @property
+    def env(self) -> str | None:
+        """The `env_<E>_num_` in the file name, if any (e.g. `hopper-medium-replay-v2`)."""
+        match = _ENV_RE.search(self.suffix)
+        return match.group(1) if match else None
 
 
 def find_label_sets(folder: str | os.PathLike[str], match: str | None = None) -> list[LabelFileSet]:
@@ -95,6 +107,9 @@ def read_label_set(files: LabelFileSet) -> tuple[np.ndarray, np.ndarray, np.ndar
     labels = load_array(files.labels)
     if labels.ndim == 2 and labels.shape[1] == 1:
         labels = labels[:, 0]
+    if labels.ndim not in (1, 2) or labels.ndim == 2 and labels.shape[1] != 2:
+        raise PrefMoEError(f"{files.labels}: expected (N,) crowd or (N, 2) scripted-teacher labels, got shape "
+                           f"{labels.shape}")
     n = idx[0].shape[0]
     if idx[1].shape[0] != n or labels.shape[0] != n:
         raise PrefMoEError(
@@ -129,13 +144,14 @@ def teacher_labels(raw: np.ndarray, path: Path) -> np.ndarray:
 
 def import_unirlhf(folder: str | os.PathLike[str], dataset: OfflineDataset, segment_len: int | None = None,
                    teacher_dir: str | os.PathLike[str] | None = None, match: str | None = None,
-                   on_crossing: str = "drop") -> PreferencePool:
+                   on_crossing: str = "drop", check_env: bool = True) -> PreferencePool:
     """A pool of the crowd labels in `folder` on `dataset`, with the scripted teacher's labels as `gt_label`.
 
     `folder` holds one crowd label set (or several, with `match` choosing one) and optionally the teacher's set;
     `teacher_dir` is another folder to look for the teacher's. Segments whose qlearning rows span a dropped
     timeout step cross an episode end in the full order: `on_crossing="drop"` drops those pairs (counted in
-    metadata["provenance"]), "error" refuses the file.
+    metadata["provenance"]), "error" refuses the file. An environment named by a file or folder name that is not
+    the dataset's is refused unless `check_env` is False.
     """
     if on_crossing not in ON_CROSSING:
         raise PrefMoEError(f"on_crossing must be one of {', '.join(ON_CROSSING)}, got {on_crossing!r}")
@@ -145,6 +161,9 @@ def import_unirlhf(folder: str | os.PathLike[str], dataset: OfflineDataset, segm
     if not sets:
         hint = f" matching {match!r}" if match else ""
         raise PrefMoEError(f"{folder}: no Uni-RLHF label set{hint} (indices_1_*.pkl, indices_2_*.pkl, *_label_*.pkl)")
+    if check_env:
+        for s in sets:
+            check_environment(s, dataset)
     loaded = [(s, *read_label_set(s)) for s in sets]
     crowd = [x for x in loaded if x[3].ndim == 1]
     teacher = [x for x in loaded if x[3].ndim == 2]
@@ -180,6 +199,7 @@ def import_unirlhf(folder: str | os.PathLike[str], dataset: OfflineDataset, segm
                                            teacher[0][0].labels)] if teacher else [],
         "n_in_file": int(label.size), "n_dropped_crossing": int((~keep).sum()),
         "n_without_teacher": int(n_without_teacher), "index_order": "d4rl-qlearning",
+        "env_checked": check_env,
     }
     pool = PreferencePool(
         start0=start0, start1=start1, label=label[keep], segment_len=length,
@@ -191,6 +211,55 @@ def import_unirlhf(folder: str | os.PathLike[str], dataset: OfflineDataset, segm
     )
     pool.validate(dataset)
     return pool
+
+
+def check_environment(files: LabelFileSet, dataset: OfflineDataset) -> None:
+    """Raise PrefMoEError when the label file's name (`env_<E>_num_`) or its folder's name (a task name) names
+    another environment than `dataset`'s; names that say nothing, or a dataset that does not say, pass."""
+    claims = [(files.labels.name, files.env)] if files.env else []
+    folder_task = _task_in(files.labels.parent.name)
+    if folder_task is not None:
+        claims.append((f"folder {files.labels.parent.name}", folder_task.name))
+    for where, env in claims:
+        if not _same_environment(env, dataset):
+            ours = dataset.metadata.get("task") or dataset.env_id or "?"
+            raise PrefMoEError(f"{where}: labels for {env}, but {dataset.source} is {ours}; import them onto "
+                               "their own dataset (--allow-env-mismatch imports anyway)")
+
+
+def _same_environment(env: str, dataset: OfflineDataset) -> bool:
+    claimed = _task(env)
+    ours = _task(str(dataset.metadata.get("task") or ""))
+    if claimed is not None and ours is not None:
+        return claimed.name == ours.name
+    if claimed is not None and dataset.env_id:
+        return claimed.env_id.lower() == dataset.env_id.lower()
+    if dataset.env_id:  # an environment the registry does not know: compare the families (toy-v0 ~ Toy-v0)
+        return _family(env) == _family(dataset.env_id) or (ours is not None and _family(env) == _family(ours.name))
+    return True
+
+
+def _task(name: str) -> TaskSpec | None:
+    for candidate in (name, _VERSION_RE.sub("", name)):
+        try:
+            return get_task(candidate) if candidate else None
+        except PrefMoEError:
+            continue
+    return None
+
+
+def _task_in(folder_name: str) -> TaskSpec | None:
+    """The registered task whose name appears in a folder's name (the longest, so hopper-medium-replay beats
+    hopper-medium), if any."""
+    text = folder_name.lower()
+    found = [t for t in TASKS.values() if re.search(rf"(?:^|[^a-z0-9-]){re.escape(t.name)}(?:-v\d+)?(?:$|[^a-z0-9-])",
+                                                    text)]
+    return max(found, key=lambda t: len(t.name)) if found else None
+
+
+def _family(env: str) -> str:
+    """hopper of hopper-medium-replay-v2, Hopper-v5 or hopper_medium; toy of Toy-v0."""
+    return re.split(r"[-_]", env.strip().lower(), maxsplit=1)[0]
 
 
 def _segment_len(option: int | None, files: LabelFileSet) -> int:
