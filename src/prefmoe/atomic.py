@@ -3,7 +3,8 @@
 A crash or a kill never leaves a half-written file at the target path, and an existing file is only replaced
 by a complete new one. A write the file system refuses (full, read-only, no permission, a folder in the way) is
 one PrefMoEError naming the target, and the temporary file is gone. New files get the mode the umask gives (0644
-under umask 022), like any file a program opens for writing.
+under umask 022), like any file a program opens for writing. `read_json` reads back what `write_json` wrote, with
+one PrefMoEError for a missing, truncated or garbled file.
 """
 
 from __future__ import annotations
@@ -62,6 +63,34 @@ def json_text(obj: Any) -> str:
 
 def write_json(target: str | os.PathLike[str], obj: Any) -> None:
     write_text(target, json_text(obj))
+
+
+def read_json(path: str | os.PathLike[str], expect: type = dict) -> Any:
+    """The JSON value in `path`, which must be an `expect` (a dict unless told otherwise); a missing, unreadable,
+    truncated or garbled file, or another kind of value, is one PrefMoEError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise PrefMoEError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise PrefMoEError(f"{path}: is a folder, expected a JSON file") from None
+    except OSError as exc:
+        raise PrefMoEError(f"{path}: cannot read it ({os_error_text(exc)})") from None
+    except UnicodeDecodeError:
+        raise PrefMoEError(f"{path}: not valid JSON (not UTF-8 text); truncated or corrupt") from None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PrefMoEError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); truncated or corrupt") from None
+    if not isinstance(value, expect):
+        raise PrefMoEError(f"{path}: holds a JSON {_JSON_KINDS.get(type(value), type(value).__name__)}, expected "
+                           f"a JSON {_JSON_KINDS.get(expect, expect.__name__)}")
+    return value
+
+
+_JSON_KINDS = {dict: "object", list: "array", str: "string", int: "number", float: "number", bool: "true/false",
+               type(None): "null"}
 
 
 def os_error_text(exc: OSError) -> str:

@@ -136,3 +136,130 @@ def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path
                           _locator(tmp_path), log=lambda _m: None, progress=False)
     meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
     assert meta["stride"] == 20 and meta["exact"] is False and result["config"]["relabel_stride"] == 20
+
+
+# ----------------------------------------------------------------- reuse only what verifies
+def test_a_stage_is_reused_when_its_output_loads(tmp_path):
+    from prefmoe.experiments.pipeline import Stages
+
+    log: list[str] = []
+    stages = Stages(tmp_path, log.append)
+    marker = tmp_path / "out.json"
+    assert stages.run("s", marker, lambda: marker.write_text("1"), load=lambda: int(marker.read_text())) == 1
+    calls: list[int] = []
+    again = Stages(tmp_path, log.append)
+    assert again.run("s", marker, lambda: calls.append(1), load=lambda: int(marker.read_text())) == 1
+    assert calls == [] and log[-1] == "[s] reused out.json"
+
+
+def test_a_stage_whose_output_does_not_load_is_set_aside_and_run_again(tmp_path):
+    from prefmoe.atomic import read_json
+    from prefmoe.experiments.pipeline import Stages
+
+    marker = tmp_path / "out.json"
+    Stages(tmp_path, print).run("s", marker, lambda: marker.write_text('{"v": 1}'), load=lambda: read_json(marker))
+    marker.write_text('{"v": ')  # truncated
+    log: list[str] = []
+    value = Stages(tmp_path, log.append).run("s", marker, lambda: marker.write_text('{"v": 2}'),
+                                             load=lambda: read_json(marker))
+    assert value == {"v": 2}
+    assert (tmp_path / "out.json.corrupt").read_text() == '{"v": '
+    assert any(m.startswith("[s] not reused: ") and "not valid JSON" in m for m in log)
+
+
+def test_an_unreadable_stages_file_leaves_each_stage_to_its_outputs(tmp_path):
+    from prefmoe.experiments.pipeline import Stages
+
+    marker = tmp_path / "out.json"
+    Stages(tmp_path, print).run("s", marker, lambda: marker.write_text("1"), load=lambda: int(marker.read_text()))
+    (tmp_path / "stages.json").write_text("{garbage")
+    log: list[str] = []
+    calls: list[int] = []
+    assert Stages(tmp_path, log.append).run("s", marker, lambda: calls.append(1),
+                                            load=lambda: int(marker.read_text())) == 1
+    assert calls == [] and "stages.json: not valid JSON" in log[0]
+
+
+@pytest.fixture(scope="module")
+def finished_run(button_press: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    root = tmp_path_factory.mktemp("finished") / "run"
+    result = run_pipeline(_config(button_press), root, DataLocator(search_path=(), cache_dir=root.parent / "c"),
+                          log=lambda _m: None, progress=False)
+    return root, result
+
+
+def _scores(eval_result: dict) -> dict:
+    """An evaluation without the path of the data it ran on (the resumed copies live elsewhere)."""
+    return {k: v for k, v in eval_result.items() if k != "dataset"}
+
+
+def _resume(finished_run, button_press, tmp_path, damage) -> tuple[dict, list[str]]:
+    import shutil
+
+    root = tmp_path / "run"
+    shutil.copytree(finished_run[0], root)
+    damage(root)
+    log: list[str] = []
+    result = run_pipeline(_config(button_press), root, _locator(tmp_path), log=log.append, progress=False)
+    return result, log
+
+
+@pytest.mark.parametrize(("stage", "path"), [("pool", "pool.safetensors"), ("relabel", "relabeled.hdf5"),
+                                             ("policy", "policy/result.json")])
+def test_a_truncated_stage_output_is_redone_and_gives_the_same_result(finished_run, button_press, tmp_path, stage,
+                                                                      path):
+    def truncate(root: Path) -> None:
+        data = (root / path).read_bytes()
+        (root / path).write_bytes(data[: len(data) // 2])
+
+    result, log = _resume(finished_run, button_press, tmp_path, truncate)
+    assert any(m.startswith(f"[{stage}] not reused: ") for m in log), log
+    assert f"[{stage}] running" in log
+    assert _scores(result["eval"]) == _scores(finished_run[1]["eval"]) and result["reward"] == finished_run[1]["reward"]
+
+
+def test_a_corrupt_policy_checkpoint_means_the_policy_stage_is_redone(finished_run, button_press, tmp_path):
+    def flip(root: Path) -> None:
+        data = bytearray((root / "policy" / "policy.safetensors").read_bytes())
+        data[-10] ^= 0x20
+        (root / "policy" / "policy.safetensors").write_bytes(bytes(data))
+
+    result, log = _resume(finished_run, button_press, tmp_path, flip)
+    assert any(m.startswith("[policy] not reused: ") and "checksum" in m for m in log), log
+    assert _scores(result["eval"]) == _scores(finished_run[1]["eval"])
+
+
+def test_a_corrupt_reward_checkpoint_is_a_clear_error_not_a_reused_stage(finished_run, button_press, tmp_path,
+                                                                         capsys):
+    import shutil
+
+    root = tmp_path / "run"
+    shutil.copytree(finished_run[0], root)
+    best = root / "reward" / "checkpoints" / "best.safetensors"
+    data = bytearray(best.read_bytes())
+    data[-10] ^= 0x20
+    best.write_bytes(bytes(data))
+    cfg = _config(button_press)
+    args = ["run", cfg.task, "--out", str(root), *[f"--{k.replace('_', '-')}={v}" for k, v in cfg.to_dict().items()
+                                                   if k != "task" and v is not None], "--quiet"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "best.safetensors: corrupt file" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("text", ["", "{\"task\": ", "[1, 2]", "\x00\xff"])
+def test_a_garbage_config_json_on_resume_is_one_error_naming_it(finished_run, button_press, tmp_path, text):
+    import shutil
+
+    shutil.copytree(finished_run[0], tmp_path / "run")
+    (tmp_path / "run" / "config.json").write_bytes(text.encode("latin1"))
+    with pytest.raises(PrefMoEError, match=r"run/config.json: .*; it says which run the folder holds"):
+        run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+                     progress=False)
+
+
+def test_a_garbage_stages_json_on_resume_reuses_the_outputs_that_verify(finished_run, button_press, tmp_path):
+    result, log = _resume(finished_run, button_press, tmp_path,
+                          lambda root: (root / "stages.json").write_text("{\"pool\": {\"sec"))
+    assert [m for m in log if m.endswith("running")] == []
+    assert result["eval"] == finished_run[1]["eval"]

@@ -79,3 +79,19 @@ def test_set_assignment_reads_json_values_and_rejects_unknown_fields():
 def test_reward_stage_leaves_out_oracle_and_bc_which_train_no_reward_model():
     cells = resolve_cells(load_spec("table1"), {"stage": "reward", "threads": 1}, seeds=[0])
     assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe"}
+
+
+@pytest.mark.parametrize(("spec", "missing"), [
+    ({"name": "x"}, "no task and no model"),
+    ({"defaults": {"task": "door-open"}}, "no model"),
+    ({"grids": [{"task": "door-open", "model": "mr"}, {"model": "pt"}]}, "no task"),
+])
+def test_a_spec_whose_cells_name_no_task_or_model_is_an_error_listing_what_is_missing(spec, missing):
+    with pytest.raises(PrefMoEError, match=rf"grids\[\d\] gives its cells {missing}; set them in the spec's "
+                                           r"`defaults` or in the grid"):
+        resolve_cells(parse_spec(spec, "x.json"), {"threads": 1})
+
+
+def test_a_task_or_model_given_at_run_time_completes_a_spec():
+    cells = resolve_cells(parse_spec({"defaults": {"task": "door-open"}}), {"threads": 1, "model": "mr"})
+    assert [c.config.model for c in cells] == ["mr"]

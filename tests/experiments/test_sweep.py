@@ -4,6 +4,7 @@ the Ray backend writes the same results as the local one."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -188,3 +189,64 @@ def test_a_sweep_folder_ignores_its_large_files_for_git(tmp_path):
                             check=True, capture_output=True, text=True).stdout.split()
     assert sorted(listed) == sorted(str(p.relative_to(tmp_path)) for p in kept + [root / ".gitignore"])
     assert SweepLayout(root).result("c") == kept[0]
+
+
+def _cells_without_data(tmp_path: Path, stage: str = "all"):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "button-press", "dataset": str(tmp_path / "d.hdf5"),
+                                                     "preset": "smoke", "threads": 1, "device": "cpu",
+                                                     "stage": stage},
+                       "grids": [{"model": ["mr", "pt"]}]})
+    return spec, resolve_cells(spec)
+
+
+def _record(cell, stage: str = "all") -> dict:
+    part = {"eval": {"score": 50.0}} if stage == "all" else {"reward": {"gt_accuracy": 0.7}}
+    return {"cell_id": cell.cell_id, "status": "done", "config": cell.config.to_dict(),
+            "result": {"config": cell.config.to_dict(), **part}, "timings": {}}
+
+
+@pytest.mark.parametrize("damage", ["truncated", "empty object", "a list", "no result", "no eval", "status failed",
+                                    "another cell's"])
+def test_a_damaged_or_incomplete_result_record_is_not_reused_and_the_cell_runs_again(tmp_path, monkeypatch,
+                                                                                     damage):
+    spec, cells = _cells_without_data(tmp_path)
+    good, bad = cells
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    (tmp_path / "sw" / "results").mkdir(parents=True)
+    layout.result(good.cell_id).write_text(json.dumps(_record(good)))
+    record = _record(bad)
+    text = {"truncated": json.dumps(record)[:40], "empty object": "{}", "a list": "[]",
+            "no result": json.dumps({k: v for k, v in record.items() if k != "result"}),
+            "no eval": json.dumps({**record, "result": {"config": {}}}),
+            "status failed": json.dumps({**record, "status": "failed"}),
+            "another cell's": json.dumps(_record(good))}[damage]
+    layout.result(bad.cell_id).write_text(text)
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    messages: list[str] = []
+    summary = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=messages.append)
+    assert ran == [bad.cell_id] and summary.skipped == 1 and summary.done == [bad.cell_id]
+    assert any(f"{bad.cell_id}.json" in m and "running the cell again" in m for m in messages)
+    assert json.loads(layout.result(bad.cell_id).read_text()) == _record(bad)
+
+
+def test_a_complete_record_of_a_reward_stage_cell_needs_no_eval(tmp_path):
+    _, cells = _cells_without_data(tmp_path, stage="reward")
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    (tmp_path / "sw" / "results").mkdir(parents=True)
+    layout.result(cells[0].cell_id).write_text(json.dumps(_record(cells[0], stage="reward")))
+    assert sweep_module.is_finished(layout, cells[0])
+    assert not sweep_module.is_finished(layout, cells[1])
+
+
+@pytest.mark.parametrize(("text", "needle"), [
+    ("{}", "not a complete result record (no cell_id, status, config, result)"),
+    ("{\"cell_id\": \"x\", \"status\": \"done\", \"config\": {}, \"result\": {}}", "its config names no task"),
+    ("not json", "not valid JSON"),
+])
+def test_loading_a_damaged_result_record_names_the_file(tmp_path, text, needle):
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "c.json").write_text(text)
+    with pytest.raises(PrefMoEError, match=rf"results/c.json: .*{re.escape(needle)}.*delete it to rerun that cell"):
+        load_records(tmp_path, "results")

@@ -1,24 +1,25 @@
 """The whole offline PbRL pipeline for one cell: dataset -> preference pool -> reward model -> relabel -> IQL -> eval.
 
-Every stage writes its output into the run folder (atomically) and is skipped when that output is already there,
-so a killed run resumes at the stage it was in (the reward trainer and IQL also resume inside their stage). The
-pool is simulated from a fixed pool seed: the run seed varies the reward model and the policy, never the labels.
+Every stage writes its output into the run folder (atomically) and is skipped when that output is already there
+and loads (checksums and all), so a killed run resumes at the stage it was in (the reward trainer and IQL also
+resume inside their stage), and a truncated or corrupt output is redone instead of reused. The pool is simulated
+from a fixed pool seed: the run seed varies the reward model and the policy, never the labels.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch
 
 from prefmoe import __version__
-from prefmoe.atomic import write_json
+from prefmoe.atomic import read_json, write_json
+from prefmoe.checkpoint import load_checkpoint
 from prefmoe.config_base import ConfigDict
 from prefmoe.data.build_metaworld import build_metaworld
 from prefmoe.data.build_metaworld import default_config as metaworld_config
@@ -36,9 +37,10 @@ from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.relabel.relabel import relabel_dataset
 from prefmoe.rl.config import preset_config
-from prefmoe.rl.policy_run import train_policy
+from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
+from prefmoe.training.run_dir import RunDir
 
 ORACLE = "oracle"  # IQL on the dataset's true reward
 ZERO = "zero"  # IQL on a constant reward: what the data's terminals and the behaviour teach without any reward
@@ -157,25 +159,47 @@ def make_pool(config: PipelineConfig, task: TaskSpec, dataset: OfflineDataset) -
     return pool
 
 
+T = TypeVar("T")
+
+
 class Stages:
-    """Runs named stages once: a stage whose marker file exists is skipped; timings go to stages.json."""
+    """Runs named stages once. A stage is reused when stages.json records it, its marker file exists and `load`
+    reads its outputs back (checksums included); an output that does not load is set aside as `<marker>.corrupt`
+    and the stage runs again. Timings go to stages.json; an unreadable stages.json leaves every stage to `load`."""
 
     def __init__(self, root: Path, log: Callable[[str], None]) -> None:
         self.root = root
         self.log = log
         self.path = root / "stages.json"
-        self.done: dict[str, Any] = json.loads(self.path.read_text()) if self.path.exists() else {}
+        self.trust_markers = False
+        self.done: dict[str, Any] = {}
+        if self.path.exists():
+            try:
+                self.done = read_json(self.path)
+            except PrefMoEError as exc:
+                self.log(f"[stages] {exc}: each stage's outputs are checked instead")
+                self.trust_markers = True
 
-    def run(self, name: str, marker: Path, fn: Callable[[], Any]) -> None:
-        if marker.exists() and name in self.done:
-            self.log(f"[{name}] reused {marker.relative_to(self.root)}")
-            return
+    def run(self, name: str, marker: Path, fn: Callable[[], Any], load: Callable[[], T]) -> T:
+        """`load()` of the stage's outputs, after running `fn` unless they are there and load."""
+        if marker.exists() and (name in self.done or self.trust_markers):
+            try:
+                value = load()
+            except PrefMoEError as exc:
+                aside = marker.with_name(marker.name + ".corrupt")
+                marker.replace(aside)
+                self.log(f"[{name}] not reused: {exc}; moved {marker.relative_to(self.root)} to {aside.name} and "
+                         "running the stage again")
+            else:
+                self.log(f"[{name}] reused {marker.relative_to(self.root)}")
+                return value
         self.log(f"[{name}] running")
         t0 = time.perf_counter()
         fn()
         self.done[name] = {"seconds": round(time.perf_counter() - t0, 2)}
         write_json(self.path, self.done)
         self.log(f"[{name}] done in {self.done[name]['seconds']:.1f} s")
+        return load()
 
 
 def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
@@ -188,7 +212,11 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                 "threads": config.threads or torch.get_num_threads()}
     config_path = root / "config.json"
     if config_path.exists():
-        previous = json.loads(config_path.read_text())
+        try:
+            previous = read_json(config_path)
+        except PrefMoEError as exc:
+            raise PrefMoEError(f"{exc}; it says which run the folder holds: restore it, or use another --out"
+                               ) from None
         changed = sorted(k for k in resolved if k != "prefmoe_version" and previous.get(k) != resolved[k])
         if changed:
             raise PrefMoEError(f"{root}: holds a run with other settings ({', '.join(changed)}); use another --out")
@@ -209,8 +237,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                                            {"reward": "zero: a constant 0 on every transition (the control)"})
     if config.model not in REFERENCE_METHODS:
         pool_path, reward_dir, relabeled = root / "pool.safetensors", root / "reward", root / "relabeled.hdf5"
-        stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))
-        pool = PreferencePool.load(pool_path, dataset)
+        pool = stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path),
+                          load=lambda: PreferencePool.load(pool_path, dataset))
         result["pool"] = {k: v for k, v in pool_stats(pool).items()
                           if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling")}
         model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
@@ -223,8 +251,11 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                                      train_overrides=train_overrides, device=config.device, progress=progress)
             write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
 
-        stages.run("reward", metrics_path, reward_stage)
-        result["reward"] = json.loads(metrics_path.read_text())
+        def reward_outputs() -> dict[str, Any]:
+            RunDir(reward_dir).load_best()  # the checkpoint relabel reads: it must verify too
+            return read_json(metrics_path)
+
+        result["reward"] = stages.run("reward", metrics_path, reward_stage, load=reward_outputs)
         if config.stage == "reward":
             write_json(root / "result.json", result)
             return result
@@ -236,16 +267,20 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
                                       stride=config.relabel_stride), relabeled)
 
-        stages.run("relabel", relabeled, relabel_stage)
-        policy_data = load_dataset(relabeled)
+        policy_data = stages.run("relabel", relabeled, relabel_stage, load=lambda: load_dataset(relabeled))
         result["relabel"] = policy_data.metadata.get("relabel", {}).get("fidelity")
 
     iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
                         seed=config.seed, device=config.device)
     policy_dir = root / "policy"
-    stages.run("policy", policy_dir / "result.json",
-               lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress))
-    result["eval"] = json.loads((policy_dir / "result.json").read_text())
+
+    def policy_outputs() -> dict[str, Any]:
+        load_checkpoint(policy_dir / POLICY)
+        return read_json(policy_dir / RESULT)
+
+    result["eval"] = stages.run("policy", policy_dir / RESULT,
+                                lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress),
+                                load=policy_outputs)
     result["stages"] = stages.done
     write_json(root / "result.json", result)
     return result

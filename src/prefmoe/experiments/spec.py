@@ -23,6 +23,7 @@ from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
 
 SPEC_KEYS = ("name", "description", "defaults", "grids", "seeds", "vary", "notes")
+REQUIRED_FIELDS = ("task", "model")  # every cell names them: a spec without them is not a default run
 _FIELDS = {f.name: f for f in dataclasses.fields(PipelineConfig)}
 
 
@@ -134,16 +135,20 @@ def resolve_cells(spec: Spec, overrides: dict[str, Any] | None = None, tasks: li
         tasks = [get_task(t).name for t in tasks]
     cells: list[Cell] = []
     seen: set[str] = set()
-    for grid in spec.grids:
+    for i, grid in enumerate(spec.grids):
         merged = {**spec.defaults, **grid}
         axes = {k: (v if isinstance(v, list) else [v]) for k, v in merged.items()}
         for key in overrides:
             axes[key] = [overrides[key]]
+        missing = [k for k in REQUIRED_FIELDS if k not in axes]
         names = list(axes)
         for combo in itertools.product(*(axes[n] for n in names)):
             values = dict(zip(names, combo, strict=True))
             for seed in seeds if seeds is not None else spec.seeds:
                 cell = make_cell({**values, "seed": seed}, spec.source)
+                if missing:  # after make_cell, which names a wrong value first
+                    raise PrefMoEError(f"{spec.source}: grids[{i}] gives its cells no {' and no '.join(missing)}; "
+                                       "set them in the spec's `defaults` or in the grid")
                 if tasks is not None and cell.config.task not in tasks:
                     continue
                 if models is not None and cell.config.model not in models:

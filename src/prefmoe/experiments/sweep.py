@@ -5,13 +5,16 @@ Layout of a sweep folder:
     spec.json                 the spec and the run-time overrides of the latest call
     cells/<cell_id>/          the cell's pipeline run folder (stages resume inside it) and its log.txt; a
                               `.lock` while a runner holds the cell (cell_lock.py)
-    results/<cell_id>.json    one finished run: config, result, timings (written atomically, never rewritten)
+    results/<cell_id>.json    one finished run: config, result, timings (written atomically; rewritten only when
+                              it is damaged or incomplete, by running the cell again)
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
     .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
                               and locks stay out, the records and the cells' JSON, CSV and log files go in
 
-A cell with a result file is skipped, so a killed sweep restarted with the same command redoes no finished run.
+A cell with a complete result record is skipped, so a killed sweep restarted with the same command redoes no
+finished run; a record that does not parse or lacks its result is reported and the cell runs again (its folder
+resumes, and its stages are reused only where their outputs verify).
 Several runners may share one folder (two `prefmoe bench` calls with overlapping cells, or machines on a shared
 disk): a cell another runner holds, or finishes meanwhile, is left to it and counted as `elsewhere`.
 A result holds nothing that depends on where or when it ran except `timings` (which name the machine); the local
@@ -26,7 +29,6 @@ so a rerun with other `--threads` or on a GPU makes new cells instead of reusing
 from __future__ import annotations
 
 import contextlib
-import json
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -34,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from prefmoe.atomic import write_json, write_text
+from prefmoe.atomic import read_json, write_json, write_text
 from prefmoe.data.locate import DataLocator
 from prefmoe.device import machine_name
 from prefmoe.errors import PrefMoEError
@@ -104,6 +106,44 @@ def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
     return None
 
 
+def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -> str | None:
+    """Why `record` is not a complete record of `kind` (of `cell`, when given), or None when it is one."""
+    if not isinstance(record, dict):
+        return f"holds a JSON {type(record).__name__}, not a record"
+    missing = [k for k in ("cell_id", "status", "config", *(("result",) if kind == RESULTS else ())) if k not in record]
+    if missing:
+        return f"no {', '.join(missing)}"
+    config = record["config"]
+    if not isinstance(config, dict) or not all(isinstance(config.get(k), str) for k in ("task", "model")):
+        return "its config names no task and model"
+    if cell is not None and record["cell_id"] != cell.cell_id:
+        return f"it is the record of cell {record['cell_id']!r}"
+    if kind == RESULTS:
+        result = record["result"]
+        stage = (cell.config.stage if cell is not None else config.get("stage")) or "all"
+        needed = "eval" if stage == "all" else "reward"
+        if record["status"] != "done":
+            return f"status {record['status']!r}, not 'done'"
+        if not isinstance(result, dict) or not isinstance(result.get(needed), dict):
+            return f"its result holds no {needed}"
+    return None
+
+
+def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | None = None) -> bool:
+    """Whether the cell has a complete result record; a damaged or incomplete one is reported through `write` and
+    does not count (the cell runs again and its record is rewritten)."""
+    path = layout.result(cell.cell_id)
+    if not path.exists():
+        return False
+    try:
+        problem = record_problem(read_json(path), RESULTS, cell)
+    except PrefMoEError as exc:
+        problem = str(exc).removeprefix(f"{path}: ")
+    if problem is not None and write is not None:
+        write(f"[sweep] {path}: {problem}; running the cell again")
+    return problem is None
+
+
 def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[str, Any]:
     """Run one cell into its folder; returns the record to store (status `done` or `failed`), or status
     `elsewhere` (not stored) when another runner holds the cell or has finished it; never raises."""
@@ -111,7 +151,7 @@ def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[st
     out = layout.cell_dir(cell.cell_id)
     out.mkdir(parents=True, exist_ok=True)
     with cell_lock(out) as holder:
-        if holder is not None or layout.result(cell.cell_id).exists():
+        if holder is not None or is_finished(layout, cell):
             return {"cell_id": cell.cell_id, "status": "elsewhere", "holder": holder}
         return _run_held_cell(cell, out, locator)
 
@@ -168,9 +208,14 @@ def load_records(sweep_dir: str | Path, kind: str = RESULTS) -> list[dict[str, A
     records = []
     for path in sorted(folder.glob("*.json")):
         try:
-            records.append(json.loads(path.read_text()))
-        except json.JSONDecodeError:
-            raise PrefMoEError(f"{path}: not valid JSON (delete it to rerun that cell)") from None
+            record = read_json(path)
+        except PrefMoEError as exc:
+            raise PrefMoEError(f"{exc} (delete it to rerun that cell)") from None
+        problem = record_problem(record, kind)
+        if problem is not None:
+            raise PrefMoEError(f"{path}: not a complete {kind.rstrip('s')} record ({problem}); delete it to rerun "
+                               "that cell")
+        records.append(record)
     return records
 
 
@@ -232,7 +277,7 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
     summary = SweepSummary(total=len(cells))
     todo: list[Cell] = []
     for cell in cells:
-        if layout.result(cell.cell_id).exists():
+        if is_finished(layout, cell, write):
             summary.skipped += 1
             continue
         reason = missing_reason(cell.config, locator)

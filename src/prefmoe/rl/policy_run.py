@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -29,7 +28,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from prefmoe.atomic import write_json, write_text
+from prefmoe.atomic import read_json, write_json, write_text
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.device import resolve_device
@@ -79,13 +78,16 @@ def run_status(run_dir: str | Path) -> dict[str, Any]:
     """{"state": "finished" | "interrupted" | "new", "step": k, "steps": N} of a run directory."""
     run_dir = Path(run_dir)
     if (run_dir / RESULT).exists():
-        result = json.loads((run_dir / RESULT).read_text())
+        result = read_json(run_dir / RESULT)
         return {"state": "finished", "step": result.get("step"), "steps": result.get("step")}
     if (run_dir / CONFIG).exists():
-        steps = json.loads((run_dir / CONFIG).read_text())["config"]["steps"]
+        steps = _read_config(run_dir)["config"]["steps"]
         step = 0
         if checkpoint_exists(run_dir / CHECKPOINT):
-            step = int(json.loads((run_dir / (CHECKPOINT + ".json")).read_text())["meta"]["step"])
+            meta = read_json(run_dir / (CHECKPOINT + ".json")).get("meta")
+            if not isinstance(meta, dict) or not isinstance(meta.get("step"), int):
+                raise PrefMoEError(f"{run_dir / CHECKPOINT}.json: corrupt checkpoint (no step)")
+            step = meta["step"]
         return {"state": "interrupted", "step": step, "steps": steps}
     return {"state": "new", "step": 0, "steps": None}
 
@@ -129,7 +131,7 @@ def train_policies(dataset: OfflineDataset, run_dirs: Sequence[str | Path], conf
     for i, (run_dir, config) in enumerate(zip(run_dirs, configs, strict=True)):
         if (run_dir / RESULT).exists():
             _check_same_run(run_dir, config, dataset)
-            results[i] = json.loads((run_dir / RESULT).read_text())
+            results[i] = read_json(run_dir / RESULT)
     todo = [i for i in range(len(run_dirs)) if i not in results]
     if todo:
         trained = _train([run_dirs[i] for i in todo], [configs[i] for i in todo], dataset, task, progress,
@@ -313,6 +315,7 @@ def load_policy(run_dir: str | Path, device: torch.device | str = "cpu") -> tupl
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG).exists():
         raise PrefMoEError(f"{run_dir}: not a policy run (no {CONFIG})")
+    _read_config(run_dir)
     if not checkpoint_exists(run_dir / POLICY):
         status = run_status(run_dir)
         raise PrefMoEError(f"{run_dir}: the run is not finished (step {status['step']} of {status['steps']}); "
@@ -330,19 +333,28 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, eval_max_step
     """Re-evaluate a finished run's final policy on its evaluation seeds; `best` comes from the run's record."""
     run_dir = Path(run_dir)
     actor, meta = load_policy(run_dir)
-    doc = json.loads((run_dir / CONFIG).read_text())
+    doc = _read_config(run_dir)
     config = IQLConfig.from_dict(doc["config"])
     task = get_task(doc["task"])
     n = config.final_eval_episodes if episodes is None else episodes
     result = evaluate_policy(actor, task, n, config.seed, eval_max_steps).summary(task)
-    recorded = json.loads((run_dir / RESULT).read_text()) if (run_dir / RESULT).exists() else {}
+    recorded = read_json(run_dir / RESULT) if (run_dir / RESULT).exists() else {}
     result.update({"step": meta["step"], "algo": meta["algo"], "best": recorded.get("best"),
                    "evaluations": recorded.get("evaluations", [])})
     return result
 
 
+def _read_config(run_dir: Path) -> dict[str, Any]:
+    """A policy run's config.json; a damaged one, or another kind of run's (a reward model's), raises."""
+    doc = read_json(run_dir / CONFIG)
+    if not isinstance(doc.get("config"), dict) or "steps" not in doc["config"] or "task" not in doc:
+        raise PrefMoEError(f"{run_dir}: not a policy run ({CONFIG} names no IQL/BC settings; a reward-model run is "
+                           "evaluated with `prefmoe reward eval`)")
+    return doc
+
+
 def _check_same_run(run_dir: Path, config: IQLConfig, dataset: OfflineDataset) -> None:
-    doc = json.loads((run_dir / CONFIG).read_text())
+    doc = _read_config(run_dir)
     if doc.get("dataset_fingerprint") != dataset.fingerprint():
         raise PrefMoEError(f"{run_dir}: holds a run on another dataset ({doc.get('dataset')}); choose another --out")
     stored = doc.get("config", {})
