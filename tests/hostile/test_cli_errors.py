@@ -1,0 +1,259 @@
+"""Every command on broken inputs and refused writes: one line on stderr naming the file, exit 2, no traceback,
+nothing half-written left behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from prefmoe.cli.main import main
+from prefmoe.data.hdf5 import load_hdf5, save_hdf5
+from prefmoe.prefs.csv_io import export_csv
+from prefmoe.prefs.pool import PreferencePool, dataset_metadata
+from prefmoe.rl.config import preset_config
+from prefmoe.rl.policy_run import train_policy
+from prefmoe.training.run import train_reward_model
+from tests.conftest import make_dataset
+from tests.experiments.report_fixtures import write_table_sweep
+from tests.hostile.filesystems import (
+    leftovers,
+    needs_mount,
+    needs_read_only,
+    read_only_folder,
+    small_filesystem,
+)
+from tests.prefs.unirlhf_files import write_unirlhf
+from tests.rl.conftest import hopper_random_dataset
+from tests.training.planted import action_sum_pool
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Valid inputs of every command: datasets, a pool, a CSV, Uni-RLHF files, a reward run, a policy run, a spec
+    and a sweep folder."""
+    torch.set_num_threads(1)
+    t = tmp_path_factory.mktemp("inputs")
+    toy = save_hdf5(make_dataset(n_episodes=6, length=30), t / "toy.hdf5")
+    ds = load_hdf5(toy)
+    pool = action_sum_pool(ds, n_pairs=60, seg=8, noise=0.1)
+    pool.metadata = dataset_metadata(ds)
+    pool.save(t / "p.pool")
+    export_csv(PreferencePool.load(t / "p.pool"), t / "p.csv")
+    write_unirlhf(t / "uni", ds, n=30, segment_len=8, teacher=False)
+    train_reward_model(ds, t / "p.pool", model="mr", preset="smoke", out=t / "reward", device="cpu",
+                       train_overrides={"epochs": 1})
+    hopper = save_hdf5(hopper_random_dataset(600), t / "hopper.hdf5")
+    train_policy(load_hdf5(hopper), t / "policy", preset_config("smoke", algo="iql", steps=20, seed=0, device="cpu"),
+                 progress=False, eval_max_steps=50)
+    (t / "spec.json").write_text(json.dumps({"name": "tiny", "defaults": {"task": "hopper-medium-replay",
+                                                                           "model": "mr", "dataset": str(hopper)}}))
+    write_table_sweep(t / "sweep")
+    return {"dir": t, "toy": toy, "pool": t / "p.pool", "csv": t / "p.csv", "uni": t / "uni", "reward": t / "reward",
+            "hopper": hopper, "policy": t / "policy", "spec": t / "spec.json", "sweep": t / "sweep"}
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str], code: int, *needles: str) -> str:
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.startswith("prefmoe: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+# ----------------------------------------------------------------- damaged checkpoints in every command that reads one
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _random(path: Path) -> None:
+    path.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+
+
+def _flip(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[-17] ^= 0x08
+    path.write_bytes(bytes(data))
+
+
+def _empty(path: Path) -> None:
+    path.write_bytes(b"")
+
+
+DAMAGES: dict[str, tuple[str, Callable[[Path], None]]] = {
+    "truncated safetensors": (".safetensors", _truncate), "random safetensors": (".safetensors", _random),
+    "flipped byte": (".safetensors", _flip), "empty safetensors": (".safetensors", _empty),
+    "truncated json": (".json", _truncate), "flipped json byte": (".json", _flip),
+}
+
+
+def _reward_commands(i: dict[str, Path], run: Path, out: Path) -> dict[str, list[str]]:
+    return {
+        "reward eval": ["reward", "eval", str(run), "--labels", str(i["pool"]), "--shuffles", "2"],
+        "reward inspect": ["reward", "inspect", str(run), "--dataset", str(i["toy"]), "--out", str(out / "i.png")],
+        "relabel": ["relabel", str(run), "--dataset", str(i["toy"]), "--out", str(out / "r.hdf5"), "--quiet"],
+    }
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+@pytest.mark.parametrize("command", ["reward eval", "reward inspect", "relabel"])
+def test_a_damaged_reward_checkpoint_is_one_line_naming_it(inputs, tmp_path, capsys, damage, command):
+    run = tmp_path / "run"
+    shutil.copytree(inputs["reward"], run)
+    ext, harm = DAMAGES[damage]
+    harm(run / "checkpoints" / f"best{ext}")
+    code = main(_reward_commands(inputs, run, tmp_path)[command])
+    _one_line_error(capsys, code, str(run / "checkpoints" / "best"))
+    assert leftovers(tmp_path) == [] and not (tmp_path / "r.hdf5").exists() and not (tmp_path / "i.png").exists()
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+def test_a_damaged_policy_checkpoint_is_one_line_naming_it(inputs, tmp_path, capsys, damage):
+    run = tmp_path / "run"
+    shutil.copytree(inputs["policy"], run)
+    ext, harm = DAMAGES[damage]
+    harm(run / f"policy{ext}")
+    _one_line_error(capsys, main(["policy", "eval", str(run), "--episodes", "1"]), str(run / "policy"))
+
+
+@pytest.mark.parametrize("name", ["config.json", "result.json", "checkpoints/latest.json"])
+def test_a_truncated_policy_run_file_is_one_line_naming_it(inputs, tmp_path, capsys, name):
+    run = tmp_path / "run"
+    shutil.copytree(inputs["policy"], run)
+    if name.startswith("checkpoints/"):
+        (run / "result.json").unlink()  # an unfinished run: resuming it reads the checkpoint
+    _truncate(run / name)
+    code = main(["policy", "train", "--dataset", str(inputs["hopper"]), "--out", str(run), "--preset", "smoke",
+                 "--steps", "20", "--quiet"])
+    _one_line_error(capsys, code, str(run / name).removesuffix(".json"))
+
+
+@pytest.mark.parametrize("name", ["config.json", "summary.json"])
+def test_a_truncated_reward_run_file_is_one_line_naming_it(inputs, tmp_path, capsys, name):
+    run = tmp_path / "run"
+    shutil.copytree(inputs["reward"], run)
+    _truncate(run / name)
+    code = main(["reward", "train", "--dataset", str(inputs["toy"]), "--labels", str(inputs["pool"]), "--out",
+                 str(run), "--model", "mr", "--preset", "smoke", "--epochs", "1", "--device", "cpu", "--quiet"])
+    _one_line_error(capsys, code, str(run / name))
+
+
+# ----------------------------------------------------------------- run-type mix-ups
+@pytest.mark.parametrize(("command", "needle"), [
+    (lambda i: ["policy", "eval", str(i["reward"])], "not a policy run"),
+    (lambda i: ["reward", "eval", str(i["policy"]), "--labels", str(i["pool"])], "not a reward-model run"),
+    (lambda i: ["reward", "inspect", str(i["policy"]), "--dataset", str(i["toy"]), "--out", "x.png"],
+     "not a reward-model run"),
+    (lambda i: ["relabel", str(i["policy"]), "--dataset", str(i["toy"]), "--out", "x.hdf5"],
+     "not a reward-model run"),
+    (lambda i: ["labels", "info", str(i["reward"] / "checkpoints" / "best.safetensors")], "not a prefmoe pool"),
+    (lambda i: ["labels", "info", str(i["toy"])], "not a readable pool file"),
+    (lambda i: ["policy", "eval", str(i["dir"])], "not a policy run"),
+    (lambda i: ["report", str(i["reward"])], "not a sweep folder"),
+])
+def test_a_file_or_run_of_another_kind_is_one_line(inputs, capsys, command, needle):
+    _one_line_error(capsys, main(command(inputs)), needle)
+
+
+# ----------------------------------------------------------------- sweeps and specs
+@pytest.mark.parametrize(("text", "needle"), [("{}", "not a complete result record"),
+                                              ("{\"cell_id\": ", "not valid JSON"), ("[]", "expected a JSON object")])
+def test_report_on_a_damaged_result_record_is_one_line_naming_it(inputs, tmp_path, capsys, text, needle):
+    shutil.copytree(inputs["sweep"], tmp_path / "sweep")
+    bad = tmp_path / "sweep" / "results" / "bad.json"
+    bad.write_text(text)
+    _one_line_error(capsys, main(["report", str(tmp_path / "sweep"), "--no-plots"]), str(bad), needle)
+
+
+@pytest.mark.parametrize(("spec", "needle"), [({"name": "x"}, "gives its cells no task and no model"),
+                                              ({"grids": [{"task": "hopper-medium-replay"}]}, "no model"),
+                                              ({"grids": [{"model": "mr", "tsk": "x"}]}, "unknown field(s) tsk")])
+def test_an_incomplete_spec_is_one_line_listing_what_is_missing(tmp_path, capsys, spec, needle):
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    code = main(["bench", "spec", str(tmp_path / "s.json"), "--out", str(tmp_path / "sw")])
+    _one_line_error(capsys, code, str(tmp_path / "s.json"), needle)
+    assert not (tmp_path / "sw").exists()
+
+
+# ----------------------------------------------------------------- refused writes: read-only and full file systems
+def _writing_commands(i: dict[str, Path], out: Path) -> dict[str, list[str]]:
+    return {
+        "labels flip": ["labels", "flip", str(i["pool"]), "--rate", "0.1", "--out", str(out / "f.pool")],
+        "labels export-csv": ["labels", "export-csv", str(i["pool"]), "--out", str(out / "f.csv")],
+        "labels import-csv": ["labels", "import-csv", str(i["csv"]), "--dataset", str(i["toy"]), "--out",
+                              str(out / "c.pool")],
+        "labels import-unirlhf": ["labels", "import-unirlhf", str(i["uni"]), "--dataset", str(i["toy"]), "--out",
+                                  str(out / "u.pool")],
+        "labels simulate": ["labels", "simulate", "--dataset", str(i["hopper"]), "--pairs", "20", "--segment-len",
+                            "8", "--annotators", "3", "--out", str(out / "s.pool")],
+        "reward train": ["reward", "train", "--dataset", str(i["toy"]), "--labels", str(i["pool"]), "--out",
+                         str(out / "rt"), "--model", "mr", "--preset", "smoke", "--epochs", "1", "--device", "cpu",
+                         "--quiet"],
+        **{k: v for k, v in _reward_commands(i, i["reward"], out).items() if k != "reward eval"},
+        "policy train": ["policy", "train", "--dataset", str(i["hopper"]), "--out", str(out / "pt"), "--preset",
+                         "smoke", "--steps", "5", "--final-episodes", "1", "--quiet"],
+        "run": ["run", "hopper-medium-replay", "--dataset", str(i["hopper"]), "--preset", "smoke", "--pairs", "40",
+                "--annotators", "4", "--reward-epochs", "1", "--policy-steps", "5", "--threads", "1", "--device",
+                "cpu", "--out", str(out / "run"), "--quiet"],
+        "report": ["report", str(i["sweep"]), "--out", str(out / "report"), "--no-plots"],
+        "bench spec": ["bench", "spec", str(i["spec"]), "--preset", "smoke", "--out", str(out / "sw"), "--quiet"],
+    }
+
+
+WRITING = sorted(_writing_commands({k: Path(k) for k in ("pool", "csv", "toy", "uni", "reward", "hopper", "sweep",
+                                                        "spec")}, Path("out")))
+
+
+@needs_read_only
+@pytest.mark.parametrize("command", WRITING)
+def test_a_command_writing_into_a_read_only_folder_is_one_line_naming_what_it_could_not_write(inputs, tmp_path,
+                                                                                              capsys, command):
+    with read_only_folder(tmp_path / "ro") as ro:
+        code = main(_writing_commands(inputs, ro)[command])
+        err = _one_line_error(capsys, code, str(ro))
+        assert "Read-only file system" in err or "Permission denied" in err, err
+        assert list(ro.iterdir()) == []
+
+
+@needs_mount
+@pytest.mark.parametrize("command", WRITING)
+def test_a_command_writing_onto_a_full_disk_is_one_line_and_leaves_no_temporary_file(inputs, tmp_path, capsys,
+                                                                                     command):
+    with small_filesystem(tmp_path / "full", "64k") as full:
+        filler = full / "filler"
+        fd = os.open(filler, os.O_WRONLY | os.O_CREAT)
+        with pytest.raises(OSError, match="No space left"):  # fill the disk to the last byte
+            try:
+                while True:
+                    os.write(fd, b"\0" * 4096)
+            finally:
+                os.close(fd)
+        code = main(_writing_commands(inputs, full)[command])
+        _one_line_error(capsys, code, "No space left on device", str(full))
+        assert leftovers(full) == []
+        written = [p for p in full.rglob("*") if p.is_file() and p != filler and p.stat().st_size > 0]
+        assert written == [], written
+
+
+@needs_mount
+def test_relabel_into_a_disk_that_fills_up_midway_is_one_line_and_keeps_no_partial_file(inputs, tmp_path, capsys):
+    with small_filesystem(tmp_path / "full", "16k") as full:
+        code = main(_reward_commands(inputs, inputs["reward"], full)["relabel"])
+        _one_line_error(capsys, code, str(full / "r.hdf5"), "No space left on device")
+        assert list(full.iterdir()) == []
