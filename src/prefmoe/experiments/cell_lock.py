@@ -21,7 +21,7 @@ LOCK_NAME = ".lock"
 
 def _create(path: Path, record: dict[str, Any]) -> bool:
     try:
-        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)  # less the umask
     except FileExistsError:
         return False
     with os.fdopen(fd, "w") as f:
