@@ -21,7 +21,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load, save
 
 from prefmoe import digest
-from prefmoe.atomic import json_text, write_bytes, write_text
+from prefmoe.atomic import atomic_path, json_text, write_bytes
 from prefmoe.errors import PrefMoEError
 
 _TENSOR = "__tensor__"
@@ -68,13 +68,18 @@ def unflatten_state(tensors: dict[str, torch.Tensor], skeleton: Any) -> Any:
 
 
 def save_checkpoint(path: str | os.PathLike[str], state: Any, meta: dict[str, Any] | None = None) -> Path:
-    """Write `<path>.safetensors` and `<path>.json` atomically (the JSON last: it marks the pair complete)."""
+    """Write `<path>.safetensors` and `<path>.json` atomically (the JSON last: it marks the pair complete).
+
+    Both files are complete on disk before either is renamed into place, so a kill can split a pair only in the
+    moment between the two renames.
+    """
     base = Path(path)
     tensors, skeleton = flatten_state(state)
     text = json_text({"skeleton": skeleton, "meta": meta or {}})
     data = digest.with_digest(lambda md: save(tensors, metadata=md), {JSON_DIGEST_KEY: _sha256(text)})
-    write_bytes(base.with_name(base.name + ".safetensors"), data)
-    write_text(base.with_name(base.name + ".json"), text)
+    with atomic_path(base.with_name(base.name + ".json")) as json_tmp:
+        json_tmp.write_text(text)
+        write_bytes(base.with_name(base.name + ".safetensors"), data)
     return base
 
 

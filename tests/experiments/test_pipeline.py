@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -229,8 +230,9 @@ def test_a_corrupt_policy_checkpoint_means_the_policy_stage_is_redone(finished_r
     assert _scores(result["eval"]) == _scores(finished_run[1]["eval"])
 
 
+@pytest.mark.parametrize("damage", ["flipped byte", "truncated", "random bytes"])
 def test_a_corrupt_reward_checkpoint_is_a_clear_error_not_a_reused_stage(finished_run, button_press, tmp_path,
-                                                                         capsys):
+                                                                         capsys, damage):
     import shutil
 
     root = tmp_path / "run"
@@ -238,13 +240,15 @@ def test_a_corrupt_reward_checkpoint_is_a_clear_error_not_a_reused_stage(finishe
     best = root / "reward" / "checkpoints" / "best.safetensors"
     data = bytearray(best.read_bytes())
     data[-10] ^= 0x20
-    best.write_bytes(bytes(data))
+    best.write_bytes({"flipped byte": bytes(data), "truncated": bytes(data[: len(data) // 2]),
+                      "random bytes": os.urandom(4096)}[damage])
     cfg = _config(button_press)
     args = ["run", cfg.task, "--out", str(root), *[f"--{k.replace('_', '-')}={v}" for k, v in cfg.to_dict().items()
                                                    if k != "task" and v is not None], "--quiet"]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "best.safetensors: corrupt file" in err and "Traceback" not in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert "best.safetensors: corrupt file" in err or "checkpoints/best: corrupt checkpoint" in err
 
 
 @pytest.mark.parametrize("text", ["", "{\"task\": ", "[1, 2]", "\x00\xff"])
