@@ -181,6 +181,13 @@ def test_report_on_a_damaged_result_record_is_one_line_naming_it(inputs, tmp_pat
     _one_line_error(capsys, main(["report", str(tmp_path / "sweep"), "--no-plots"]), str(bad), needle)
 
 
+def test_report_on_a_sweep_with_a_garbled_spec_json_is_one_line_naming_it(inputs, tmp_path, capsys):
+    shutil.copytree(inputs["sweep"], tmp_path / "sweep")
+    (tmp_path / "sweep" / "spec.json").write_text("{\"name\": \"tab")
+    code = main(["report", str(tmp_path / "sweep"), "--no-plots"])
+    _one_line_error(capsys, code, str(tmp_path / "sweep" / "spec.json"), "not valid JSON")
+
+
 @pytest.mark.parametrize(("spec", "needle"), [({"name": "x"}, "gives its cells no task and no model"),
                                               ({"grids": [{"task": "hopper-medium-replay"}]}, "no model"),
                                               ({"grids": [{"model": "mr", "tsk": "x"}]}, "unknown field(s) tsk")])

@@ -114,14 +114,20 @@ def test_every_numeric_dtype_and_layout_loads_equal_to_what_was_pickled(protocol
         assert back.flags.writeable and back.flags.owndata, name
 
 
-@pytest.mark.parametrize("protocol", [0, 2])
+@pytest.mark.parametrize("protocol", [0, 2, 4])
 def test_numpy_1x_module_names_load_too(protocol, tmp_path):
-    arr = np.arange(6, dtype=np.float32).reshape(2, 3)
+    # numpy 1.x (which wrote the released Uni-RLHF files) names numpy.core.multiarray; protocol 4 writes the name
+    # as a length-prefixed string, whose length byte changes with it.
+    arr = np.asfortranarray(np.arange(6, dtype=np.float32).reshape(2, 3))  # F order: not protocol 5's buffer path
     raw = pickle.dumps(arr, protocol=protocol)
     assert b"numpy._core.multiarray" in raw
+    old = raw.replace(b"\x8c\x16numpy._core.multiarray", b"\x8c\x15numpy.core.multiarray")
+    old = old.replace(b"numpy._core.multiarray", b"numpy.core.multiarray")
     path = tmp_path / "old.pkl"
-    path.write_bytes(raw.replace(b"numpy._core.multiarray", b"numpy.core.multiarray"))
-    np.testing.assert_array_equal(load_array(path), arr)
+    path.write_bytes(old)
+    back = load_array(path)
+    np.testing.assert_array_equal(back, arr)
+    assert back.flags.f_contiguous
 
 
 def test_protocol_5_numpy_1x_frombuffer_name_loads(tmp_path):

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from prefmoe.atomic import write_text
+from prefmoe.atomic import read_json, write_text
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS
@@ -110,7 +110,7 @@ def load_sweep(root: str | Path) -> SweepData:
     if not (root / RESULTS).is_dir() and not (root / MISSING).is_dir() and not (root / FAILURES).is_dir():
         raise PrefMoEError(f"{root}: not a sweep folder (no results/, failures/ or missing/; run `prefmoe bench`)")
     spec_path = root / "spec.json"
-    spec = json.loads(spec_path.read_text()) if spec_path.exists() else {}
+    spec = read_json(spec_path) if spec_path.exists() else {}
     done = load_records(root, RESULTS)
     done_ids = {r["cell_id"] for r in done}
     others = [r for r in load_records(root, FAILURES) + load_records(root, MISSING) if r["cell_id"] not in done_ids]
