@@ -90,3 +90,19 @@ def test_cell_labels_name_the_settings_that_tell_cells_apart():
     assert len(set(prefmoe)) == len(prefmoe)  # K = 1, 2, 4 (and the others) read differently
     assert any("experts=2" in label for label in prefmoe)
     assert all("seed=" not in label and "threads=" not in label for label in labels.values())
+
+
+@pytest.mark.parametrize(("spec", "missing"), [
+    ({"name": "x"}, "no task and no model"),
+    ({"defaults": {"task": "door-open"}}, "no model"),
+    ({"grids": [{"task": "door-open", "model": "mr"}, {"model": "pt"}]}, "no task"),
+])
+def test_a_spec_whose_cells_name_no_task_or_model_is_an_error_listing_what_is_missing(spec, missing):
+    with pytest.raises(PrefMoEError, match=rf"grids\[\d\] gives its cells {missing}; set them in the spec's "
+                                           r"`defaults` or in the grid"):
+        resolve_cells(parse_spec(spec, "x.json"), {"threads": 1})
+
+
+def test_a_task_or_model_given_at_run_time_completes_a_spec():
+    cells = resolve_cells(parse_spec({"defaults": {"task": "door-open"}}), {"threads": 1, "model": "mr"})
+    assert [c.config.model for c in cells] == ["mr"]
