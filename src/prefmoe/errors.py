@@ -1,4 +1,9 @@
-"""The one exception type for errors a user can cause."""
+"""The one exception type for errors a user can cause, and the "did you mean" of an unknown name."""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
 
 
 class PrefMoEError(Exception):
@@ -7,3 +12,22 @@ class PrefMoEError(Exception):
     The message names the file (or the value) and the problem in one line; the CLI prints it to stderr and
     exits with code 2.
     """
+
+
+def close_matches(name: str, choices: Iterable[str], n: int = 3, cutoff: float = 0.6) -> list[str]:
+    """The choices closest to `name` (difflib's ratio, best first; none below `cutoff`)."""
+    return difflib.get_close_matches(name, list(choices), n=n, cutoff=cutoff)
+
+
+def did_you_mean(name: str, choices: Iterable[str], n: int = 1, cutoff: float = 0.6) -> str:
+    """The hint "; did you mean 'x'?" for an unknown `name`, or "" when nothing is close."""
+    close = close_matches(name, choices, n=n, cutoff=cutoff)
+    return f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+
+
+def unknown_name(what: str, name: str, choices: Iterable[str], listing: str | None = None) -> PrefMoEError:
+    """PrefMoEError "unknown <what> 'name'; did you mean 'x'? (choose from a, b, c)"; `listing` replaces the
+    "choose from" part (a long registry names the command that lists it instead)."""
+    choices = list(choices)
+    tail = listing if listing is not None else f"choose from {', '.join(choices)}"
+    return PrefMoEError(f"unknown {what} {name!r}{did_you_mean(name, choices)} ({tail})")

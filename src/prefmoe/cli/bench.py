@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
 WHATS = ("reward", "relabel", "iql", "all")
@@ -24,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--what", default="reward", choices=WHATS, help="which workloads (default reward)")
     sp.add_argument("--preset", default="cpu", choices=PRESETS, help="model preset the models are built at")
     sp.add_argument("--models", nargs="+", metavar="MODEL", help="reward models (default mr pt prefmmt prefmoe)")
-    sp.add_argument("--threads", type=int, metavar="N", help="torch CPU threads (default: torch's choice)")
+    sp.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
     sp.add_argument("--repeats", type=int, default=5, metavar="R",
                     help="timed rounds per workload; medians are reported (default 5)")
     sp.add_argument("--precision", nargs="+", default=["fp32"], choices=("fp32", "bf16"),
@@ -35,20 +36,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_speed(args: argparse.Namespace) -> int:
     from prefmoe.experiments.speed import REWARD_MODELS, bench_speed
-    from prefmoe.models.registry import model_names
+    from prefmoe.training.run import check_model
 
-    for flag in ("threads", "repeats"):
-        value = getattr(args, flag)
-        if value is not None and value < 1:
-            raise PrefMoEError(f"--{flag} must be at least 1, got {value}")
+    set_threads(args.threads)
+    if args.repeats < 1:
+        raise PrefMoEError(f"--repeats must be at least 1, got {args.repeats}")
     models = args.models or list(REWARD_MODELS)
-    unknown = [m for m in models if m not in model_names()]
-    if unknown:
-        raise PrefMoEError(f"unknown reward model(s) {', '.join(unknown)} (choose from {', '.join(model_names())})")
+    for model in models:
+        check_model(model)
     import torch
 
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
     report = bench_speed(args.what, args.preset, models, repeats=args.repeats, precisions=args.precision)
     report["peak"]["threads"] = torch.get_num_threads()
     if args.json:

@@ -9,6 +9,8 @@ import sys
 from collections.abc import Sequence
 
 from prefmoe import __version__
+from prefmoe.cli.parser import CLIParser
+from prefmoe.cli.threads import default_thread_environment
 from prefmoe.errors import PrefMoEError
 
 # Command-group modules under prefmoe.cli, in the order `--help` lists them; each registers the command of its name.
@@ -17,7 +19,7 @@ GROUPS = ("tasks", "data", "labels", "reward", "relabel", "policy", "run", "repo
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser; with `only`, just that group is imported (a command need not pay for torch it never uses)."""
-    parser = argparse.ArgumentParser(
+    parser = CLIParser(
         prog="prefmoe",
         description="Robust preference-based reward learning for offline RL (PrefMoE and baselines).",
     )
@@ -30,6 +32,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    default_thread_environment(os.environ)  # before any command imports torch
     parser = build_parser(argv[0] if argv and argv[0] in GROUPS else None)
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):

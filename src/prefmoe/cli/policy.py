@@ -6,10 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
-
 from prefmoe.cli.dataset_arg import open_dataset
-from prefmoe.errors import PrefMoEError
+from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.rl.algorithm import ALGORITHMS
 from prefmoe.rl.config import PRESETS, preset_config
 from prefmoe.rl.policy_run import dataset_task, evaluate_run, run_status, seed_run_dirs, train_policies
@@ -43,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--compile", action="store_true",
                    help="torch.compile the IQL update (the cpu and paper presets already do): 9-15%% more "
                         "updates/s measured here, after a 10-60 s compilation")
-    t.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's; 1 on a busy machine)")
+    t.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="print the result JSON")
     t.set_defaults(func=run_train)
@@ -51,20 +49,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     e = psub.add_parser("eval", help="evaluate a finished run's policy (policy mean, fixed evaluation seeds)")
     e.add_argument("run", help="the run directory")
     e.add_argument("--episodes", type=int, help="episodes (default: the run's final-evaluation count)")
-    e.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+    e.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
     e.add_argument("--json", action="store_true", help="print the evaluation JSON")
     e.set_defaults(func=run_eval)
 
 
-def _set_threads(threads: int | None) -> None:
-    if threads is not None:
-        if threads < 1:
-            raise PrefMoEError(f"--threads must be positive, got {threads}")
-        torch.set_num_threads(threads)
-
-
 def run_train(args: argparse.Namespace) -> int:
-    _set_threads(args.threads)
+    set_threads(args.threads)
     dataset = open_dataset(args.dataset)
     task = dataset_task(dataset, args.task)
     seeds = [args.seed] if args.seeds is None else args.seeds
@@ -90,7 +81,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 
 def run_eval(args: argparse.Namespace) -> int:
-    _set_threads(args.threads)
+    set_threads(args.threads)
     result = evaluate_run(args.run, args.episodes)
     if args.json:
         print(json.dumps(result, indent=2))

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
 
@@ -29,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default 1 = exact)")
     p.add_argument("--checkpoint", default="best", choices=("best", "last"), help="which checkpoint (default best)")
     p.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
-    p.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default: torch's choice)")
+    p.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the relabel metadata as JSON")
     p.set_defaults(func=run_relabel)
@@ -56,14 +57,11 @@ def run_relabel(args: argparse.Namespace) -> int:
     from prefmoe.relabel.relabel import relabel_dataset
     from prefmoe.training.run import load_reward_model
 
-    for flag in ("batch_size", "stride", "threads"):
+    for flag in ("batch_size", "stride"):
         value = getattr(args, flag)
         if value is not None and value < 1:
             raise PrefMoEError(f"--{flag.replace('_', '-')} must be at least 1, got {value}")
-    if args.threads is not None:
-        import torch
-
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     if not Path(args.run).is_dir():
         raise PrefMoEError(f"{args.run}: not a run directory")
     if Path(args.out).is_dir():

@@ -9,6 +9,7 @@ import sys
 from typing import Any
 
 from prefmoe.cli.dataset_arg import open_dataset
+from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
 PRESETS = ("smoke", "cpu", "paper")
@@ -39,8 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="fp32 (default), or bf16 autocast for forward and loss with fp32 master weights")
     tr.add_argument("--seed", type=int, default=0, help="seed of initialization, split and shuffling (default 0)")
     tr.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
-    tr.add_argument("--threads", type=int, metavar="N",
-                    help="CPU threads for torch (default: torch's choice; recorded in config.json)")
+    tr.add_argument("--threads", type=int, metavar="N", help=f"{THREADS_HELP}; recorded in config.json")
     tr.add_argument("--tensorboard", action="store_true", help="also log to RUN/tensorboard (needs tensorboard)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -65,20 +65,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from prefmoe.models.registry import model_names
-    from prefmoe.training.run import train_reward_model
+    from prefmoe.training.run import check_model, train_reward_model
 
-    names = model_names()
-    if args.model not in names:
-        raise PrefMoEError(f"unknown reward model {args.model!r} (choose from {', '.join(names)})")
-    for flag in ("experts", "epochs", "batch_size", "threads"):
+    check_model(args.model)
+    for flag in ("experts", "epochs", "batch_size"):
         value = getattr(args, flag)
         if value is not None and value < 1:
             raise PrefMoEError(f"--{flag.replace('_', '-')} must be at least 1, got {value}")
-    if args.threads is not None:
-        import torch
-
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise PrefMoEError(f"{args.out}: exists and is not a run directory")
     dataset = open_dataset(args.dataset)

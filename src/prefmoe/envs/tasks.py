@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, close_matches
 
 LOCOMOTION = "locomotion"
 ANTMAZE = "antmaze"
@@ -151,7 +150,7 @@ def get_task(name: str) -> TaskSpec:
         return TASKS[key]
     if key in _ALIASES:
         return TASKS[_ALIASES[key]]
-    close = difflib.get_close_matches(key, list(TASKS) + list(_ALIASES), n=4, cutoff=0.5)
+    close = close_matches(key, list(TASKS) + list(_ALIASES), n=4, cutoff=0.5)
     hint = f"; did you mean {', '.join(dict.fromkeys(_ALIASES.get(c, c) for c in close))}?" if close else ""
     raise PrefMoEError(f"unknown task {name!r}{hint} (`prefmoe tasks` lists them)")
 

@@ -27,7 +27,7 @@ from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.locate import DataLocator, cache_path, load_dataset
 from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.models.registry import model_names
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import crowd_config, simulate_pool, subsample
@@ -104,11 +104,11 @@ class PipelineConfig(ConfigDict):
         task = get_task(self.task)
         known = set(model_names()) | set(REFERENCE_METHODS)
         if self.model not in known:
-            raise PrefMoEError(f"unknown model {self.model!r} (choose from {', '.join(sorted(known))})")
+            raise unknown_name("model", self.model, sorted(known))
         if self.preset not in SEGMENT_LEN_PRESETS:
-            raise PrefMoEError(f"unknown preset {self.preset!r} (choose from {', '.join(SEGMENT_LEN_PRESETS)})")
+            raise unknown_name("preset", self.preset, SEGMENT_LEN_PRESETS)
         if self.stage not in ("all", "reward"):
-            raise PrefMoEError(f"unknown stage {self.stage!r} (choose `all` or `reward`)")
+            raise unknown_name("stage", self.stage, ("all", "reward"))
         if self.relabel_stride < 1:
             raise PrefMoEError(f"relabel_stride must be at least 1, got {self.relabel_stride}")
         return task

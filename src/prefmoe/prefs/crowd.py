@@ -21,7 +21,7 @@ import numpy as np
 
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.envs.tasks import ANTMAZE
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.prefs.annotator import ADVERSARIAL, CARELESS, NORMAL, Annotator
 from prefmoe.prefs.criteria import dataset_domain, segment_criteria, teacher_labels
 from prefmoe.prefs.pool import TIE, PreferencePool, dataset_metadata
@@ -146,7 +146,7 @@ PRESET_NOTES: dict[str, str] = {
 def crowd_config(preset: str = "mixed", **overrides: Any) -> CrowdConfig:
     """The preset's configuration with `overrides` (None values ignored), validated."""
     if preset not in PRESETS:
-        raise PrefMoEError(f"unknown crowd preset {preset!r}; choose one of {', '.join(PRESETS)}")
+        raise unknown_name("crowd preset", preset, PRESETS)
     fields = {f.name for f in dataclasses.fields(CrowdConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:

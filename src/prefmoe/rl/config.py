@@ -7,7 +7,7 @@ from typing import Any
 
 from prefmoe.config_base import ConfigDict
 from prefmoe.envs.tasks import TaskSpec
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, unknown_name
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 def preset_config(preset: str = "cpu", **overrides: Any) -> IQLConfig:
     """The preset's config with `overrides` (None values are ignored, so CLI defaults pass through)."""
     if preset not in PRESETS:
-        raise PrefMoEError(f"unknown preset {preset!r} (choose from {', '.join(PRESETS)})")
+        raise unknown_name("preset", preset, PRESETS)
     values = dict(PRESETS[preset])
     values.update({k: v for k, v in overrides.items() if v is not None})
     return IQLConfig(**values)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from prefmoe.config_base import ConfigDict
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import unknown_name
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -69,5 +69,5 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 
 def train_preset(name: str) -> TrainConfig:
     if name not in TRAIN_PRESETS:
-        raise PrefMoEError(f"unknown training preset {name!r} (choose from {', '.join(TRAIN_PRESETS)})")
+        raise unknown_name("training preset", name, TRAIN_PRESETS)
     return TRAIN_PRESETS[name]

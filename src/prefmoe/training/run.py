@@ -15,7 +15,7 @@ from prefmoe import __version__
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.device import resolve_device
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.models.base import MODELS, RewardModel
 from prefmoe.models.config import ModelConfig, model_preset
 from prefmoe.models.registry import build_model, model_names
@@ -59,6 +59,13 @@ def open_inputs(dataset: OfflineDataset | str | os.PathLike[str], pool: Preferen
     return ds, PreferencePool.load(pool, ds)
 
 
+def check_model(model: str) -> None:
+    """Raise PrefMoEError, naming the closest registered reward model, unless `model` is one."""
+    names = model_names()
+    if model not in names:
+        raise unknown_name("reward model", model, names)
+
+
 def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrides: dict[str, Any] | None,
                     train_overrides: dict[str, Any] | None) -> tuple[ModelConfig, TrainConfig]:
     """The preset's configs with overrides; the model's window (max_timestep) defaults to the pool's segments.
@@ -66,9 +73,7 @@ def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrid
     A model class may carry `train_defaults` (TrainConfig fields it needs, e.g. an ensemble's optimizer); they
     replace the preset's values and the user's overrides replace them.
     """
-    names = model_names()
-    if model not in names:
-        raise PrefMoEError(f"unknown reward model {model!r} (choose from {', '.join(names)})")
+    check_model(model)
     overrides = {"max_timestep": int(pool.segment_len), **(model_overrides or {})}
     mcfg = model_preset(preset).replace(**overrides)
     if mcfg.max_timestep < int(pool.segment_len):
