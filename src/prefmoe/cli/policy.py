@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from prefmoe.cli.dataset_arg import open_dataset
+from prefmoe.cli.run_arg import policy_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.rl.algorithm import ALGORITHMS
 from prefmoe.rl.config import PRESETS, preset_config
@@ -82,6 +83,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_eval(args: argparse.Namespace) -> int:
     set_threads(args.threads)
+    args.run = policy_run(args.run)
     result = evaluate_run(args.run, args.episodes)
     if args.json:
         print(json.dumps(result, indent=2))

@@ -53,6 +53,7 @@ def _same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
 
 def run_relabel(args: argparse.Namespace) -> int:
     from prefmoe.cli.dataset_arg import open_dataset
+    from prefmoe.cli.run_arg import reward_run
     from prefmoe.data.hdf5 import save_hdf5
     from prefmoe.relabel.relabel import relabel_dataset
     from prefmoe.training.run import load_reward_model
@@ -62,8 +63,7 @@ def run_relabel(args: argparse.Namespace) -> int:
         if value is not None and value < 1:
             raise PrefMoEError(f"--{flag.replace('_', '-')} must be at least 1, got {value}")
     set_threads(args.threads)
-    if not Path(args.run).is_dir():
-        raise PrefMoEError(f"{args.run}: not a run directory")
+    args.run = reward_run(args.run)
     if Path(args.out).is_dir():
         raise PrefMoEError(f"{args.out}: is a folder, give a file name for the relabeled dataset")
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)

@@ -9,6 +9,7 @@ import sys
 from typing import Any
 
 from prefmoe.cli.dataset_arg import open_dataset
+from prefmoe.cli.run_arg import reward_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
@@ -104,6 +105,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     if args.shuffles < 0:
         raise PrefMoEError(f"--shuffles must be non-negative, got {args.shuffles}")
+    args.run = reward_run(args.run)
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
     dataset = open_dataset(args.dataset if args.dataset is not None else config["dataset"])
     if dataset.fingerprint() != config.get("dataset_fingerprint") or dataset.obs_dim != config.get("obs_dim"):

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from prefmoe.errors import PrefMoEError
-
 
 def register(reward_sub: argparse._SubParsersAction) -> None:
     """Add `inspect` to the `prefmoe reward` subcommands."""
@@ -23,12 +21,12 @@ def register(reward_sub: argparse._SubParsersAction) -> None:
 
 def run_inspect(args: argparse.Namespace) -> int:
     from prefmoe.cli.dataset_arg import open_dataset
+    from prefmoe.cli.run_arg import reward_run
     from prefmoe.relabel.inspect_plot import episode_trace, plot_episode
     from prefmoe.relabel.relabel import relabel_horizon
     from prefmoe.training.run import load_reward_model
 
-    if not Path(args.run).is_dir():
-        raise PrefMoEError(f"{args.run}: not a run directory")
+    args.run = reward_run(args.run)
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
     dataset = open_dataset(args.dataset)
     trace = episode_trace(model, dataset, args.episode, relabel_horizon(config))

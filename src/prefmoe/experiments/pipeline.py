@@ -44,6 +44,7 @@ ORACLE = "oracle"  # IQL on the dataset's true reward
 ZERO = "zero"  # IQL on a constant reward: what the data's terminals and the behaviour teach without any reward
 BC = "bc"  # behaviour cloning: no reward at all
 REFERENCE_METHODS = (ORACLE, ZERO, BC)
+REWARD_DIR, POLICY_DIR = "reward", "policy"  # the reward-model run and the policy run inside a pipeline folder
 
 
 @dataclass(frozen=True)
@@ -208,7 +209,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         policy_data = dataset.with_rewards(np.zeros(dataset.n_transitions, np.float32),
                                            {"reward": "zero: a constant 0 on every transition (the control)"})
     if config.model not in REFERENCE_METHODS:
-        pool_path, reward_dir, relabeled = root / "pool.safetensors", root / "reward", root / "relabeled.hdf5"
+        pool_path, reward_dir, relabeled = root / "pool.safetensors", root / REWARD_DIR, root / "relabeled.hdf5"
         stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))
         pool = PreferencePool.load(pool_path, dataset)
         result["pool"] = {k: v for k, v in pool_stats(pool).items()
@@ -242,7 +243,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
 
     iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
                         seed=config.seed, device=config.device)
-    policy_dir = root / "policy"
+    policy_dir = root / POLICY_DIR
     stages.run("policy", policy_dir / "result.json",
                lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress))
     result["eval"] = json.loads((policy_dir / "result.json").read_text())

@@ -75,6 +75,20 @@ def dataset_task(dataset: OfflineDataset, task: str | None = None) -> TaskSpec:
     )
 
 
+def read_run_config(run_dir: str | Path) -> dict[str, Any]:
+    """config.json of a policy run; a folder without one, or with another kind of run's, raises naming it."""
+    path = Path(run_dir) / CONFIG
+    if not path.exists():
+        raise PrefMoEError(f"{run_dir}: not a policy run (no {CONFIG})")
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise PrefMoEError(f"{path}: unreadable JSON ({str(exc).splitlines()[0][:100]})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or "task" not in doc:
+        raise PrefMoEError(f"{run_dir}: not a policy run (its {CONFIG} holds no IQL config and task)")
+    return doc
+
+
 def run_status(run_dir: str | Path) -> dict[str, Any]:
     """{"state": "finished" | "interrupted" | "new", "step": k, "steps": N} of a run directory."""
     run_dir = Path(run_dir)
@@ -82,7 +96,7 @@ def run_status(run_dir: str | Path) -> dict[str, Any]:
         result = json.loads((run_dir / RESULT).read_text())
         return {"state": "finished", "step": result.get("step"), "steps": result.get("step")}
     if (run_dir / CONFIG).exists():
-        steps = json.loads((run_dir / CONFIG).read_text())["config"]["steps"]
+        steps = read_run_config(run_dir)["config"]["steps"]
         step = 0
         if checkpoint_exists(run_dir / CHECKPOINT):
             step = int(json.loads((run_dir / (CHECKPOINT + ".json")).read_text())["meta"]["step"])
@@ -311,8 +325,7 @@ def save_policy(path: Path, actor: GaussianActor, meta: dict[str, Any]) -> None:
 def load_policy(run_dir: str | Path, device: torch.device | str = "cpu") -> tuple[GaussianActor, dict[str, Any]]:
     """(actor, meta) of a finished run; an unfinished one raises with how to finish it."""
     run_dir = Path(run_dir)
-    if not (run_dir / CONFIG).exists():
-        raise PrefMoEError(f"{run_dir}: not a policy run (no {CONFIG})")
+    read_run_config(run_dir)
     if not checkpoint_exists(run_dir / POLICY):
         status = run_status(run_dir)
         raise PrefMoEError(f"{run_dir}: the run is not finished (step {status['step']} of {status['steps']}); "
@@ -330,7 +343,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, eval_max_step
     """Re-evaluate a finished run's final policy on its evaluation seeds; `best` comes from the run's record."""
     run_dir = Path(run_dir)
     actor, meta = load_policy(run_dir)
-    doc = json.loads((run_dir / CONFIG).read_text())
+    doc = read_run_config(run_dir)
     config = IQLConfig.from_dict(doc["config"])
     task = get_task(doc["task"])
     n = config.final_eval_episodes if episodes is None else episodes
@@ -342,7 +355,7 @@ def evaluate_run(run_dir: str | Path, episodes: int | None = None, eval_max_step
 
 
 def _check_same_run(run_dir: Path, config: IQLConfig, dataset: OfflineDataset) -> None:
-    doc = json.loads((run_dir / CONFIG).read_text())
+    doc = read_run_config(run_dir)
     if doc.get("dataset_fingerprint") != dataset.fingerprint():
         raise PrefMoEError(f"{run_dir}: holds a run on another dataset ({doc.get('dataset')}); choose another --out")
     stored = doc.get("config", {})

@@ -156,6 +156,8 @@ def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best",
     """(model in eval mode, resolved config) from a run directory's `best` (or `last`) checkpoint; no pickle."""
     run = RunDir(run_dir)
     config = run.read_config()
+    if "model_config" not in config:
+        raise PrefMoEError(f"{run.path}: not a reward-model run (its config.json holds no model_config)")
     if checkpoint not in ("best", "last"):
         raise PrefMoEError(f"unknown checkpoint {checkpoint!r} (best or last)")
     if not (run.has_best() if checkpoint == "best" else run.has_last()):
