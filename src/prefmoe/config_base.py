@@ -1,11 +1,53 @@
-"""The dict round trip every config dataclass shares (run directories store configs as JSON)."""
+"""The dict round trip every config dataclass shares (run directories store configs as JSON), and config files."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+from pathlib import Path
 from typing import Any, ClassVar, Self
 
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, did_you_mean
+
+SCALAR_TYPES: dict[str, type] = {"int": int, "float": float, "str": str, "bool": bool}
+"""The field types a config file or a generated flag may set, by their annotation's name."""
+
+
+def field_type(field: dataclasses.Field[Any]) -> tuple[type, bool]:
+    """(scalar type, may be None) of a config field annotated `int`, `float | None`, `str`, ... (str otherwise)."""
+    parts = [p.strip() for p in str(field.type).split("|")]
+    base = next((SCALAR_TYPES[p] for p in parts if p in SCALAR_TYPES), str)
+    return base, "None" in parts
+
+
+def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The mapping a JSON (.json) or YAML (.yaml, .yml; needs PyYAML) config file holds; errors name the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise PrefMoEError(f"{path}: cannot read the config file ({exc.strerror or exc})") from None
+    if path.suffix.lower() in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise PrefMoEError(f"{path}: a YAML config needs the pyyaml package (pip install pyyaml), or write it "
+                               "as JSON") from None
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise PrefMoEError(f"{path}: not valid YAML ({' '.join(str(exc).split())[:120]})") from None
+    elif path.suffix.lower() == ".json":
+        try:
+            doc = json.loads(text)
+        except ValueError as exc:
+            raise PrefMoEError(f"{path}: not valid JSON ({exc})") from None
+    else:
+        raise PrefMoEError(f"{path}: a config file is .json, .yaml or .yml")
+    if not isinstance(doc, dict):
+        raise PrefMoEError(f"{path}: expected a mapping of settings, got {type(doc).__name__}")
+    return doc
 
 
 class ConfigDict:
@@ -30,6 +72,22 @@ class ConfigDict:
             raise PrefMoEError(f"{cls.__name__}: unknown field(s) {', '.join(unknown)}")
         return cls(**values)
 
+    @classmethod
+    def values_from_file(cls, path: str | os.PathLike[str]) -> dict[str, Any]:
+        """The settings of a config file, checked against this config's fields: an unknown key (with the closest
+        field) or a value of the wrong type is a PrefMoEError naming the file."""
+        values = read_config_file(path)
+        fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        for key, value in values.items():
+            if key not in fields:
+                raise PrefMoEError(f"{path}: unknown key {key!r}{did_you_mean(str(key), fields)} (the keys are "
+                                   f"{cls.__name__}'s fields: {', '.join(fields)})")
+            base, optional = field_type(fields[key])
+            if not _fits(value, base, optional):
+                raise PrefMoEError(f"{path}: {key} must be {base.__name__}{' or null' if optional else ''}, "
+                                   f"got {value!r}")
+        return {k: float(v) if field_type(fields[k])[0] is float and v is not None else v for k, v in values.items()}
+
     def check_fields(self, checks: dict[str, bool]) -> None:
         """Raise PrefMoEError naming the first field whose check is False (call from `__post_init__`)."""
         for name, ok in checks.items():
@@ -39,3 +97,11 @@ class ConfigDict:
     def replace(self, **overrides: Any) -> Self:
         """A copy with the non-None overrides applied; unknown names raise PrefMoEError."""
         return self.from_dict({**self.to_dict(), **{k: v for k, v in overrides.items() if v is not None}})
+
+
+def _fits(value: Any, base: type, optional: bool) -> bool:
+    if value is None:
+        return optional
+    if isinstance(value, bool):
+        return base is bool
+    return isinstance(value, base) or (base is float and isinstance(value, int))

@@ -1,28 +1,11 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import torch
 
 from prefmoe.cli.main import main
-from prefmoe.data.hdf5 import save_hdf5
-from tests.rl.conftest import hopper_random_dataset
-
-
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the 2 shared cores: two threads spin against other processes
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def hopper_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return save_hdf5(hopper_random_dataset(600), tmp_path_factory.mktemp("data") / "hopper-random.hdf5")
 
 
 def _one_line_error(capsys: pytest.CaptureFixture[str], code: int, needle: str) -> None:

@@ -8,11 +8,10 @@ import torch
 
 from prefmoe.cli.main import main
 from prefmoe.data.hdf5 import load_hdf5, save_hdf5
-from prefmoe.prefs.pool import dataset_metadata
 from prefmoe.relabel.relabel import TRUE_REWARD, relabel_rewards
 from prefmoe.training.run import load_reward_model, train_reward_model
+from tests.cli.conftest import write_toy_files
 from tests.conftest import make_dataset
-from tests.training.planted import action_sum_pool
 
 
 @pytest.fixture(scope="module")
@@ -20,12 +19,8 @@ def trained(tmp_path_factory):
     """A dataset file and a PrefMoE run trained briefly on it (2 experts, smoke preset)."""
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("relabel_cli")
-    data = save_hdf5(make_dataset(n_episodes=6, length=30), tmp / "toy.hdf5")
-    ds = load_hdf5(data)
-    pool = action_sum_pool(ds, n_pairs=60, seg=8, noise=0.1)
-    pool.metadata = dataset_metadata(ds)
-    pool.save(tmp / "p.pool")
-    train_reward_model(ds, tmp / "p.pool", model="prefmoe", preset="smoke", out=tmp / "run", device="cpu",
+    data, pool = write_toy_files(tmp)
+    train_reward_model(data, pool, model="prefmoe", preset="smoke", out=tmp / "run", device="cpu",
                        model_overrides={"experts": 2}, train_overrides={"epochs": 1})
     return data, tmp / "run"
 

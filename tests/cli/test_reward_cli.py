@@ -3,24 +3,16 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 
 from prefmoe.cli.main import main
-from prefmoe.data.hdf5 import load_hdf5, save_hdf5
-from prefmoe.prefs.pool import dataset_metadata
+from prefmoe.data.hdf5 import save_hdf5
+from tests.cli.conftest import write_toy_files
 from tests.conftest import make_dataset
-from tests.training.planted import action_sum_pool
 
 
 @pytest.fixture
 def files(tmp_path):
-    torch.set_num_threads(1)
-    data = save_hdf5(make_dataset(n_episodes=8, length=40), tmp_path / "toy.hdf5")
-    ds = load_hdf5(data)
-    pool = action_sum_pool(ds, n_pairs=120, seg=10, noise=0.1)
-    pool.metadata = dataset_metadata(ds)
-    pool.save(tmp_path / "p.pool")
-    return data, tmp_path / "p.pool"
+    return write_toy_files(tmp_path, n_episodes=8, length=40, n_pairs=120, seg=10)
 
 
 def _train_args(data, pool, out, *extra):
@@ -107,3 +99,11 @@ def test_rime_uncertainty_choice_is_recorded_and_a_resume_with_another_is_refuse
     capsys.readouterr()
     assert main(_train_args(data, pool, run, "--model", "rime", "--epochs", "2")) == 2
     assert "label_filter_config" in capsys.readouterr().err
+
+
+def test_the_eval_text_names_the_ceiling_an_expectation_on_the_evaluated_labels_with_its_range() -> None:
+    from prefmoe.cli.reward import ceiling_text
+
+    text = ceiling_text({"bayes_ceiling": 0.87, "bayes_ceiling_ci95": [0.73, 1.0], "bayes_ceiling_n": 23})
+    assert text == ("Bayes ceiling 0.8700 (expected on these 23 labels; 95% range 0.730-1.000, so a small split can "
+                    "exceed the expectation by chance)")

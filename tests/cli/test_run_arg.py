@@ -10,15 +10,12 @@ import pytest
 import torch
 
 from prefmoe.cli.main import main
-from prefmoe.data.hdf5 import load_hdf5, save_hdf5
 from prefmoe.experiments.pipeline import PipelineConfig
-from prefmoe.prefs.pool import dataset_metadata
 from prefmoe.rl.config import preset_config
 from prefmoe.rl.policy_run import train_policy
 from prefmoe.training.run import train_reward_model
-from tests.conftest import make_dataset
+from tests.cli.conftest import write_toy_files
 from tests.rl.conftest import hopper_random_dataset
-from tests.training.planted import action_sum_pool
 
 
 @pytest.fixture(scope="module")
@@ -26,12 +23,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A finished reward-model run, a finished policy run, a pipeline folder holding both, and a sweep folder."""
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("runs")
-    data = save_hdf5(make_dataset(n_episodes=6, length=30), tmp / "toy.hdf5")
-    ds = load_hdf5(data)
-    pool = action_sum_pool(ds, n_pairs=60, seg=8, noise=0.1)
-    pool.metadata = dataset_metadata(ds)
-    pool.save(tmp / "p.pool")
-    train_reward_model(ds, tmp / "p.pool", model="mr", preset="smoke", out=tmp / "reward", device="cpu",
+    data, pool = write_toy_files(tmp)
+    train_reward_model(data, pool, model="mr", preset="smoke", out=tmp / "reward", device="cpu",
                        train_overrides={"epochs": 1})
     train_policy(hopper_random_dataset(300), tmp / "policy", preset_config("smoke", algo="bc", steps=5,
                                                                           final_eval_episodes=1, device="cpu"),
@@ -44,7 +37,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     sweep = tmp / "sweep"
     (sweep / "results").mkdir(parents=True)
     (sweep / "spec.json").write_text("{}")
-    return {"data": data, "pool": tmp / "p.pool", "reward": tmp / "reward", "policy": tmp / "policy",
+    return {"data": data, "pool": pool, "reward": tmp / "reward", "policy": tmp / "policy",
             "pipeline": pipeline, "sweep": sweep}
 
 

@@ -262,3 +262,11 @@ def test_with_rewards_keeps_transitions_and_merges_metadata() -> None:
     assert relabeled.observations is ds.observations
     assert relabeled.metadata == {"env_id": "Toy-v0", "reward_model": "mr"}
     assert ds.rewards.sum() != 0
+
+
+def test_the_repr_shows_sizes_task_and_source_not_the_arrays() -> None:
+    ds = make_dataset(n_episodes=6, length=40)
+    ds.metadata["task"] = "hopper-medium-replay"
+    ds.infos["success"] = np.zeros(ds.n_transitions, bool)
+    assert repr(ds) == ("OfflineDataset(toy: 240 transitions in 6 episodes, obs_dim 5, act_dim 2, "
+                        "task hopper-medium-replay, infos success)")

@@ -136,3 +136,31 @@ def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path
                           _locator(tmp_path), log=lambda _m: None, progress=False)
     meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
     assert meta["stride"] == 20 and meta["exact"] is False and result["config"]["relabel_stride"] == 20
+
+
+def test_the_pipelines_scalars_go_to_each_stages_tensorboard_and_to_wandb_by_stage(button_press, tmp_path):
+    from prefmoe.training.scalar_log import WandbRun
+    from tests.training.test_scalar_log import FakeWandbRun
+
+    wandb = FakeWandbRun()
+    run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None, progress=False,
+                 tensorboard=True, wandb=WandbRun(wandb))
+    for stage in ("reward", "policy"):
+        assert list((tmp_path / "run" / stage / "tensorboard").glob("events.out.tfevents.*")), stage
+    keys = {k for row in wandb.logged for k in row}
+    assert {"reward/train/loss", "reward/step", "policy/eval/score", "policy/step"} <= keys
+
+
+def test_resume_point_names_the_kept_stages_and_the_policys_checkpoint(button_press, tmp_path):
+    from prefmoe.experiments.pipeline import resume_point
+    from prefmoe.rl.config import preset_config
+    from prefmoe.rl.policy_run import train_policy
+
+    root = tmp_path / "run"
+    run_pipeline(_config(button_press, stage="reward"), root, _locator(tmp_path), log=lambda _m: None,
+                 progress=False)
+    assert resume_point(root) == "the finished stages (pool, reward) are kept"
+    config = preset_config("smoke", steps=500, eval_episodes=0, device="cpu")
+    train_policy(load_dataset(button_press), root / "policy", config, progress=False, stop_after=300)
+    assert resume_point(root) == ("the finished stages (pool, reward) are kept; the policy resumes from step 250 of "
+                                  f"500 (its latest checkpoint, {root / 'policy' / 'checkpoints' / 'latest'})")

@@ -116,3 +116,10 @@ def test_with_labels_replaces_labels_and_validates(toy_dataset):
     assert flipped.source == "x"
     with pytest.raises(PrefMoEError, match="labels must be"):
         pool.with_labels(np.full(pool.n_labels, 2.0))
+
+
+def test_the_repr_shows_sizes_and_source_not_the_arrays(toy_dataset):
+    pool = make_pool(toy_dataset, n_pairs=60)
+    text = repr(pool)
+    assert text.startswith(f"PreferencePool({pool.source}: 60 labels of 60 pairs, segment_len 10, ")
+    assert "array" not in text and len(text) < 200

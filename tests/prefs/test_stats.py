@@ -91,3 +91,16 @@ def test_human_table_lists_the_main_numbers(toy_dataset):
     text = format_stats(pool_stats(make_pool(toy_dataset, redundancy=2)))
     for key in ("n_pairs", "tie_rate", "gt_agreement", "bayes_ceiling", "fleiss_kappa"):
         assert key in text
+
+
+def test_bayes_ceiling_range_is_the_best_predictors_accuracy_spread_on_these_labels():
+    p = np.full(25, 0.2)  # every label: the best predictor is right with probability 0.8
+    s = pool_stats(_pool(np.zeros(25), p_second=p))
+    half = 1.959963984540054 * math.sqrt(25 * 0.8 * 0.2) / 25
+    assert s["bayes_ceiling"] == pytest.approx(0.8) and s["bayes_ceiling_n"] == 25
+    assert s["bayes_ceiling_ci95"] == [pytest.approx(0.8 - half), pytest.approx(0.8 + half)]
+
+
+def test_bayes_ceiling_range_is_clipped_to_one():
+    s = pool_stats(_pool(np.zeros(4), p_second=np.full(4, 0.02)))
+    assert s["bayes_ceiling_ci95"][1] == 1.0

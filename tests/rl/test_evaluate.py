@@ -92,3 +92,38 @@ def test_an_episode_succeeds_if_success_is_truthy_at_any_step(monkeypatch: pytes
     result = evaluate_policy(actor, get_task("button-press"), n_episodes=3)
     assert result.successes == [True, True, True] and result.lengths == [10, 10, 10]
     assert result.summary(get_task("button-press"))["score"] == 100.0
+
+
+def test_evaluate_in_env_on_the_tasks_env_and_seeds_gives_evaluate_policys_episodes() -> None:
+    from prefmoe.envs.factory import make_env
+    from prefmoe.rl.evaluate import evaluate_in_env
+
+    actor = GaussianActor(11, 3, 16, 2, torch.Generator().manual_seed(0))
+    task = get_task("hopper-medium-replay")
+    reference = evaluate_policy(actor, task, n_episodes=2, run_seed=0, max_steps=60)
+    env = make_env(task, seed=EVAL_SEED_BASE)
+    result = evaluate_in_env(actor, env, n_episodes=2, seed=EVAL_SEED_BASE, max_steps=60)
+    env.close()
+    assert result.returns == reference.returns and result.lengths == reference.lengths
+    assert result.seeds == reference.seeds and result.metric == "return"
+
+
+def test_evaluate_in_env_takes_any_policy_with_sb3s_predict_and_clips_its_actions() -> None:
+    from prefmoe.rl.evaluate import evaluate_in_env
+
+    class TooLarge:
+        def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
+            return np.full(4, 5.0, np.float32), None
+
+    actions: list[np.ndarray] = []
+    env = _SucceedsOnceEnv()
+    step = env.step
+    env.step = lambda a: (actions.append(a), step(a))[1]  # type: ignore[method-assign]
+    result = evaluate_in_env(TooLarge(), env, n_episodes=2)
+    assert result.lengths == [10, 10] and result.successes == [True, True]
+    assert np.all(np.concatenate(actions) == 1.0)
+
+
+def test_an_eval_results_repr_is_one_short_line() -> None:
+    result = EvalResult("hopper", "normalized_score", returns=[1.0] * 500, lengths=[1] * 500, seeds=list(range(500)))
+    assert repr(result) == "EvalResult(hopper: 500 episodes, return mean 1.0 +- 0.0)"

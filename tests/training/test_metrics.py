@@ -60,3 +60,11 @@ def test_models_without_gates_report_no_routing(tmp_path) -> None:
     run = train_reward_model(ds, pool, model="mr", preset="smoke", out=tmp_path / "mr", device="cpu")
     m = evaluate_reward_model(run.model, run.config, ds, pool)
     assert m["routing"] is None and m["gt_accuracy"] is not None
+
+
+def test_the_ceilings_range_and_size_are_those_of_the_evaluated_validation_labels(prefmoe_run) -> None:
+    ds, pool, run = prefmoe_run
+    m = evaluate_reward_model(run.model, run.config, ds, pool, n_shuffles=0)
+    stats = pool_stats(pool.split(0.1, 0)[1])
+    assert m["bayes_ceiling_n"] == stats["bayes_ceiling_n"] == m["n_non_tie"]
+    assert m["bayes_ceiling_ci95"] == stats["bayes_ceiling_ci95"]

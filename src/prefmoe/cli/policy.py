@@ -7,11 +7,13 @@ import json
 from pathlib import Path
 
 from prefmoe.cli.dataset_arg import open_dataset
+from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
+from prefmoe.cli.progress import EpisodeProgress, resume_hint, say, show_bars
 from prefmoe.cli.run_arg import policy_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.rl.algorithm import ALGORITHMS
 from prefmoe.rl.config import PRESETS, preset_config
-from prefmoe.rl.policy_run import dataset_task, evaluate_run, run_status, seed_run_dirs, train_policies
+from prefmoe.rl.policy_run import dataset_task, evaluate_run, resume_point, run_status, seed_run_dirs, train_policies
 from prefmoe.rl.reward_scaling import SCALINGS
 
 
@@ -43,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="torch.compile the IQL update (the cpu and paper presets already do): 9-15%% more "
                         "updates/s measured here, after a 10-60 s compilation")
     t.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_logging_arguments(t, "also log the metrics.csv rows to OUT/tensorboard")
+    t.add_argument("--quiet", action="store_true", help="no progress bar and no progress lines")
     t.add_argument("--json", action="store_true", help="print the result JSON")
     t.set_defaults(func=run_train)
 
@@ -51,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("run", help="the run directory")
     e.add_argument("--episodes", type=int, help="episodes (default: the run's final-evaluation count)")
     e.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
+    e.add_argument("--quiet", action="store_true", help="no start line and no progress bar")
     e.add_argument("--json", action="store_true", help="print the evaluation JSON")
     e.set_defaults(func=run_eval)
 
@@ -68,38 +72,34 @@ def run_train(args: argparse.Namespace) -> int:
     run_dirs = [Path(args.out)] if args.seeds is None else seed_run_dirs(args.out, seeds)
     before = [run_status(d) for d in run_dirs]
     for run_dir, status in zip(run_dirs, before, strict=True):
-        if status["state"] == "interrupted":
-            print(f"{run_dir}: resuming at step {status['step']} of {status['steps']}")
-    results = train_policies(dataset, run_dirs, configs, task, progress=not args.quiet)
+        if status["state"] == "interrupted" and not args.quiet:
+            say(f"{run_dir}: resuming at step {status['step']} of {status['steps']}")
+    log = (lambda _msg: None) if args.quiet else say
+    wandb_config = {**configs[0].to_dict(), "seeds": seeds, "task": task.name, "dataset": str(dataset.source)}
+    with resume_hint(lambda: "; ".join(f"{d}: {resume_point(d)}" for d in run_dirs)), \
+            wandb_run(args, args.out, wandb_config) as wandb:
+        results = train_policies(dataset, run_dirs, configs, task, progress=show_bars(args.quiet), log=log,
+                                 tensorboard=args.tensorboard, wandb=wandb)
     if args.json:
         print(json.dumps(results[0] if args.seeds is None else dict(zip(map(str, run_dirs), results, strict=True)),
                          indent=2))
         return 0
     for run_dir, status, result in zip(run_dirs, before, results, strict=True):
         prefix = "already finished" if status["state"] == "finished" else "finished"
-        print(f"{run_dir}: {prefix}; {_summary(result)}")
+        print(f"{run_dir}: {prefix}; {result.headline()}")
     return 0
 
 
 def run_eval(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     args.run = policy_run(args.run)
-    result = evaluate_run(args.run, args.episodes)
+    shown = EpisodeProgress(args.run, args.quiet)
+    try:
+        result = evaluate_run(args.run, args.episodes, on_start=shown.start, on_episode=shown.episode)
+    finally:
+        shown.close()
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(f"{args.run}: {_summary(result)}")
+        print(f"{args.run}: {result.headline()}")
     return 0
-
-
-def _summary(result: dict) -> str:
-    if result.get("score") is None:
-        return f"{result['algo']} on {result['task']}, {result['step']} updates, no final evaluation"
-    lo, hi = result["ci95"]
-    text = (f"{result['algo']} on {result['task']} after {result['step']} updates: {result['metric']} "
-            f"{result['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {result['episodes']} episodes, "
-            f"return mean {result['return_mean']:.1f}")
-    best = result.get("best")
-    if best:
-        text += f"; best evaluation (optimistic) {best['score']:.1f} at step {best['step']}"
-    return text

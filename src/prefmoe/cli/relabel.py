@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from prefmoe.cli.progress import show_bars
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _progress(total: int, quiet: bool) -> Any:
-    if quiet or not sys.stderr.isatty():
+    if not show_bars(quiet):
         return None
     from tqdm import tqdm
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from typing import Any
 
 from prefmoe.cli.dataset_arg import open_dataset
+from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
+from prefmoe.cli.progress import resume_hint, show_bars
 from prefmoe.cli.run_arg import reward_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
@@ -42,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--seed", type=int, default=0, help="seed of initialization, split and shuffling (default 0)")
     tr.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
     tr.add_argument("--threads", type=int, metavar="N", help=f"{THREADS_HELP}; recorded in config.json")
-    tr.add_argument("--tensorboard", action="store_true", help="also log to RUN/tensorboard (needs tensorboard)")
+    add_logging_arguments(tr, "also log every epoch's metrics to RUN/tensorboard")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--json", action="store_true", help="print the summary as JSON")
     tr.set_defaults(func=run_train)
@@ -67,6 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     from prefmoe.training.run import check_model, train_reward_model
+    from prefmoe.training.run_dir import RunDir
 
     check_model(args.model)
     for flag in ("experts", "epochs", "batch_size"):
@@ -77,14 +79,16 @@ def run_train(args: argparse.Namespace) -> int:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise PrefMoEError(f"{args.out}: exists and is not a run directory")
     dataset = open_dataset(args.dataset)
-    result = train_reward_model(
-        dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
-        model_overrides={"experts": args.experts, "balance_coef": args.balance_coef},
-        train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
-                         "early_stopping": args.early_stopping, "precision": args.precision},
-        device=args.device, progress=not args.quiet and sys.stderr.isatty(), tensorboard=args.tensorboard,
-        filter_overrides={"uncertainty": args.rime_uncertainty},
-    )
+    wandb_config = {k: v for k, v in vars(args).items() if k not in ("func", "json", "quiet")}
+    with resume_hint(lambda: RunDir(args.out).resume_point()), wandb_run(args, args.out, wandb_config) as wandb:
+        result = train_reward_model(
+            dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
+            model_overrides={"experts": args.experts, "balance_coef": args.balance_coef},
+            train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+                             "early_stopping": args.early_stopping, "precision": args.precision},
+            device=args.device, progress=show_bars(args.quiet), tensorboard=args.tensorboard,
+            filter_overrides={"uncertainty": args.rime_uncertainty}, wandb=wandb,
+        )
     s = result.summary
     if args.json:
         print(json.dumps({"run": str(result.path), "already_finished": result.already_finished,
@@ -125,14 +129,22 @@ def _fmt(v: Any) -> str:
     return "n/a" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v))
 
 
+def ceiling_text(m: dict[str, Any]) -> str:
+    """The Bayes ceiling of the evaluated labels, named as the expectation it is, with its 95% range."""
+    ci = m.get("bayes_ceiling_ci95")
+    if m.get("bayes_ceiling") is None or not ci:
+        return f"Bayes ceiling {_fmt(m.get('bayes_ceiling'))}"
+    return (f"Bayes ceiling {m['bayes_ceiling']:.4f} (expected on these {m['bayes_ceiling_n']} labels; 95% range "
+            f"{ci[0]:.3f}-{ci[1]:.3f}, so a small split can exceed the expectation by chance)")
+
+
 def format_metrics(m: dict[str, Any]) -> str:
     f = _fmt
 
     lines = [
         f"run {m['run']} ({m['model']}) on {m['pool']} [{m['split']}: {m['n_labels']} labels, "
         f"{m['n_non_tie']} non-tie]",
-        f"  val loss {f(m['val_loss'])}   val accuracy {f(m['val_accuracy'])}   "
-        f"Bayes ceiling {f(m['bayes_ceiling'])}",
+        f"  val loss {f(m['val_loss'])}   val accuracy {f(m['val_accuracy'])}   {ceiling_text(m)}",
         f"  gt accuracy {f(m['gt_accuracy'])} (n={m['n_gt']})   return Spearman {f(m['return_spearman'])} "
         f"(n={m['n_segments']} segments)",
     ]

@@ -6,26 +6,39 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 from typing import Any
+
+from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
+from prefmoe.cli.progress import resume_hint, say, show_bars
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from prefmoe.config_base import field_type
     from prefmoe.experiments.pipeline import PipelineConfig
 
     p = sub.add_parser(
         "run", help="dataset -> preference pool -> reward model -> relabel -> IQL -> evaluation, resumable",
         description="Run the offline PbRL pipeline for one cell; rerunning the same command resumes it. With no "
-                    "arguments: button-press, a simulated 10-annotator crowd, PrefMoE, the cpu preset.",
+                    "arguments: button-press, a simulated 10-annotator crowd, PrefMoE, the cpu preset. Settings "
+                    "come from the defaults, then --config FILE, then the flags given.",
     )
     defaults = PipelineConfig()
-    p.add_argument("task", nargs="?", default=defaults.task, help=f"task name (default {defaults.task})")
+    # Every setting defaults to "not given" (SUPPRESS), so a flag overrides --config only where it was typed.
+    p.add_argument("task", nargs="?", default=argparse.SUPPRESS, help=f"task name (default {defaults.task})")
     for field in dataclasses.fields(PipelineConfig):
         if field.name == "task":
             continue
         flag = "--" + field.name.replace("_", "-")
-        kind = {"int": int, "float": float}.get(str(field.type).split(" ")[0], str)
-        p.add_argument(flag, type=kind, default=getattr(defaults, field.name), help=_doc(field.name))
+        kind, _ = field_type(field)
+        p.add_argument(flag, type=kind, default=argparse.SUPPRESS,
+                       help=f"{_doc(field.name)} (default {getattr(defaults, field.name)})".replace("%", "%%"))
+    p.add_argument("--config", metavar="FILE",
+                   help="settings from a JSON or YAML file (keys: the flags' names with underscores, e.g. "
+                        "reward_epochs); flags given on the command line override it")
     p.add_argument("--out", default=None, help="run folder (default runs/<task>-<model>-<preset>-s<seed>)")
+    add_logging_arguments(p, "also log the reward model's and the policy's scalars to OUT/reward/tensorboard and "
+                             "OUT/policy/tensorboard")
     p.add_argument("--json", action="store_true", help="print result.json instead of the summary")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -47,13 +60,14 @@ def _doc(name: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from prefmoe.data.locate import DataLocator
-    from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
+    from prefmoe.experiments.pipeline import PipelineConfig, resume_point, run_pipeline
 
-    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(PipelineConfig)}
-    config = PipelineConfig(**values)
+    config = PipelineConfig(**pipeline_settings(args))
     out = args.out or os.path.join("runs", f"{config.task}-{config.model}-{config.preset}-s{config.seed}")
-    log = (lambda _msg: None) if args.json else (lambda msg: print(msg, flush=True))
-    result = run_pipeline(config, out, DataLocator.from_env(os.environ), log=log, progress=not args.quiet)
+    log = (lambda _msg: None) if args.json else (lambda msg: say(msg, sys.stdout))
+    with resume_hint(lambda: resume_point(out)), wandb_run(args, out, config.to_dict()) as wandb:
+        result = run_pipeline(config, out, DataLocator.from_env(os.environ), log=log, progress=show_bars(args.quiet),
+                              tensorboard=args.tensorboard, wandb=wandb)
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:
@@ -61,8 +75,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def pipeline_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The PipelineConfig values of a `prefmoe run` call: --config FILE's, then the flags given on the line."""
+    from prefmoe.experiments.pipeline import PipelineConfig
+
+    values = PipelineConfig.values_from_file(args.config) if args.config else {}
+    values.update({f.name: getattr(args, f.name) for f in dataclasses.fields(PipelineConfig) if hasattr(args, f.name)})
+    return values
+
+
 def format_summary(result: dict[str, Any], out: str) -> str:
     """The one-screen summary of a pipeline run."""
+    from prefmoe.experiments.pipeline import STAGES
+
     cfg = result["config"]
     lines = [f"prefmoe run: {cfg['task']}  model {cfg['model']}  preset {cfg['preset']}  seed {cfg['seed']}  -> {out}"]
     ds = result["dataset"]
@@ -72,14 +97,18 @@ def format_summary(result: dict[str, Any], out: str) -> str:
     lines.append(f"  dataset   {ds['n_transitions']:,} transitions, {ds['n_episodes']} episodes; {behaviour_text}")
     if "pool" in result:
         p = result["pool"]
+        n = f"its {p['bayes_ceiling_n']} non-tie labels" if p.get("bayes_ceiling_n") else "the whole pool"
         lines.append(f"  labels    {p['n_pairs']} pairs from {p['n_annotators']} annotators; tie rate "
                      f"{_pct(p['tie_rate'])}, agreement with the task reward {_pct(p['gt_agreement'])}, "
-                     f"Bayes ceiling {_pct(p['bayes_ceiling'])}")
+                     f"pool Bayes ceiling {_pct(p['bayes_ceiling'])} (expected over {n})")
     if "reward" in result:
         r = result["reward"]
-        lines.append(f"  reward    validation accuracy {_pct(r.get('val_accuracy'))} (ceiling "
-                     f"{_pct(r.get('bayes_ceiling'))}), task-reward accuracy {_pct(r.get('gt_accuracy'))}, "
-                     f"return Spearman {_num(r.get('return_spearman'))}")
+        ci = r.get("bayes_ceiling_ci95")
+        spread = f", 95% range {_pct(ci[0])}-{_pct(ci[1])}" if ci else ""
+        n = f"{r['bayes_ceiling_n']} " if r.get("bayes_ceiling_n") else ""
+        lines.append(f"  reward    validation accuracy {_pct(r.get('val_accuracy'))} (Bayes ceiling of the same "
+                     f"{n}validation labels {_pct(r.get('bayes_ceiling'))}{spread}), task-reward accuracy "
+                     f"{_pct(r.get('gt_accuracy'))}, return Spearman {_num(r.get('return_spearman'))}")
         routing = r.get("routing")
         if routing:
             util = ", ".join(f"{u:.2f}" for u in routing.get("utilization") or [])
@@ -106,7 +135,7 @@ def format_summary(result: dict[str, Any], out: str) -> str:
                          f"{best.get('step')} (optimistic: chosen after the fact)")
     if "stages" in result:
         total = sum(s["seconds"] for s in result["stages"].values())
-        order = {name: i for i, name in enumerate(("pool", "reward", "relabel", "policy"))}
+        order = {name: i for i, name in enumerate(STAGES)}
         stages = sorted(result["stages"].items(), key=lambda kv: order.get(kv[0], len(order)))
         lines.append(f"  time      {total / 60:.1f} min in stages " +
                      ", ".join(f"{k} {v['seconds']:.0f}s" for k, v in stages))

@@ -127,6 +127,13 @@ class OfflineDataset:
     def __len__(self) -> int:
         return self.n_transitions
 
+    def __repr__(self) -> str:
+        """Sizes, task and source (the dataclass repr would print every array)."""
+        task = self.metadata.get("task") or self.env_id
+        infos = f", infos {', '.join(sorted(self.infos))}" if self.infos else ""
+        return (f"OfflineDataset({self.source}: {self.n_transitions:,} transitions in {self.n_episodes} episodes, "
+                f"obs_dim {self.obs_dim}, act_dim {self.act_dim}{f', task {task}' if task else ''}{infos})")
+
     # ----------------------------------------------------------------- episodes
     @property
     def episode_starts(self) -> np.ndarray:

@@ -35,16 +35,22 @@ from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.relabel.relabel import relabel_dataset
+from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import preset_config
+from prefmoe.rl.policy_run import resume_point as policy_resume_point
 from prefmoe.rl.policy_run import train_policy
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
+from prefmoe.training.run_dir import RunDir
+from prefmoe.training.scalar_log import WandbRun
 
 ORACLE = "oracle"  # IQL on the dataset's true reward
 ZERO = "zero"  # IQL on a constant reward: what the data's terminals and the behaviour teach without any reward
 BC = "bc"  # behaviour cloning: no reward at all
 REFERENCE_METHODS = (ORACLE, ZERO, BC)
 REWARD_DIR, POLICY_DIR = "reward", "policy"  # the reward-model run and the policy run inside a pipeline folder
+STAGES = ("pool", "reward", "relabel", "policy")
+"""The stages of a pipeline run, in order (stages.json records the finished ones)."""
 
 
 @dataclass(frozen=True)
@@ -179,9 +185,29 @@ class Stages:
         self.log(f"[{name}] done in {self.done[name]['seconds']:.1f} s")
 
 
+class PipelineResult(ResultDict):
+    """result.json of a pipeline run, with a one-line repr."""
+
+    def headline(self) -> str:
+        c = self["config"]
+        text = f"{c['task']} {c['model']} {c['preset']} seed {c['seed']}"
+        if self.get("reward"):
+            text += f"; reward validation accuracy {self['reward']['val_accuracy']:.3f}"
+        if self.get("eval"):
+            e = self["eval"]
+            text += f"; policy {e['metric']} {e['score']:.1f} over {e['episodes']} episodes"
+        return text
+
+
 def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
-                 log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
-    """Run (or resume) one cell into `out`; returns result.json's content."""
+                 log: Callable[[str], None] = print, progress: bool = True, tensorboard: bool = False,
+                 wandb: WandbRun | None = None) -> PipelineResult:
+    """Run (or resume) one cell into `out`; returns result.json's content.
+
+    `log` gets a line per stage (and the policy stage's compile and evaluation lines), `progress` draws bars on
+    stderr; `tensorboard` logs the reward model's and the policy's scalars to reward/tensorboard and
+    policy/tensorboard, `wandb` to that W&B run under `reward/` and `policy/`.
+    """
     task = config.validate()
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
@@ -202,7 +228,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     data_path = find_or_build_dataset(task, locator, config.dataset, progress=progress)
     dataset = load_dataset(data_path)
     behaviour = summarize(dataset, task)
-    result: dict[str, Any] = {"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}}
+    result = PipelineResult({"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}})
 
     policy_data = dataset
     if config.model == ZERO:
@@ -213,7 +239,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path))
         pool = PreferencePool.load(pool_path, dataset)
         result["pool"] = {k: v for k, v in pool_stats(pool).items()
-                          if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling")}
+                          if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling",
+                                   "bayes_ceiling_n")}
         model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
         train_overrides = {"epochs": config.reward_epochs}
         metrics_path = root / "reward_metrics.json"
@@ -221,7 +248,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         def reward_stage() -> None:
             run = train_reward_model(dataset, pool, model=config.model, preset=config.preset, out=reward_dir,
                                      seed=config.seed, model_overrides=model_overrides,
-                                     train_overrides=train_overrides, device=config.device, progress=progress)
+                                     train_overrides=train_overrides, device=config.device, progress=progress,
+                                     tensorboard=tensorboard, wandb=None if wandb is None else wandb.scoped("reward/"))
             write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
 
         stages.run("reward", metrics_path, reward_stage)
@@ -245,11 +273,25 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                         seed=config.seed, device=config.device)
     policy_dir = root / POLICY_DIR
     stages.run("policy", policy_dir / "result.json",
-               lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress))
+               lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress, log=log,
+                                    tensorboard=tensorboard, wandb=None if wandb is None else wandb.scoped("policy/")))
     result["eval"] = json.loads((policy_dir / "result.json").read_text())
     result["stages"] = stages.done
     write_json(root / "result.json", result)
     return result
+
+
+def resume_point(out: str | Path) -> str:
+    """Where rerunning the pipeline into `out` starts, in words: the stages it keeps and where the next resumes."""
+    root = Path(out)
+    done = json.loads((root / "stages.json").read_text()) if (root / "stages.json").exists() else {}
+    kept = [name for name in STAGES if name in done]
+    text = f"the finished stages ({', '.join(kept)}) are kept" if kept else "no stage had finished"
+    if "reward" not in done and (root / REWARD_DIR / "config.json").exists():
+        return f"{text}; the reward model resumes from {RunDir(root / REWARD_DIR).resume_point()}"
+    if "policy" not in done and (root / POLICY_DIR / "config.json").exists():
+        return f"{text}; the policy resumes from {policy_resume_point(root / POLICY_DIR)}"
+    return text
 
 
 def _behaviour(summary: dict[str, Any]) -> dict[str, Any]:

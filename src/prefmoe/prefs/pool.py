@@ -57,6 +57,14 @@ class PreferencePool:
     def __len__(self) -> int:
         return self.n_labels
 
+    def __repr__(self) -> str:
+        """Sizes and source (the dataclass repr would print every array)."""
+        annotators = int(np.unique(self.annotators()[self.annotators() >= 0]).size)
+        truth = ", with ground truth" if self.has_ground_truth else ""
+        return (f"PreferencePool({self.source}: {self.n_labels:,} labels of {self.n_pairs:,} pairs, segment_len "
+                f"{self.segment_len}, {annotators} annotators, tie rate {float(np.mean(self.label == TIE)):.3f}"
+                f"{truth})")
+
     # ----------------------------------------------------------------- validation
     def validate(self, dataset: OfflineDataset | None = None) -> None:
         """Raise PrefMoEError unless arrays agree, labels are in {0, 0.5, 1} and, given `dataset`, the pool

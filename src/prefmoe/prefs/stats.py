@@ -16,7 +16,11 @@ Definitions (NaN / JSON null wherever the pool lacks what a statistic needs):
 - `n_types` and `type_entropy_bits`: distinct latent types among the annotators, and the entropy (bits) of the
   annotators' type frequencies.
 - `bayes_ceiling`: mean over non-tie labels of max(p, 1 - p), p = `p_second` = P[label = second | not a tie]
-  from the simulator: the accuracy of the best possible predictor of each label, given the crowd's randomness.
+  from the simulator: the accuracy the best possible predictor of each label can expect, given the crowd's
+  randomness. It is an expectation: on n labels that predictor's own accuracy is a sum of n Bernoulli(max(p, 1 - p))
+  draws over n, so `bayes_ceiling_ci95` is the range it falls in with 95% probability (mean +- 1.96 sqrt(sum q (1 -
+  q)) / n, q = max(p, 1 - p), clipped to [0, 1]) and `bayes_ceiling_n` is n. A model's accuracy on a small split can
+  exceed the expectation by chance, within about that range; on 23 labels it is about +- 0.15 wide.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 from prefmoe.prefs.pool import TIE, PreferencePool
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
+Z95 = 1.959963984540054  # the standard normal's 97.5% quantile
 
 
 def pool_stats(pool: PreferencePool) -> dict[str, Any]:
@@ -55,16 +60,23 @@ def pool_stats(pool: PreferencePool) -> dict[str, Any]:
     out.update(_gt_stats(pool, label, ann))
     out.update(_type_stats(pool, ann))
     out.update(_redundancy_stats(pool, label, ann, pair_ids))
-    if pool.p_second is not None:
-        p = pool.p_second.astype(np.float64)[non_tie]
-        p = p[np.isfinite(p)]
-        out["bayes_ceiling"] = _mean(np.maximum(p, 1.0 - p))
-    else:
-        out["bayes_ceiling"] = math.nan
+    out.update(_bayes_ceiling(pool, non_tie))
     # Simulated pools know why labels disagree with the teacher (latent types vs noise).
     truth = pool.metadata.get("crowd_truth", {}) if isinstance(pool.metadata.get("crowd_truth"), dict) else {}
     out["disagreement_sources"] = truth.get("disagreement")
     return out
+
+
+def _bayes_ceiling(pool: PreferencePool, non_tie: np.ndarray) -> dict[str, Any]:
+    if pool.p_second is None:
+        return {"bayes_ceiling": math.nan, "bayes_ceiling_ci95": None, "bayes_ceiling_n": 0}
+    p = pool.p_second.astype(np.float64)[non_tie]
+    q = np.maximum(p, 1.0 - p)[np.isfinite(p)]
+    if q.size == 0:
+        return {"bayes_ceiling": math.nan, "bayes_ceiling_ci95": None, "bayes_ceiling_n": 0}
+    mean, half = float(q.mean()), Z95 * math.sqrt(float((q * (1.0 - q)).sum())) / q.size
+    return {"bayes_ceiling": mean, "bayes_ceiling_ci95": [max(0.0, mean - half), min(1.0, mean + half)],
+            "bayes_ceiling_n": int(q.size)}
 
 
 def _gt_stats(pool: PreferencePool, label: np.ndarray, ann: np.ndarray) -> dict[str, Any]:
@@ -203,6 +215,8 @@ def format_stats(stats: dict[str, Any]) -> str:
             else:
                 text = "  ".join(f"{k}: {fmt(v)}" for k, v in value.items())
             rows.append((key, text))
+        elif isinstance(value, list):
+            rows.append((key, " - ".join(fmt(v) for v in value)))
         else:
             rows.append((key, fmt(value)))
     width = max(len(k) for k, _ in rows)

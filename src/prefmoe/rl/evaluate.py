@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
-import torch
 
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import SUCCESS_RATE, TaskSpec
@@ -72,6 +73,13 @@ class EvalResult:
     def episodes(self) -> int:
         return len(self.returns)
 
+    def __repr__(self) -> str:
+        returns = np.asarray(self.returns, dtype=np.float64)
+        success = "" if self.successes is None else f", success rate {100 * np.mean(self.successes):.1f}%"
+        spread = f" +- {returns.std():.1f}" if returns.size else ""
+        return (f"EvalResult({self.task}: {self.episodes} episodes, return mean "
+                f"{returns.mean() if returns.size else float('nan'):.1f}{spread}{success})")
+
     def scores(self, task: TaskSpec) -> np.ndarray:
         """(E,) per-episode score in percent: normalized score, or 100 * success."""
         if self.metric == SUCCESS_RATE:
@@ -97,45 +105,71 @@ class EvalResult:
         return out
 
 
+EpisodeCallback = Callable[[int, float], None]
+"""Called after each episode with its index and return (progress display)."""
+
+
 def evaluate_policy(actor: GaussianActor, task: TaskSpec, n_episodes: int, run_seed: int = 0,
-                    max_steps: int | None = None) -> EvalResult:
+                    max_steps: int | None = None, on_episode: EpisodeCallback | None = None) -> EvalResult:
     """Roll out the policy mean for `n_episodes` seeded episodes (each up to the task's horizon or `max_steps`)."""
     if n_episodes < 1:
         raise PrefMoEError(f"evaluation needs at least one episode, got {n_episodes}")
     seeds = eval_seeds(run_seed, n_episodes)
     limit = task.horizon if max_steps is None else min(max_steps, task.horizon)
-    device = actor.obs_mean.device
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # MetaWorld warns about its observation-space bounds on every reset
-        return _rollouts(actor, task, EVAL_SEED_BASE + 1000 * run_seed, seeds, limit, device)
-
-
-def _rollouts(actor: GaussianActor, task: TaskSpec, env_seed: int, seeds: list[int], limit: int,
-              device: torch.device) -> EvalResult:
-    env = make_env(task, seed=env_seed)
-    low = np.asarray(env.action_space.low, dtype=np.float32)
-    high = np.asarray(env.action_space.high, dtype=np.float32)
-    returns, lengths, successes = [], [], []
     was_training = actor.training
     actor.eval()
+    env = make_env(task, seed=EVAL_SEED_BASE + 1000 * run_seed)
     try:
-        for seed in seeds:
-            obs, _ = env.reset(seed=seed)
-            total, success, t = 0.0, False, 0
-            while t < limit:
-                obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=device).unsqueeze(0)
-                action = actor.act(obs_t)[0].cpu().numpy()  # (A,)
-                obs, reward, terminated, truncated, info = env.step(np.clip(action, low, high))
-                total += float(reward)
-                success = success or bool(info.get("success", False))
-                t += 1
-                if terminated or truncated:
-                    break
-            returns.append(total)
-            lengths.append(t)
-            successes.append(success)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # MetaWorld warns about its observation-space bounds on every reset
+            returns, lengths, successes = _rollouts(actor, env, seeds, limit, on_episode)
     finally:
         env.close()
         actor.train(was_training)
     return EvalResult(task=task.name, metric=task.metric, returns=returns, lengths=lengths, seeds=seeds,
                       successes=successes if task.metric == SUCCESS_RATE else None)
+
+
+def evaluate_in_env(policy: Any, env: gym.Env, n_episodes: int = 10, seed: int | None = 0,
+                    max_steps: int | None = None, on_episode: EpisodeCallback | None = None) -> EvalResult:
+    """Roll out `policy` for `n_episodes` episodes of any gymnasium environment (Stable-Baselines3's
+    evaluate_policy, with this module's result): `policy` is anything with SB3's `predict(obs, deterministic=True)
+    -> (action, state)`, such as the actor `load_policy` returns or an SB3 model. Episode i resets with seed
+    `seed + i` (`seed=None`: unseeded), runs until the environment ends it or for `max_steps`, and its actions are
+    clipped to a Box action space; the environment is left open. SB3's (mean_reward, std_reward) are
+    `np.mean(result.returns)`, `np.std(result.returns)`; `result.successes` holds `info["success"]` per episode.
+    """
+    if n_episodes < 1:
+        raise PrefMoEError(f"evaluation needs at least one episode, got {n_episodes}")
+    seeds: list[int | None] = [None if seed is None else seed + i for i in range(n_episodes)]
+    returns, lengths, successes = _rollouts(policy, env, seeds, max_steps, on_episode)
+    spec = getattr(env, "spec", None)
+    name = spec.id if spec is not None else type(getattr(env, "unwrapped", env)).__name__
+    return EvalResult(task=name, metric="return", returns=returns, lengths=lengths,
+                      seeds=[s for s in seeds if s is not None], successes=successes)
+
+
+def _rollouts(policy: Any, env: gym.Env, seeds: Sequence[int | None], limit: int | None,
+              on_episode: EpisodeCallback | None) -> tuple[list[float], list[int], list[bool]]:
+    """(returns, lengths, successes) of one episode per reset seed, acting with `policy.predict`."""
+    space = env.action_space
+    bounds = (np.asarray(space.low, np.float32), np.asarray(space.high, np.float32)) if isinstance(
+        space, gym.spaces.Box) else None
+    returns, lengths, successes = [], [], []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        total, success, t = 0.0, False, 0
+        while limit is None or t < limit:
+            action, _ = policy.predict(obs, deterministic=True)  # (A,)
+            obs, reward, terminated, truncated, info = env.step(action if bounds is None else np.clip(action, *bounds))
+            total += float(reward)
+            success = success or bool(info.get("success", False))
+            t += 1
+            if terminated or truncated:
+                break
+        returns.append(total)
+        lengths.append(t)
+        successes.append(success)
+        if on_episode is not None:
+            on_episode(len(returns) - 1, total)
+    return returns, lengths, successes

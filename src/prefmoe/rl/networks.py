@@ -9,11 +9,13 @@ nn.Linear default, uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and bias
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from torch import nn
 
+from prefmoe.errors import PrefMoEError
 from prefmoe.rl.config import IQLConfig
 
 
@@ -125,6 +127,21 @@ class GaussianActor(nn.Module):
     def act(self, obs: torch.Tensor) -> torch.Tensor:
         """Raw observations (B, obs_dim) -> the policy mean (B, act_dim) in [-1, 1]."""
         return self.mean((obs - self.obs_mean) / self.obs_std)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+                ) -> tuple[np.ndarray, None]:
+        """Stable-Baselines3's call, `action, _ = policy.predict(obs)`: the policy mean of one raw observation
+        (obs_dim,) -> (act_dim,), or of a batch (B, obs_dim) -> (B, act_dim), numpy in and out, float32; no
+        recurrent state. Only the deterministic action is offered (IQL's evaluations use the mean)."""
+        if not deterministic:
+            raise PrefMoEError("GaussianActor.predict: only deterministic=True (the policy mean) is offered")
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_mean.shape[0]:
+            raise PrefMoEError(f"GaussianActor.predict: expected observations of shape ({self.obs_mean.shape[0]},) "
+                               f"or (B, {self.obs_mean.shape[0]}), got {obs.shape}")
+        batch = torch.as_tensor(obs, device=self.obs_mean.device)
+        action = self.act(batch.unsqueeze(0) if obs.ndim == 1 else batch)
+        return (action[0] if obs.ndim == 1 else action).cpu().numpy(), None
 
 
 class Dense(NamedTuple):

@@ -21,7 +21,8 @@ import io
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,17 +32,20 @@ from tqdm import tqdm
 
 from prefmoe.atomic import write_json, write_text
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
+from prefmoe.config_base import read_config_file
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.device import resolve_device
 from prefmoe.envs.tasks import TASKS, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
+from prefmoe.result_dict import ResultDict
 from prefmoe.rl.algorithm import OfflineAlgorithm, make_algorithm
 from prefmoe.rl.config import IQLConfig, resolve_config
-from prefmoe.rl.evaluate import evaluate_policy
+from prefmoe.rl.evaluate import EpisodeCallback, evaluate_policy
 from prefmoe.rl.multiseed import StackedIQL
 from prefmoe.rl.networks import GaussianActor
 from prefmoe.rl.replay import Batch, TransitionBuffer, observation_stats
 from prefmoe.rl.reward_scaling import fit_reward_scaling
+from prefmoe.training.scalar_log import ScalarWriter, WandbRun, open_scalar_writer
 
 CONFIG = "config.json"
 METRICS = "metrics.csv"
@@ -49,6 +53,24 @@ RESULT = "result.json"
 CHECKPOINT = "checkpoints/latest"
 POLICY = "policy"
 EVAL_COLUMNS = ("eval/score", "eval/return_mean", "eval/episodes")
+
+
+class PolicyResult(ResultDict):
+    """result.json of a policy run (or the state of an interrupted one), with a one-line repr."""
+
+    def headline(self) -> str:
+        if self.get("state") == "interrupted":
+            return f"interrupted at step {self['step']} of {self['steps']}"
+        if self.get("score") is None:
+            return f"{self['algo']} on {self['task']}, {self['step']} updates, no final evaluation"
+        lo, hi = self["ci95"]
+        text = (f"{self['algo']} on {self['task']} after {self['step']} updates: {self['metric']} "
+                f"{self['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {self['episodes']} episodes, "
+                f"return mean {self['return_mean']:.1f}")
+        best = self.get("best")
+        if best:
+            text += f"; best evaluation (optimistic) {best['score']:.1f} at step {best['step']}"
+        return text
 
 
 def dataset_task(dataset: OfflineDataset, task: str | None = None) -> TaskSpec:
@@ -80,11 +102,8 @@ def read_run_config(run_dir: str | Path) -> dict[str, Any]:
     path = Path(run_dir) / CONFIG
     if not path.exists():
         raise PrefMoEError(f"{run_dir}: not a policy run (no {CONFIG})")
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise PrefMoEError(f"{path}: unreadable JSON ({str(exc).splitlines()[0][:100]})") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict) or "task" not in doc:
+    doc = read_config_file(path)
+    if not isinstance(doc.get("config"), dict) or "task" not in doc:
         raise PrefMoEError(f"{run_dir}: not a policy run (its {CONFIG} holds no IQL config and task)")
     return doc
 
@@ -105,14 +124,18 @@ def run_status(run_dir: str | Path) -> dict[str, Any]:
 
 
 def train_policy(dataset: OfflineDataset, run_dir: str | Path, config: IQLConfig, task: TaskSpec | None = None,
-                 progress: bool = True, stop_after: int | None = None,
-                 eval_max_steps: int | None = None) -> dict[str, Any]:
+                 progress: bool = True, stop_after: int | None = None, eval_max_steps: int | None = None, *,
+                 log: Callable[[str], None] | None = None, tensorboard: bool = False,
+                 wandb: WandbRun | None = None) -> PolicyResult:
     """Train (or resume, or just report) the run in `run_dir`; returns result.json's content.
 
-    `stop_after` ends the call after that many updates without a final checkpoint, as a kill would (tests);
-    `eval_max_steps` caps evaluation episodes (tests). A finished run is returned as it is.
+    `progress` draws a bar on stderr; `log` gets a line when the update is compiled and at every evaluation;
+    `tensorboard` also logs the metrics.csv rows to `run_dir/tensorboard`, `wandb` to that W&B run
+    (prefmoe.training.scalar_log). `stop_after` ends the call after that many updates without a final checkpoint,
+    as a kill would (tests); `eval_max_steps` caps evaluation episodes (tests). A finished run is returned as it is.
     """
-    return train_policies(dataset, [run_dir], [config], task, progress, stop_after, eval_max_steps)[0]
+    return train_policies(dataset, [run_dir], [config], task, progress, stop_after, eval_max_steps, log=log,
+                          tensorboard=tensorboard, wandb=wandb)[0]
 
 
 def seed_run_dirs(out: str | Path, seeds: Sequence[int]) -> list[Path]:
@@ -122,7 +145,8 @@ def seed_run_dirs(out: str | Path, seeds: Sequence[int]) -> list[Path]:
 
 def train_policies(dataset: OfflineDataset, run_dirs: Sequence[str | Path], configs: Sequence[IQLConfig],
                    task: TaskSpec | None = None, progress: bool = True, stop_after: int | None = None,
-                   eval_max_steps: int | None = None) -> list[dict[str, Any]]:
+                   eval_max_steps: int | None = None, *, log: Callable[[str], None] | None = None,
+                   tensorboard: bool = False, wandb: WandbRun | None = None) -> list[PolicyResult]:
     """train_policy for several runs of one cell (configs that differ only in `seed`), trained in this process as
     one batched model (prefmoe.rl.multiseed); returns each run's result (or interrupted status), in order.
 
@@ -130,24 +154,27 @@ def train_policies(dataset: OfflineDataset, run_dirs: Sequence[str | Path], conf
     format; `prefmoe policy eval` reads it, and train_policy can resume it alone), trained as the separate run with
     its seed would be up to floating-point reassociation: the same initial networks, batches and evaluation
     episodes. Finished runs are returned as they are; the others resume together from their checkpoints, which
-    must be at the same step. BC runs (no batched form; they are cheap) are trained one after another.
+    must be at the same step. BC runs (no batched form; they are cheap) are trained one after another. With
+    several runs, each logs to W&B under the prefix `seed<N>/`.
     """
+    report = _Report(log or (lambda _msg: None), tensorboard, wandb)
     run_dirs = [Path(d) for d in run_dirs]
     task = task or dataset_task(dataset)
     configs = [resolve_config(c, task) for c in configs]
     _check_one_cell(run_dirs, configs)
     if len(configs) > 1 and configs[0].algo != "iql":
-        return [train_policies(dataset, [d], [c], task, progress, stop_after, eval_max_steps)[0]
+        return [train_policies(dataset, [d], [c], task, progress, stop_after, eval_max_steps, log=log,
+                               tensorboard=tensorboard, wandb=_seed_wandb(wandb, c.seed))[0]
                 for d, c in zip(run_dirs, configs, strict=True)]
     results: dict[int, dict[str, Any]] = {}
     for i, (run_dir, config) in enumerate(zip(run_dirs, configs, strict=True)):
         if (run_dir / RESULT).exists():
             _check_same_run(run_dir, config, dataset)
-            results[i] = json.loads((run_dir / RESULT).read_text())
+            results[i] = PolicyResult(json.loads((run_dir / RESULT).read_text()))
     todo = [i for i in range(len(run_dirs)) if i not in results]
     if todo:
         trained = _train([run_dirs[i] for i in todo], [configs[i] for i in todo], dataset, task, progress,
-                         stop_after, eval_max_steps)
+                         stop_after, eval_max_steps, report)
         results.update(zip(todo, trained, strict=True))
     return [results[i] for i in range(len(run_dirs))]
 
@@ -192,8 +219,25 @@ class _Single:
         return self.algo.state_dict()
 
 
+@dataclass(frozen=True)
+class _Report:
+    """What a training call reports besides its files: lines for the user, scalars for TensorBoard / W&B."""
+
+    log: Callable[[str], None]
+    tensorboard: bool
+    wandb: WandbRun | None
+
+    def writer(self, run_dir: Path, seed: int, several: bool) -> ScalarWriter | None:
+        return open_scalar_writer(run_dir, self.tensorboard, _seed_wandb(self.wandb, seed) if several else self.wandb)
+
+
+def _seed_wandb(wandb: WandbRun | None, seed: int) -> WandbRun | None:
+    """The W&B run of one seed among several trained by one call: its tags under `seed<N>/`."""
+    return None if wandb is None else wandb.scoped(f"seed{seed}/")
+
+
 def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDataset, task: TaskSpec, progress: bool,
-           stop_after: int | None, eval_max_steps: int | None) -> list[dict[str, Any]]:
+           stop_after: int | None, eval_max_steps: int | None, report: _Report) -> list[PolicyResult]:
     config = configs[0]  # every setting but the seed is shared
     device = resolve_device(config.device)
     scaling = fit_reward_scaling(config.reward_scaling, dataset, task)
@@ -218,6 +262,17 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
     generators = [r.sample_gen for r in runs]
     metric_names = runs[0].algo.metric_names
     columns = ["step", "kind", "wall_s", "updates_per_s", *metric_names, "charts/actor_lr", *EVAL_COLUMNS]
+    writers = [report.writer(r.dir, r.config.seed, len(runs) > 1) for r in runs]
+
+    def add_row(i: int, row: dict[str, Any]) -> None:
+        runs[i].rows.append(row)
+        write_text(runs[i].dir / METRICS, _csv(columns, runs[i].rows))
+        writer = writers[i]
+        if writer is not None:
+            for key, value in row.items():
+                if key not in ("step", "kind", "wall_s") and value is not None:
+                    writer.add_scalar(key if "/" in key else f"charts/{key}", value, row["step"])
+            writer.flush()
 
     def save_state() -> None:
         for i, run in enumerate(runs):
@@ -229,10 +284,11 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
         run = runs[i]
         result = evaluate_policy(algo.actor(i), task, n_episodes, run.config.seed, eval_max_steps).summary(task)
         result["step"] = step
-        run.rows.append({"step": step, "kind": kind, "wall_s": round(time.perf_counter() - t0, 3),
-                         "eval/score": result["score"], "eval/return_mean": result["return_mean"],
-                         "eval/episodes": result["episodes"]})
-        write_text(run.dir / METRICS, _csv(columns, run.rows))
+        add_row(i, {"step": step, "kind": kind, "wall_s": round(time.perf_counter() - t0, 3),
+                    "eval/score": result["score"], "eval/return_mean": result["return_mean"],
+                    "eval/episodes": result["episodes"]})
+        report.log(f"{run.dir}: step {step} of {config.steps}, {'final ' if kind == 'final' else ''}evaluation: "
+                   f"{task.metric.replace('_', ' ')} {result['score']:.1f} over {result['episodes']} episodes")
         return result
 
     t0 = time.perf_counter()
@@ -241,45 +297,60 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
     end = config.steps if stop_after is None else min(config.steps, step + stop_after)
     desc = f"{config.algo} {task.name}" + (f" x{len(runs)} seeds" if len(runs) > 1 else "")
     bar = tqdm(total=config.steps, initial=step, desc=desc, file=sys.stderr, disable=not progress, dynamic_ncols=True)
+    compiling = config.compile and config.algo == "iql" and step < end
+    if compiling:  # the first update compiles (10-60 s on CPU): say so instead of sitting at 0
+        report.log(f"{desc}: compiling the update with torch.compile (once per process, 10-60 s on CPU)")
+        bar.set_description(f"{desc} (compiling the update)")
     try:
         while step < end:
             batch = (buffer.sample(config.batch_size, generators[0]) if len(runs) == 1
                      else buffer.sample_members(config.batch_size, generators))
+            t_update = time.perf_counter()
             acc += algo.update(batch, step)
+            if compiling:
+                compiling = False
+                report.log(f"{desc}: update compiled in {time.perf_counter() - t_update:.1f} s")
+                bar.set_description(desc)
             step += 1
             n_acc += 1
             bar.update(1)
             if step % config.log_every == 0 or step == config.steps:
                 now = time.perf_counter()
                 means = (acc / n_acc).tolist()
-                for run, member_means in zip(runs, means, strict=True):
+                for i, member_means in enumerate(means):
                     row = {"step": step, "kind": "train", "wall_s": round(now - t0, 3),
                            "updates_per_s": round(n_acc / max(now - t_log, 1e-9), 1),
                            "charts/actor_lr": algo.optimizer.param_groups[-1]["lr"]}
                     row.update(dict(zip(metric_names, member_means, strict=True)))
-                    run.rows.append(row)
-                    write_text(run.dir / METRICS, _csv(columns, run.rows))
+                    add_row(i, row)
                 bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in zip(metric_names[:3], means[0],
                                                                            strict=False)})
                 acc.zero_()
                 n_acc, t_log = 0, now
             periodic = config.eval_every > 0 and config.eval_episodes > 0 and step % config.eval_every == 0
             if periodic and step < config.steps:
+                bar.set_description(f"{desc} evaluating")
                 for i, run in enumerate(runs):
                     result = evaluate(i, config.eval_episodes, "eval")
                     run.evals.append({"step": step, "score": result["score"], "episodes": result["episodes"]})
                 bar.set_description(f"{desc} eval {result['score']:.1f}")
             if (periodic or step % config.checkpoint_every == 0) and step < config.steps:
                 save_state()
+    except BaseException:  # Ctrl-C, an error: what the writers hold is flushed
+        _close(writers)
+        raise
     finally:
         bar.close()
     if step < config.steps:
-        return [{"state": "interrupted", "step": step, "steps": config.steps} for _ in runs]
+        _close(writers)
+        return [PolicyResult({"state": "interrupted", "step": step, "steps": config.steps}) for _ in runs]
 
     save_state()
     results = []
     for i, run in enumerate(runs):
         save_policy(run.dir / POLICY, algo.actor(i), {"task": task.name, "algo": config.algo, "step": step})
+        if config.final_eval_episodes > 0:
+            report.log(f"{run.dir}: evaluating the final policy over {config.final_eval_episodes} episodes")
         final = evaluate(i, config.final_eval_episodes, "final") if config.final_eval_episodes > 0 else None
         evals_all = run.evals + ([{"step": step, "score": final["score"], "episodes": final["episodes"],
                                    "final": True}] if final else [])
@@ -287,8 +358,15 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
         result.update({"step": step, "algo": config.algo, "evaluations": evals_all, "best": _best(evals_all),
                        "reward_scaling": scaling.to_json(), "dataset": dataset.source})
         write_json(run.dir / RESULT, result)
-        results.append(result)
+        results.append(PolicyResult(result))
+    _close(writers)
     return results
+
+
+def _close(writers: Sequence[ScalarWriter | None]) -> None:
+    for writer in writers:
+        if writer is not None:
+            writer.close()
 
 
 def _check_one_cell(run_dirs: list[Path], configs: list[IQLConfig]) -> None:
@@ -338,20 +416,36 @@ def load_policy(run_dir: str | Path, device: torch.device | str = "cpu") -> tupl
     return actor.to(device), meta
 
 
-def evaluate_run(run_dir: str | Path, episodes: int | None = None, eval_max_steps: int | None = None
-                 ) -> dict[str, Any]:
-    """Re-evaluate a finished run's final policy on its evaluation seeds; `best` comes from the run's record."""
+def evaluate_run(run_dir: str | Path, episodes: int | None = None, eval_max_steps: int | None = None,
+                 on_start: Callable[[int, TaskSpec], None] | None = None,
+                 on_episode: EpisodeCallback | None = None) -> PolicyResult:
+    """Re-evaluate a finished run's final policy on its evaluation seeds; `best` comes from the run's record.
+
+    `on_start(episodes, task)` is called before the first episode, `on_episode(i, return)` after each (progress).
+    """
     run_dir = Path(run_dir)
     actor, meta = load_policy(run_dir)
     doc = read_run_config(run_dir)
     config = IQLConfig.from_dict(doc["config"])
     task = get_task(doc["task"])
     n = config.final_eval_episodes if episodes is None else episodes
-    result = evaluate_policy(actor, task, n, config.seed, eval_max_steps).summary(task)
+    if on_start is not None:
+        on_start(n, task)
+    result = PolicyResult(evaluate_policy(actor, task, n, config.seed, eval_max_steps, on_episode).summary(task))
     recorded = json.loads((run_dir / RESULT).read_text()) if (run_dir / RESULT).exists() else {}
     result.update({"step": meta["step"], "algo": meta["algo"], "best": recorded.get("best"),
                    "evaluations": recorded.get("evaluations", [])})
     return result
+
+
+def resume_point(run_dir: str | Path) -> str:
+    """Where rerunning the training of `run_dir` starts: its latest checkpoint's step, in words."""
+    status = run_status(run_dir)
+    if status["state"] == "finished":
+        return "the finished run (nothing left to train)"
+    if status["step"] == 0:
+        return f"the start (no checkpoint in {run_dir} yet)"
+    return f"step {status['step']} of {status['steps']} (its latest checkpoint, {Path(run_dir) / CHECKPOINT})"
 
 
 def _check_same_run(run_dir: Path, config: IQLConfig, dataset: OfflineDataset) -> None:

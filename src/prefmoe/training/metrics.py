@@ -1,7 +1,9 @@
 """Evaluation of a trained reward model on a preference pool (`prefmoe reward eval`).
 
-- `val_loss`, `val_accuracy`: BT loss on all evaluated labels and accuracy on the non-tie ones; the pool's
-  `bayes_ceiling` (the best accuracy any model can reach given the crowd's randomness) is reported beside it.
+- `val_loss`, `val_accuracy`: BT loss on all evaluated labels and accuracy on the non-tie ones; beside them the
+  `bayes_ceiling` of the same evaluated labels (the accuracy the best possible model can expect given the crowd's
+  randomness), `bayes_ceiling_ci95` (the range that model's own accuracy falls in on these `bayes_ceiling_n` labels
+  with 95% probability: a small validation split can beat the expectation by chance) and `bayes_ceiling_n`.
 - `gt_accuracy`: accuracy against the task-reward teacher's label, on pairs where that label is not a tie.
 - `return_spearman`: rank correlation between the model's score and the true return of each distinct evaluated
   segment (held out from training when the pool is the run's own).
@@ -65,7 +67,7 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
     spearman = None
     if scores.size >= 3 and np.ptp(bank.returns) > 0 and np.ptp(scores) > 0:
         spearman = float(spearmanr(scores, bank.returns).statistic)
-    ceiling = pool_stats(pool).get("bayes_ceiling")
+    stats = pool_stats(pool)
     result: dict[str, Any] = {
         "model": config.get("model"),
         "pool": pool.source,
@@ -74,7 +76,9 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
         "n_non_tie": int(np.sum(pool.label != TIE)),
         "val_loss": _num(pe.loss),
         "val_accuracy": _num(pe.accuracy),
-        "bayes_ceiling": _num(ceiling),
+        "bayes_ceiling": _num(stats["bayes_ceiling"]),
+        "bayes_ceiling_ci95": stats["bayes_ceiling_ci95"],
+        "bayes_ceiling_n": stats["bayes_ceiling_n"],
         "gt_accuracy": gt_acc,
         "n_gt": n_gt,
         "return_spearman": spearman,

@@ -24,6 +24,7 @@ from prefmoe.training.batches import SegmentBank
 from prefmoe.training.config import TrainConfig, train_preset
 from prefmoe.training.rime import RimeConfig, label_filter_hooks, model_train_config
 from prefmoe.training.run_dir import RunDir
+from prefmoe.training.scalar_log import WandbRun, open_scalar_writer
 from prefmoe.training.trainer import Trainer, TrainerHook
 
 
@@ -35,6 +36,16 @@ class RunResult:
     model: RewardModel  # the best-on-validation model, in eval mode
     resumed: bool  # continued an interrupted run
     already_finished: bool  # the run directory held a finished run; nothing was trained
+
+    def __repr__(self) -> str:
+        """Path, model and the summary's key numbers (the dataclass repr would print the whole module)."""
+        s = self.summary
+        state = "already finished" if self.already_finished else "resumed" if self.resumed else "trained"
+        loss, acc, params = s.get("best_val_loss"), s.get("best_val_accuracy"), s.get("n_parameters")
+        size = f"; {params:,} parameters" if isinstance(params, int) else ""
+        return (f"RunResult({self.path}: {self.config.get('model')} {state}, {s.get('epochs_completed')} epochs, "
+                f"best epoch {s.get('best_epoch')}: val loss {'-' if loss is None else f'{loss:.4f}'}, val accuracy "
+                f"{'-' if acc is None else f'{acc:.4f}'}{size})")
 
 
 def pool_fingerprint(pool: PreferencePool) -> str:
@@ -87,11 +98,12 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
                        seed: int = 0, model_overrides: dict[str, Any] | None = None,
                        train_overrides: dict[str, Any] | None = None, device: str = "auto", progress: bool = False,
                        hooks: tuple[TrainerHook, ...] = (), tensorboard: bool = False,
-                       filter_overrides: dict[str, Any] | None = None) -> RunResult:
+                       filter_overrides: dict[str, Any] | None = None, wandb: WandbRun | None = None) -> RunResult:
     """Train reward model `model` on `pool` into run directory `out`; rerunning resumes or returns the finished run.
 
     `model_overrides` / `train_overrides` replace ModelConfig / TrainConfig fields of the preset, e.g.
-    {"experts": 2} or {"epochs": 10}.
+    {"experts": 2} or {"epochs": 10}. `tensorboard` also logs every epoch's metrics to `out/tensorboard`, `wandb`
+    to that W&B run (prefmoe.training.scalar_log).
     """
     ds, pl = open_inputs(dataset, pool)
     mcfg, tcfg = resolve_configs(model, preset, pl, model_overrides, train_overrides)
@@ -135,7 +147,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     net.to(dev)
     # A model that asks for a label filter (RIME's ensemble: `label_filter = "rime"`) gets its per-epoch hook.
     hooks = (*hooks, *label_filter_hooks(net, train_pool, config=filter_config, given=tuple(hooks)))
-    writer = _tensorboard_writer(run) if tensorboard else None
+    writer = open_scalar_writer(run.path, tensorboard, wandb)
     trainer = Trainer(
         net, tcfg, SegmentBank(ds, train_pool, dev), torch.as_tensor(train_pool.label),
         SegmentBank(ds, val_pool, dev), torch.as_tensor(val_pool.label), seed=seed, run=run, hooks=hooks,
@@ -173,11 +185,3 @@ def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best",
     net.to(resolve_device(device)).eval()
     return net, config
 
-
-def _tensorboard_writer(run: RunDir) -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        raise PrefMoEError("TensorBoard logging needs the tensorboard package (pip install prefmoe[tensorboard])"
-                           ) from None
-    return SummaryWriter(log_dir=str(run.path / "tensorboard"))

@@ -135,6 +135,16 @@ class RunDir:
     def load_best(self) -> tuple[Any, dict[str, Any]]:
         return load_checkpoint(self.best_path)
 
+    def resume_point(self) -> str:
+        """Where rerunning this run's training starts: its last checkpoint's epoch, in words."""
+        if self.is_finished():
+            return "the finished run (nothing left to train)"
+        if not self.has_last():
+            return f"the start (no checkpoint in {self.path} yet)"
+        meta = self._read_json(self.last_path.with_name(self.last_path.name + ".json")).get("meta", {})
+        epochs = self.read_config().get("train_config", {}).get("epochs")
+        return f"epoch {meta.get('epoch')} of {epochs} (its last checkpoint, {self.last_path})"
+
     # ----------------------------------------------------------------- summary
     def is_finished(self) -> bool:
         return self.summary_path.exists()
