@@ -270,3 +270,10 @@ def test_the_repr_shows_sizes_task_and_source_not_the_arrays() -> None:
     ds.infos["success"] = np.zeros(ds.n_transitions, bool)
     assert repr(ds) == ("OfflineDataset(toy: 240 transitions in 6 episodes, obs_dim 5, act_dim 2, "
                         "task hopper-medium-replay, infos success)")
+
+
+def test_the_repr_names_the_first_infos_and_counts_the_rest() -> None:
+    ds = make_dataset(n_episodes=2, length=5)
+    for name in "abcdefg":
+        ds.infos[name] = np.zeros(ds.n_transitions)
+    assert repr(ds).endswith("infos a, b, c, d, e (+2 more))")

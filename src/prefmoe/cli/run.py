@@ -31,8 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             continue
         flag = "--" + field.name.replace("_", "-")
         kind, _ = field_type(field)
-        p.add_argument(flag, type=kind, default=argparse.SUPPRESS,
-                       help=f"{_doc(field.name)} (default {getattr(defaults, field.name)})".replace("%", "%%"))
+        default = getattr(defaults, field.name)
+        shown = "" if default is None else f" (default {default})"  # a None's meaning is in the docstring
+        p.add_argument(flag, type=kind, default=argparse.SUPPRESS, help=f"{_doc(field.name)}{shown}".replace("%", "%%"))
     p.add_argument("--config", metavar="FILE",
                    help="settings from a JSON or YAML file (keys: the flags' names with underscores, e.g. "
                         "reward_epochs); flags given on the command line override it")

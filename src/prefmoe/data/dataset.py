@@ -130,7 +130,9 @@ class OfflineDataset:
     def __repr__(self) -> str:
         """Sizes, task and source (the dataclass repr would print every array)."""
         task = self.metadata.get("task") or self.env_id
-        infos = f", infos {', '.join(sorted(self.infos))}" if self.infos else ""
+        names = sorted(self.infos)
+        more = f" (+{len(names) - 5} more)" if len(names) > 5 else ""
+        infos = f", infos {', '.join(names[:5])}{more}" if names else ""
         return (f"OfflineDataset({self.source}: {self.n_transitions:,} transitions in {self.n_episodes} episodes, "
                 f"obs_dim {self.obs_dim}, act_dim {self.act_dim}{f', task {task}' if task else ''}{infos})")
 
