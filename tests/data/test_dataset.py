@@ -262,3 +262,18 @@ def test_with_rewards_keeps_transitions_and_merges_metadata() -> None:
     assert relabeled.observations is ds.observations
     assert relabeled.metadata == {"env_id": "Toy-v0", "reward_model": "mr"}
     assert ds.rewards.sum() != 0
+
+
+def test_the_repr_shows_sizes_task_and_source_not_the_arrays() -> None:
+    ds = make_dataset(n_episodes=6, length=40)
+    ds.metadata["task"] = "hopper-medium-replay"
+    ds.infos["success"] = np.zeros(ds.n_transitions, bool)
+    assert repr(ds) == ("OfflineDataset(toy: 240 transitions in 6 episodes, obs_dim 5, act_dim 2, "
+                        "task hopper-medium-replay, infos success)")
+
+
+def test_the_repr_names_the_first_infos_and_counts_the_rest() -> None:
+    ds = make_dataset(n_episodes=2, length=5)
+    for name in "abcdefg":
+        ds.infos[name] = np.zeros(ds.n_transitions)
+    assert repr(ds).endswith("infos a, b, c, d, e (+2 more))")

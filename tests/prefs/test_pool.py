@@ -149,3 +149,10 @@ def test_a_pool_that_records_no_dataset_size_only_checks_the_starts_are_not_nega
     pool.start0[0] = -1
     with pytest.raises(PrefMoEError, match="must be 0 or more"):
         pool.validate()
+
+
+def test_the_repr_shows_sizes_and_source_not_the_arrays(toy_dataset):
+    pool = make_pool(toy_dataset, n_pairs=60)
+    text = repr(pool)
+    assert text.startswith(f"PreferencePool({pool.source}: 60 labels of 60 pairs, segment_len 10, ")
+    assert "array" not in text and len(text) < 200

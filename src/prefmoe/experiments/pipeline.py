@@ -29,7 +29,7 @@ from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.locate import DataLocator, cache_path, load_dataset
 from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.experiments.cell_lock import held_lock
 from prefmoe.models.registry import model_names
 from prefmoe.prefs.corruption import flip_labels
@@ -38,16 +38,22 @@ from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, relabel_dataset
+from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import preset_config
 from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
+from prefmoe.rl.policy_run import resume_point as policy_resume_point
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
 from prefmoe.training.run_dir import RunDir
+from prefmoe.training.scalar_log import WandbRun
 
 ORACLE = "oracle"  # IQL on the dataset's true reward
 ZERO = "zero"  # IQL on a constant reward: what the data's terminals and the behaviour teach without any reward
 BC = "bc"  # behaviour cloning: no reward at all
 REFERENCE_METHODS = (ORACLE, ZERO, BC)
+REWARD_DIR, POLICY_DIR = "reward", "policy"  # the reward-model run and the policy run inside a pipeline folder
+STAGES = ("pool", "reward", "relabel", "policy")
+"""The stages of a pipeline run, in order (stages.json records the finished ones)."""
 
 
 @dataclass(frozen=True)
@@ -115,11 +121,11 @@ class PipelineConfig(ConfigDict):
         task = get_task(self.task)
         known = set(model_names()) | set(REFERENCE_METHODS)
         if self.model not in known:
-            raise PrefMoEError(f"unknown model {self.model!r} (choose from {', '.join(sorted(known))})")
+            raise unknown_name("model", self.model, sorted(known))
         if self.preset not in SEGMENT_LEN_PRESETS:
-            raise PrefMoEError(f"unknown preset {self.preset!r} (choose from {', '.join(SEGMENT_LEN_PRESETS)})")
+            raise unknown_name("preset", self.preset, SEGMENT_LEN_PRESETS)
         if self.stage not in ("all", "reward"):
-            raise PrefMoEError(f"unknown stage {self.stage!r} (choose `all` or `reward`)")
+            raise unknown_name("stage", self.stage, ("all", "reward"))
         if self.relabel_stride < 1:
             raise PrefMoEError(f"relabel_stride must be at least 1, got {self.relabel_stride}")
         if self.readout not in READOUTS:
@@ -219,6 +225,20 @@ class Stages:
         return load()
 
 
+class PipelineResult(ResultDict):
+    """result.json of a pipeline run, with a one-line repr."""
+
+    def headline(self) -> str:
+        c = self["config"]
+        text = f"{c['task']} {c['model']} {c['preset']} seed {c['seed']}"
+        if self.get("reward"):
+            text += f"; reward validation accuracy {self['reward']['val_accuracy']:.3f}"
+        if self.get("eval"):
+            e = self["eval"]
+            text += f"; policy {e['metric']} {e['score']:.1f} over {e['episodes']} episodes"
+        return text
+
+
 def _claim_folder(root: Path, resolved: dict[str, Any]) -> None:
     """Write `resolved` as the folder's config.json, or check that the folder's run has the same settings."""
     config_path = root / "config.json"
@@ -236,13 +256,16 @@ def _claim_folder(root: Path, resolved: dict[str, Any]) -> None:
 
 
 def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
-                 log: Callable[[str], None] = print, progress: bool = True,
-                 reward_root: str | Path | None = None) -> dict[str, Any]:
+                 log: Callable[[str], None] = print, progress: bool = True, tensorboard: bool = False,
+                 wandb: WandbRun | None = None, reward_root: str | Path | None = None) -> PipelineResult:
     """Run (or resume) one cell into `out`; returns result.json's content.
 
-    `reward_root`, when given, is the folder of the pool and reward model (default: `out`). Cells that differ only
-    in `post_reward_fields` (the readout, say) can share one: it is held by one runner at a time (a `.lock`), the
-    others wait, then reuse its finished stages.
+    `log` gets a line per stage (and the policy stage's compile and evaluation lines), `progress` draws bars on
+    stderr; `tensorboard` logs the reward model's and the policy's scalars to reward/tensorboard and
+    policy/tensorboard, `wandb` to that W&B run under `reward/` and `policy/`. `reward_root`, when given, is the
+    folder of the pool and reward model (default: `out`). Cells that differ only in `post_reward_fields` (the
+    readout, say) can share one: it is held by one runner at a time (a `.lock`), the others wait, then reuse its
+    finished stages.
     """
     task = config.validate()
     root = Path(out)
@@ -257,7 +280,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     data_path = find_or_build_dataset(task, locator, config.dataset, progress=progress)
     dataset = load_dataset(data_path)
     behaviour = summarize(dataset, task)
-    result: dict[str, Any] = {"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}}
+    result = PipelineResult({"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}})
 
     policy_data = dataset
     if config.model == ZERO:
@@ -266,7 +289,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     if config.model not in REFERENCE_METHODS:
         shared = reward_root is not None and Path(reward_root) != root
         reward_home = Path(reward_root) if shared else root
-        pool_path, reward_dir = reward_home / "pool.safetensors", reward_home / "reward"
+        pool_path, reward_dir = reward_home / "pool.safetensors", reward_home / REWARD_DIR
         metrics_path = reward_home / "reward_metrics.json"
         with held_lock(reward_home, log) if shared else contextlib.nullcontext():
             reward_stages = stages
@@ -277,14 +300,17 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             pool = reward_stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path),
                                      load=lambda: PreferencePool.load(pool_path, dataset))
             result["pool"] = {k: v for k, v in pool_stats(pool).items()
-                              if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling")}
+                              if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling",
+                                       "bayes_ceiling_n")}
             model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
             train_overrides = {"epochs": config.reward_epochs}
 
             def reward_stage() -> None:
                 run = train_reward_model(dataset, pool, model=config.model, preset=config.preset, out=reward_dir,
                                          seed=config.seed, model_overrides=model_overrides,
-                                         train_overrides=train_overrides, device=config.device, progress=progress)
+                                         train_overrides=train_overrides, device=config.device, progress=progress,
+                                         tensorboard=tensorboard,
+                                         wandb=None if wandb is None else wandb.scoped("reward/"))
                 write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
 
             def reward_outputs() -> dict[str, Any]:
@@ -311,18 +337,36 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
 
     iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
                         seed=config.seed, device=config.device)
-    policy_dir = root / "policy"
+    policy_dir = root / POLICY_DIR
 
     def policy_outputs() -> dict[str, Any]:
         load_checkpoint(policy_dir / POLICY)
         return read_json(policy_dir / RESULT)
 
-    result["eval"] = stages.run("policy", policy_dir / RESULT,
-                                lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress),
-                                load=policy_outputs)
+    result["eval"] = stages.run(
+        "policy", policy_dir / RESULT,
+        lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress, log=log,
+                             tensorboard=tensorboard, wandb=None if wandb is None else wandb.scoped("policy/")),
+        load=policy_outputs)
     result["stages"] = stages.done
     write_json(root / "result.json", result)
     return result
+
+
+def resume_point(out: str | Path) -> str:
+    """Where rerunning the pipeline into `out` starts, in words: the stages it keeps and where the next resumes."""
+    root = Path(out)
+    try:
+        done = read_json(root / "stages.json") if (root / "stages.json").exists() else {}
+    except PrefMoEError:  # unreadable: the rerun checks each stage's outputs instead
+        done = {}
+    kept = [name for name in STAGES if name in done]
+    text = f"the finished stages ({', '.join(kept)}) are kept" if kept else "no stage had finished"
+    if "reward" not in done and (root / REWARD_DIR / "config.json").exists():
+        return f"{text}; the reward model resumes from {RunDir(root / REWARD_DIR).resume_point()}"
+    if "policy" not in done and (root / POLICY_DIR / "config.json").exists():
+        return f"{text}; the policy resumes from {policy_resume_point(root / POLICY_DIR)}"
+    return text
 
 
 def _behaviour(summary: dict[str, Any]) -> dict[str, Any]:
