@@ -36,3 +36,15 @@ def test_the_report_has_a_headroom_section_plot_and_the_command_for_more_seeds(t
     assert "Tasks that rank reward models: 1 (button-press)" in md
     assert "prefmoe bench headroom --seeds 1 2 --tasks hopper-medium-replay --out FOLDER" in md
     assert "plots/headroom.png" in written and written["plots/headroom.png"].stat().st_size > 10_000
+
+
+def test_tasks_of_the_spec_without_any_record_are_listed_as_not_run_yet(tmp_path):
+    import json
+
+    root = write_headroom_sweep(tmp_path)
+    spec = json.loads((root / "spec.json").read_text())
+    spec["cells"] = ["sweep-into--oracle--s0--abc", "sweep-into--bc--s0--def", "button-press--oracle--s0--x"]
+    (root / "spec.json").write_text(json.dumps(spec))
+    rows = headroom_rows(load_sweep(root))
+    assert [r.verdict for r in rows if r.task == "sweep-into"] == ["not run yet"]
+    assert [r.task for r in rows][-1] == "sweep-into"  # MetaWorld rows after locomotion, in spec order

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import stats
 
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
 
 if TYPE_CHECKING:
@@ -93,7 +94,8 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
         oracle = row.estimates[ORACLE]
         floor = [e for m, e in row.estimates.items() if m != ORACLE and e is not None]
         if oracle is None or not floor:
-            reasons = {r.reason.splitlines()[0] for rows in methods.values() for r in rows if r.reason}
+            reasons = {r.reason.splitlines()[0].split(" (looked for")[0] for rows in methods.values() for r in rows
+                       if r.reason}
             row.verdict = "; ".join(sorted(reasons)) or "not run yet"
             out.append(row)
             continue
@@ -108,6 +110,12 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
         else:
             row.verdict = "no headroom at this budget"
         out.append(row)
+    if out:  # the spec's tasks that have no record yet (queued): listed so the table shows the whole plan
+        listed = {r.task for r in out}
+        queued = dict.fromkeys(c.split("--")[0] for c in data.spec.get("cells", []) if c.split("--")[1] in METHODS)
+        out += [HeadroomRow(t, None, verdict="not run yet") for t in queued if t not in listed]
+        domains = (LOCOMOTION, ANTMAZE, METAWORLD)
+        out.sort(key=lambda r: domains.index(get_task(r.task).domain))  # stable: spec order within a domain
     return out
 
 

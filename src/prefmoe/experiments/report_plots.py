@@ -236,7 +236,7 @@ def plot_headroom(rows: list[HeadroomRow]) -> Any:
     left.set_yticks(y, [r.task for r in rows])
     left.invert_yaxis()
     left.set_xlabel("final policy score (normalized score or success %), 95% interval")
-    left.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12 - 0.3 / max(len(rows), 1)), ncol=4, frameon=False)
+    left.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2 - 0.35 / max(len(rows), 1)), ncol=4, frameon=False)
     heads = [np.nan if r.headroom is None else r.headroom for r in rows]
     colors = ["tab:green" if h >= HEADROOM_THRESHOLD else "tab:red" for h in np.nan_to_num(heads, nan=-1e9)]
     right.barh(y, np.nan_to_num(heads), color=colors)
