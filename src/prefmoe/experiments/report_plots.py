@@ -170,43 +170,56 @@ def _plot_load_by_type(ax: Any, groups: dict[str, list[Row]]) -> None:
         ax.bar(types, load[:, k], bottom=bottom, label=f"expert {k}")
         bottom += load[:, k]
     ax.set_ylabel("share of gate weight")
+    ax.set_xlabel("annotator latent type (simulated crowd)")
     ax.set_title(f"expert load per annotator type: {label.replace(chr(10), ' ')}", fontsize=9)
     ax.legend(fontsize=7)
 
 
 def plot_reward_metrics(data: SweepData) -> Any:
-    """Per cell: validation and task-reward accuracy against the pool's Bayes ceiling, and return Spearman."""
+    """Per cell: validation and task-reward accuracy against the pool's Bayes ceiling, and return Spearman.
+
+    The legend sits below the panels and the Spearman boxes lie on their side, so long column names neither cover
+    the data nor overlap each other; the accuracy axes zoom to the data (the diagonal is the ceiling)."""
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     columns = data.columns()
-    colors = {c: plt.cm.tab10(i % 10) for i, c in enumerate(columns)}
+    colors = {c: plt.cm.tab20(i % 20) for i, c in enumerate(columns)}
+    spear = [[r.reward["return_spearman"] for r in data.rows if r.column == c
+              and r.reward.get("return_spearman") is not None] for c in columns]
+    keep = [(c, s) for c, s in zip(columns, spear, strict=True) if s]
+    fig, axes = plt.subplots(1, 3, figsize=(15, max(4.2, 0.28 * len(keep) + 2.0)),
+                             gridspec_kw={"width_ratios": [1, 1, 1.3]})
     for key, ax, title in (("val_accuracy", axes[0], "validation accuracy (crowd labels)"),
                            ("gt_accuracy", axes[1], "accuracy on task-reward preferences")):
+        values: list[float] = []
         for c in columns:
             pts = [(r.reward["bayes_ceiling"], r.reward[key]) for r in data.rows if r.column == c
                    and r.reward.get(key) is not None and r.reward.get("bayes_ceiling") is not None]
             if pts:
                 a = np.array(pts)
-                ax.scatter(a[:, 0], a[:, 1], s=18, color=colors[c], label=c)
-        lims = [0.4, 1.0]
-        ax.plot(lims, lims, "k--", lw=0.8, label="= ceiling")
+                values += list(a.ravel())
+                ax.scatter(a[:, 0], a[:, 1], s=18, color=colors[c], label=c if key == "val_accuracy" else None)
+        lims = [min(values) - 0.03, max(values) + 0.03] if values else [0.4, 1.0]
+        ax.plot(lims, lims, "k--", lw=0.8, label="accuracy = ceiling" if key == "val_accuracy" else None)
+        ax.set_xlim(lims)
+        ax.set_ylim(lims)
         ax.set_xlabel("Bayes ceiling of the pool")
         ax.set_ylabel(title)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    spear = [[r.reward["return_spearman"] for r in data.rows if r.column == c
-              and r.reward.get("return_spearman") is not None] for c in columns]
-    keep = [(c, s) for c, s in zip(columns, spear, strict=True) if s]
     if keep:
-        axes[2].boxplot([s for _, s in keep])
-        axes[2].set_xticks(range(1, len(keep) + 1), [c for c, _ in keep], rotation=30, ha="right", fontsize=7)
-    axes[2].set_ylabel("Spearman(predicted, true segment return)")
+        axes[2].boxplot([s for _, s in keep], vert=False)
+        axes[2].set_yticks(range(1, len(keep) + 1), [c for c, _ in keep], fontsize=7)
+        axes[2].invert_yaxis()
+    axes[2].set_xlabel("Spearman(predicted, true segment return)")
     axes[2].grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, max(len(labels), 1)), fontsize=7, frameon=False,
+               bbox_to_anchor=(0.5, 0.0))
     tasks = sorted({r.task for r in data.rows if r.reward})
     fig.suptitle(f"reward-model metrics per run ({len(tasks)} task{'s' if len(tasks) > 1 else ''}: "
                  f"{', '.join(tasks[:4])}{' ...' if len(tasks) > 4 else ''})", fontsize=9)
-    fig.tight_layout()
+    rows_of_legend = -(-len(labels) // 4)
+    fig.tight_layout(rect=(0, 0.04 * rows_of_legend + 0.02, 1, 1))
     return fig
 
 
