@@ -63,7 +63,8 @@ def write_headroom_sweep(root: Path) -> Path:
         for model, values in methods.items():
             for seed, score in enumerate(values):
                 rec = _record(task, model, seed, score)
-                rec["result"]["eval"].update({"ci95": [score - 5.0, score + 5.0], "episodes": 50})
+                rec["result"]["eval"].update({"ci95": [score - 5.0, score + 5.0], "episodes": 50, "evaluations": [
+                    {"step": 10, "score": score / 2, "episodes": 10}, {"step": 20, "score": score, "episodes": 10}]})
                 rec["result"]["dataset"] = ({"normalized_score_mean": 13.0} if task.startswith("hopper")
                                             else {"success_rate": 0.43})
                 write_json(root / "results" / f"{rec['cell_id']}.json", rec)

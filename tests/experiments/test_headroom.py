@@ -36,6 +36,9 @@ def test_the_report_has_a_headroom_section_plot_and_the_command_for_more_seeds(t
     assert "Tasks that rank reward models: 1 (button-press)" in md
     assert "prefmoe bench headroom --seeds 1 2 --tasks hopper-medium-replay --out FOLDER" in md
     assert "plots/headroom.png" in written and written["plots/headroom.png"].stat().st_size > 10_000
+    # the policy scores and the periodic evaluations have figures of their own
+    assert {"plots/policy_scores.png", "plots/learning_curves.png"} <= set(written)
+    assert "![learning_curves](plots/learning_curves.png)" in md
 
 
 def test_tasks_of_the_spec_without_any_record_are_listed_as_not_run_yet(tmp_path):

@@ -35,6 +35,10 @@ def write_plots(data: SweepData, out: Path) -> list[Path]:
         written.append(_save(plot_routing(data), out / "routing.png"))
     if any(r.reward.get("val_accuracy") is not None for r in data.rows):
         written.append(_save(plot_reward_metrics(data), out / "reward_metrics.png"))
+    if data.stage == "all" and any(r.score is not None for r in data.rows):
+        written.append(_save(plot_scores(data), out / "policy_scores.png"))
+    if any(r.evaluation.get("evaluations") for r in data.rows):
+        written.append(_save(plot_learning_curves(data), out / "learning_curves.png"))
     return written
 
 
@@ -260,5 +264,68 @@ def plot_headroom(rows: list[HeadroomRow]) -> Any:
         if r.headroom is None:
             right.text(0, yi, "  not run: " + r.verdict, va="center", fontsize=8, color="grey")
     fig.suptitle("Headroom per task at this budget")
+    fig.tight_layout()
+    return fig
+
+
+def plot_scores(data: SweepData) -> Any:
+    """The main table as a figure: the final policy score per task and column, one dot per seed, the mean as a bar
+    (one panel per task, since tasks have different metrics and scales)."""
+    import matplotlib.pyplot as plt
+
+    tasks, columns = data.tasks(), data.columns()
+    tasks = [t for t in tasks if any(r.task == t and r.score is not None for r in data.rows)]
+    ncols = min(3, len(tasks))
+    nrows = -(-len(tasks) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 0.32 * len(columns) * nrows + 1.6 * nrows),
+                             squeeze=False)
+    for ax, task in zip(axes.ravel(), tasks, strict=False):
+        for i, column in enumerate(columns):
+            scores = [r.score for r in data.rows if r.task == task and r.column == column and r.score is not None]
+            if scores:
+                ax.barh(i, np.mean(scores), color="tab:blue" if not column.startswith(("oracle", "zero", "bc"))
+                        else "tab:grey", alpha=0.5)
+                ax.scatter(scores, [i] * len(scores), color="black", s=10, zorder=3)
+        ax.set_yticks(range(len(columns)), columns, fontsize=7)
+        ax.invert_yaxis()
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("final policy score (dots: seeds; bar: mean; grey: references)", fontsize=8)
+        ax.grid(alpha=0.3, axis="x")
+    for ax in axes.ravel()[len(tasks):]:
+        ax.set_visible(False)
+    fig.tight_layout()
+    return fig
+
+
+def plot_learning_curves(data: SweepData) -> Any:
+    """The periodic evaluations of every run (score against IQL updates), one panel per task, one line per column
+    (mean over seeds; the shaded band spans the seeds' range)."""
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in data.tasks() if any(r.task == t and r.evaluation.get("evaluations") for r in data.rows)]
+    ncols = min(3, len(tasks))
+    nrows = -(-len(tasks) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.4 * nrows), squeeze=False)
+    colors = {c: plt.cm.tab10(i % 10) for i, c in enumerate(data.columns())}
+    for ax, task in zip(axes.ravel(), tasks, strict=False):
+        for column in data.columns():
+            curves: dict[int, list[float]] = defaultdict(list)
+            for r in data.rows:
+                if r.task == task and r.column == column:
+                    for e in r.evaluation.get("evaluations") or []:
+                        curves[int(e["step"])].append(float(e["score"]))
+            if curves:
+                steps = sorted(curves)
+                mean = [np.mean(curves[s]) for s in steps]
+                ax.plot(steps, mean, marker=".", color=colors[column], label=column)
+                ax.fill_between(steps, [min(curves[s]) for s in steps], [max(curves[s]) for s in steps],
+                                color=colors[column], alpha=0.15)
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("updates")
+        ax.set_ylabel("periodic evaluation score")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(tasks):]:
+        ax.set_visible(False)
     fig.tight_layout()
     return fig
