@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from typing import Any, ClassVar, Self
 
 from prefmoe.errors import PrefMoEError
@@ -29,6 +30,16 @@ class ConfigDict:
         if unknown:
             raise PrefMoEError(f"{cls.__name__}: unknown field(s) {', '.join(unknown)}")
         return cls(**values)
+
+    @classmethod
+    def field_doc(cls, name: str) -> str:
+        """The docstring right below field `name` in the class source ("" where the field has none): --help text."""
+        source = inspect.getsource(cls)
+        marker = f"\n    {name}:"
+        if marker not in source:
+            return ""
+        below = source.split(marker, 1)[1].split("\n", 1)[1].lstrip()
+        return " ".join(below[3:].split('"""', 1)[0].split()) if below.startswith('"""') else ""
 
     def check_fields(self, checks: dict[str, bool]) -> None:
         """Raise PrefMoEError naming the first field whose check is False (call from `__post_init__`)."""

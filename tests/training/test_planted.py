@@ -10,7 +10,7 @@ import torch
 
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
-from tests.training.planted import smoothness, two_criteria
+from tests.training.planted import smoothness, two_criteria, two_groups
 
 N_TRAIN = 600
 
@@ -55,3 +55,14 @@ def test_markovian_reward_stays_near_chance_on_smoothness_preferences(tmp_path: 
 def test_other_sequence_models_learn_smoothness_preferences(tmp_path: Path, model: str) -> None:
     m = _train_and_test(tmp_path, smoothness, model, epochs=20, lr=3e-3, experts=2)
     assert m["val_accuracy"] > 0.7
+
+
+def test_annotator_memberships_separate_two_groups_with_opposite_criteria_and_approach_the_ceiling(
+        tmp_path: Path) -> None:
+    # Seeds 0-2 all give AMI 1.0 and accuracy 0.84-0.87 (ceiling 0.885); PrefMMT on the same labels: 0.58.
+    m = _train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2)
+    a = m["annotators"]
+    assert a["ami_type"] == pytest.approx(1.0) and a["ami_type_null"]["p_value"] <= 0.05
+    assert a["confident_share"] >= 0.75 and sorted(a["expert_annotators"]) == [8, 8]
+    assert m["val_accuracy"] > m["bayes_ceiling"] - 0.08
+    assert m["val_accuracy"] > a["population_accuracy"] + 0.15  # the annotator is what tells the groups apart

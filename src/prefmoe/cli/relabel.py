@@ -27,6 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=int, default=1, metavar="S",
                    help="approximate, sequence models only: one window per S steps gives its last S rewards "
                         "(default 1 = exact)")
+    p.add_argument("--reward", metavar="NAME",
+                   help="for a model that holds several rewards, which to relabel with (prefmoe-annotator: "
+                        "population, the default, or expert-K)")
+    p.add_argument("--expert", type=int, metavar="K", help="relabel with expert K's reward (= --reward expert-K)")
     p.add_argument("--checkpoint", default="best", choices=("best", "last"), help="which checkpoint (default best)")
     p.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
     p.add_argument("--threads", type=int, metavar="N", help="CPU threads for torch (default: torch's choice)")
@@ -68,7 +72,15 @@ def run_relabel(args: argparse.Namespace) -> int:
         raise PrefMoEError(f"{args.run}: not a run directory")
     if Path(args.out).is_dir():
         raise PrefMoEError(f"{args.out}: is a folder, give a file name for the relabeled dataset")
+    if args.expert is not None and args.reward is not None:
+        raise PrefMoEError("give --reward or --expert, not both")
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
+    reward = f"expert-{args.expert}" if args.expert is not None else args.reward
+    if reward is not None:
+        try:
+            model.choose_reward(reward)
+        except PrefMoEError as exc:
+            raise PrefMoEError(f"{args.run}: {exc}") from None
     dataset = open_dataset(args.dataset)
     if _same_file(dataset.source, args.out):
         raise PrefMoEError(f"{args.out}: is the input dataset; write the relabeled copy to another file")
@@ -90,8 +102,9 @@ def run_relabel(args: argparse.Namespace) -> int:
         return 0
     fid = meta["fidelity"]
     how = "exact" if meta["exact"] else f"stride {meta['stride']} (approximate)"
+    which = f" ({meta['reward']} reward)" if "reward" in meta else ""
     print(f"{path}: {dataset.n_transitions} transitions in {dataset.n_episodes} episodes relabeled by "
-          f"{meta['model']} (window {meta['horizon']}, {how}) in {seconds:.1f} s "
+          f"{meta['model']}{which} (window {meta['horizon']}, {how}) in {seconds:.1f} s "
           f"({meta['transitions_per_s']:.0f} transitions/s)")
     print(f"  fidelity vs true rewards: Spearman per step {_fmt(fid['spearman_step'])}, "
           f"per episode return {_fmt(fid['spearman_return'])}")

@@ -12,9 +12,12 @@ from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.errors import PrefMoEError
 
 PRESETS = ("smoke", "cpu", "paper")
+MEMBERSHIP_FLAGS = ("membership_lr_scale", "membership_init", "membership_entropy")  # ModelConfig fields
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from prefmoe.models.config import ModelConfig
+
     p = sub.add_parser("reward", help="reward models: train on a preference pool, evaluate a run")
     reward_sub = p.add_subparsers(dest="reward_command", metavar="SUBCOMMAND")
     p.set_defaults(func=lambda args: p.print_help() or 0)
@@ -24,11 +27,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the offline dataset the pool indexes")
     tr.add_argument("--labels", required=True, metavar="POOL", help="preference pool file")
     tr.add_argument("--model", required=True,
-                    help="registered reward model: mr, pt, prefmmt, prefmoe, prefmoe-uniform or prefmmt-wide")
+                    help="registered reward model: mr, pt, prefmmt, prefmoe, prefmoe-uniform, prefmmt-wide, "
+                         "prefmoe-annotator, rime or mr-ensemble")
     tr.add_argument("--out", required=True, metavar="RUN", help="run directory (created; an existing one resumes)")
     tr.add_argument("--preset", default="cpu", choices=PRESETS, help="model and training preset (default cpu)")
     tr.add_argument("--experts", type=int, metavar="K", help="number of experts K (PrefMoE and prefmoe-uniform)")
     tr.add_argument("--balance-coef", type=float, metavar="L", help="load-balance weight lambda (PrefMoE)")
+    for name in MEMBERSHIP_FLAGS:
+        tr.add_argument("--" + name.replace("_", "-"), type=float, metavar="X", help=ModelConfig.field_doc(name))
     tr.add_argument("--rime-uncertainty", choices=("variance", "std"),
                     help="RIME's uncertainty term U: the variance (default) or the std of the trusted divergences")
     tr.add_argument("--epochs", type=int, metavar="N", help="override the preset's epochs")
@@ -84,7 +90,8 @@ def run_train(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.dataset)
     result = train_reward_model(
         dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
-        model_overrides={"experts": args.experts, "balance_coef": args.balance_coef},
+        model_overrides={"experts": args.experts, "balance_coef": args.balance_coef,
+                         **{name: getattr(args, name) for name in MEMBERSHIP_FLAGS}},
         train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
                          "early_stopping": args.early_stopping, "precision": args.precision},
         device=args.device, progress=not args.quiet and sys.stderr.isatty(), tensorboard=args.tensorboard,
@@ -149,4 +156,16 @@ def format_metrics(m: dict[str, Any]) -> str:
             extra = "" if null is None else (f" (null mean {null['null_mean']:.4f}, p95 {null['null_p95']:.4f}, "
                                              f"p={null['p_value']:.3f})")
             lines.append(f"  AMI(expert, {name}) {f(r.get(f'ami_{name}'))}{extra}")
+    a = m.get("annotators")
+    if a is not None:
+        null = a.get("ami_type_null")
+        extra = "" if null is None else f" (null p95 {null['null_p95']:.4f}, p={null['p_value']:.3f})"
+        lines.append(f"  annotators: {a['n_annotators']} in the membership table; AMI(argmax membership, type) "
+                     f"{f(a['ami_type'])}{extra}; confident {f(a['confident_share'])}; annotators per expert "
+                     f"{a['expert_annotators']}")
+        lines.append(f"  accuracy with each label's annotator {f(m['val_accuracy'])}, with the population mixture "
+                     f"{f(a['population_accuracy'])}")
+        for name, r in a["rewards"].items():
+            lines.append(f"  reward {name}: gt accuracy {f(r['gt_accuracy'])}   return Spearman "
+                         f"{f(r['return_spearman'])}")
     return "\n".join(lines)

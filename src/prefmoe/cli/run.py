@@ -33,16 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _doc(name: str) -> str:
     """The attribute docstring right below field `name` of PipelineConfig ("" where the field has none)."""
-    import inspect
-
     from prefmoe.experiments.pipeline import PipelineConfig
 
-    source = inspect.getsource(PipelineConfig)
-    marker = f"\n    {name}:"
-    if marker not in source:
-        return ""
-    below = source.split(marker, 1)[1].split("\n", 1)[1].lstrip()
-    return below[3:].split('"""', 1)[0].strip() if below.startswith('"""') else ""
+    return PipelineConfig.field_doc(name)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -24,6 +25,12 @@ class RewardOutput:
     gates: torch.Tensor | None = None  # (B, K) routing weights g(sigma), PrefMoE only
 
 
+def pair_logits(score: torch.Tensor) -> torch.Tensor:
+    """(B,) log-odds that the second segment is preferred, from the (2B,) scores of [first..., second...]."""
+    b = score.shape[0] // 2
+    return score[b:] - score[:b]
+
+
 class RewardModel(nn.Module):
     """A reward model over segments.
 
@@ -33,9 +40,19 @@ class RewardModel(nn.Module):
 
     Observations are normalized inside the model by `self.normalizer` (fitted on the dataset with
     `fit_normalizer`, stored as buffers so it is part of the state dict and of every checkpoint).
+
+    Hooks whose defaults describe a single Bradley-Terry reward (override them to change that):
+    `pair_logits` (the label likelihood, possibly depending on who labeled), `optimizer_groups` (parameters with
+    their own learning-rate scale), `fit_annotators` / `memberships` (annotator-aware models: `uses_annotators`),
+    and `reward_choices` / `choose_reward` (models that hold several rewards a dataset may be relabeled with).
     """
 
     markovian: ClassVar[bool] = False  # True when r_t depends on (s_t, a_t) only (relabel per transition)
+    uses_annotators: ClassVar[bool] = False
+    """True when the likelihood of a label depends on its annotator: the run sizes `config.annotators` from the
+    training pool and calls `fit_annotators` with its annotator ids."""
+    reward_choice: str | None = None
+    """The reward `rewards`, `score` and relabeling read, among `reward_choices()` (None: the model's only one)."""
 
     def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__()
@@ -80,6 +97,39 @@ class RewardModel(nn.Module):
         window's gates g, which the router computes once over the window's real steps).
         """
         return self(observations, actions, timesteps, mask).rewards[:, -1]
+
+    def pair_logits(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) log-odds that each label prefers its second segment, from the forward over its 2B segments.
+
+        `annotators` (B,) holds each label's annotator id (-1 unknown); the Bradley-Terry model ignores it:
+        P(y = 1) = sigmoid(rho(sigma_1) - rho(sigma_0)) (Eq. 2).
+        """
+        return pair_logits(output.score)
+
+    def optimizer_groups(self) -> list[dict[str, Any]]:
+        """AdamW parameter groups; a group's `lr_scale` multiplies the scheduled learning rate (default 1)."""
+        return [{"params": list(self.parameters())}]
+
+    def fit_annotators(self, annotators: np.ndarray) -> None:
+        """Index the training labels' annotator ids (M,) (-1 unknown); a model that ignores annotators does nothing."""
+        return None
+
+    def memberships(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(annotator ids (A,), memberships q_a (A, K), population mixture pi (K,)) of an annotator-aware model;
+        None for a model that ignores annotators."""
+        return None
+
+    def reward_choices(self) -> tuple[str, ...]:
+        """Names of the rewards this model can relabel with, its default first; () when it holds one reward."""
+        return ()
+
+    def choose_reward(self, name: str) -> None:
+        """Make `rewards`, `score` and relabeling read reward `name` (one of `reward_choices()`)."""
+        choices = self.reward_choices()
+        if name not in choices:
+            have = f"choose from {', '.join(choices)}" if choices else "it holds a single reward"
+            raise PrefMoEError(f"{type(self).__name__}: no reward {name!r} to relabel with ({have})")
+        self.reward_choice = name
 
     def n_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())

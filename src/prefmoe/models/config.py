@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from prefmoe.config_base import ConfigDict
 from prefmoe.errors import PrefMoEError
@@ -48,6 +49,22 @@ class ModelConfig(ConfigDict):
     """Hidden width of the Markovian MLP reward model."""
     mr_layers: int = 3
     """Hidden layers of the Markovian MLP reward model."""
+    annotators: int = 0
+    """Rows of an annotator-aware model's membership table: the distinct annotator ids of its training labels
+    (set from the pool by the run; labels of other annotators use the population mixture)."""
+    membership_lr_scale: float = 100.0
+    """Learning-rate multiplier of the membership logits (prefmoe-annotator): AdamW moves a parameter by about
+    lr per step, so at the network's lr the logits of a 500-step run could not leave their initial value."""
+    membership_init: float = 1.0
+    """Standard deviation of the membership logits' random initialization (prefmoe-annotator): breaks the
+    symmetry between experts, which otherwise all fit the majority criterion."""
+    membership_entropy: float = 0.0
+    """Weight of the label-weighted mean entropy of the annotators' memberships in the aux loss
+    (prefmoe-annotator): above 0 it pushes each annotator to one expert."""
+
+    later_fields: ClassVar[dict[str, Any]] = {"annotators": 0, "membership_lr_scale": 100.0, "membership_init": 1.0,
+                                              "membership_entropy": 0.0}
+    """Added with prefmoe-annotator: left out of `to_dict` at their defaults, so earlier run configs stay valid."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -67,6 +84,10 @@ class ModelConfig(ConfigDict):
             "max_timestep": self.max_timestep >= 1,
             "mr_hidden": self.mr_hidden >= 1,
             "mr_layers": self.mr_layers >= 1,
+            "annotators": self.annotators >= 0,
+            "membership_lr_scale": self.membership_lr_scale > 0,
+            "membership_init": self.membership_init >= 0,
+            "membership_entropy": self.membership_entropy >= 0,
         }
         self.check_fields(checks)
 

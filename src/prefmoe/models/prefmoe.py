@@ -56,9 +56,11 @@ class PrefMoE(RewardModel):
         return torch.einsum("bk,kb->b", g, r_k) * mask[:, -1]  # (B,)
 
 
-def load_prefmmt_state(moe: PrefMoE, state: Mapping[str, torch.Tensor]) -> None:
-    """Copy a PrefMMT state dict into `moe`: backbone and normalizer as they are, the inter-modal encoder into every
-    expert (experts' parameters are the single encoder's with a leading K dim). The router keeps its weights.
+def load_prefmmt_state(moe: RewardModel, state: Mapping[str, torch.Tensor], keep: tuple[str, ...] = ("router.",)
+                       ) -> None:
+    """Copy a PrefMMT state dict into `moe` (PrefMoE, or another model with its `backbone` and `experts`):
+    backbone and normalizer as they are, the inter-modal encoder into every expert (experts' parameters are the
+    single encoder's with a leading K dim). Entries whose names start with one of `keep` (the router) keep theirs.
 
     With K = 1 the result computes exactly what the PrefMMT computes (the router's softmax over one expert is 1).
     """
@@ -75,7 +77,7 @@ def load_prefmmt_state(moe: PrefMoE, state: Mapping[str, torch.Tensor]) -> None:
                 f"load_prefmmt_state: {name!r} has shape {tuple(value.shape)}, PrefMoE expects {tuple(expected)}"
             )
         new[target] = value.unsqueeze(0).expand_as(own[target]) if expert else value
-    missing = sorted(n for n in own if n not in new and not n.startswith("router."))
+    missing = sorted(n for n in own if n not in new and not n.startswith(keep))
     if missing:
         raise PrefMoEError(f"load_prefmmt_state: the PrefMMT state lacks {', '.join(missing[:5])}")
     moe.load_state_dict(new, strict=False)

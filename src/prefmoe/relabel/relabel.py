@@ -141,7 +141,9 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
                     run_dir: str | Path | None = None, batch_size: int = 256, stride: int = 1,
                     progress: Progress | None = None) -> OfflineDataset:
     """`dataset` with the learned rewards of `model` (config: its run's config.json), the true rewards kept in
-    `infos/true_reward`, and metadata `relabel` = provenance and fidelity (and `task`, where it can be told)."""
+    `infos/true_reward`, and metadata `relabel` = provenance and fidelity (and `task`, where it can be told).
+
+    A model that holds several rewards relabels with its chosen one (`model.choose_reward`), named in `reward`."""
     horizon = relabel_horizon(config)
     learned = relabel_rewards(model, dataset, horizon, batch_size=batch_size, stride=stride, progress=progress)
     truth = dataset.infos.get(TRUE_REWARD, dataset.rewards)
@@ -158,6 +160,8 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
         "prefmoe_version": __version__,
         "fidelity": relabel_fidelity(dataset, learned),
     }
+    if model.reward_choice is not None:
+        provenance["reward"] = model.reward_choice
     metadata: dict[str, Any] = {"relabel": provenance}
     task = _task_name(dataset)
     if task is not None:

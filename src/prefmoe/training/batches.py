@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,13 +21,14 @@ class SegmentBatch:
     actions: torch.Tensor  # (2B, T, act_dim)
     timesteps: torch.Tensor  # (2B, T) long, 1..T
     mask: torch.Tensor  # (2B, T) bool
+    annotators: torch.Tensor | None = None  # (B,) long annotator id of each label (-1 unknown); pairs only
 
 
 class SegmentBank:
     """Every distinct segment of a pool as one tensor per field, on the training device.
 
     Pools reuse segments (a pair labeled by several annotators), so each distinct start is gathered once;
-    `first[i]` and `second[i]` index the bank rows of label i.
+    `first[i]` and `second[i]` index the bank rows of label i, `annotators[i]` is its annotator id (-1 unknown).
     """
 
     def __init__(self, dataset: OfflineDataset, pool: PreferencePool, device: torch.device | str = "cpu") -> None:
@@ -47,6 +49,13 @@ class SegmentBank:
         m = start0.shape[0]
         self.first = torch.as_tensor(inverse[:m], dtype=torch.long, device=device)  # (M,)
         self.second = torch.as_tensor(inverse[m:], dtype=torch.long, device=device)  # (M,)
+        self.annotators = torch.as_tensor(pool.annotators(), dtype=torch.long, device=device)  # (M,)
+
+    def without_annotators(self) -> SegmentBank:
+        """The same bank with every label's annotator unknown (-1): what an annotator-blind prediction sees."""
+        blind = copy.copy(self)
+        blind.annotators = torch.full_like(self.annotators, -1)
+        return blind
 
     @property
     def device(self) -> torch.device:
@@ -64,4 +73,6 @@ class SegmentBank:
     def pairs(self, labels_idx: torch.Tensor) -> SegmentBatch:
         """The 2B segments of labels `labels_idx` (B,): first segments, then second segments."""
         labels_idx = labels_idx.to(self.device)
-        return self.segments(torch.cat([self.first[labels_idx], self.second[labels_idx]]))
+        batch = self.segments(torch.cat([self.first[labels_idx], self.second[labels_idx]]))
+        batch.annotators = self.annotators[labels_idx]
+        return batch

@@ -6,6 +6,11 @@
 - `return_spearman`: rank correlation between the model's score and the true return of each distinct evaluated
   segment (held out from training when the pool is the run's own).
 - `routing` (models with gates): see routing.routing_report.
+- `annotators` (annotator-aware models; `val_accuracy` then predicts each label with its annotator's membership):
+  routing.membership_report (AMI of argmax membership with latent type per annotator, confident share, experts'
+  annotators), `population_accuracy` (every label predicted with the population mixture, as for an unknown
+  annotator), and per relabeling reward (`rewards`) its task-reward accuracy and return Spearman; `gt_accuracy`
+  and `return_spearman` above are the model's default reward's.
 When the pool is the one the run trained on, only its validation split (the run's seed) is evaluated.
 """
 
@@ -23,7 +28,7 @@ from prefmoe.models.base import RewardModel
 from prefmoe.prefs.pool import TIE, PreferencePool
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.training.batches import SegmentBank
-from prefmoe.training.routing import routing_report
+from prefmoe.training.routing import annotator_types, membership_report, routing_report
 from prefmoe.training.run import pool_fingerprint
 from prefmoe.training.trainer import evaluate_pairs
 
@@ -54,17 +59,15 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
                           n_shuffles: int = 200, batch_size: int = 512, seed: int = 0) -> dict[str, Any]:
     """All metrics of module docstring, JSON-ready (None where the pool lacks the truth a metric needs)."""
     own = pool_fingerprint(pool) == config.get("pool_fingerprint")
+    whole = pool
     if own:
         _, pool = pool.split(float(config["train_config"]["val_fraction"]), int(config["seed"]))
     device = next(model.parameters()).device
     bank = SegmentBank(dataset, pool, device)
     labels = torch.as_tensor(pool.label, dtype=torch.float32)
     pe = evaluate_pairs(model, bank, labels, batch_size)
-    gt_acc, n_gt = gt_accuracy(pe.logits, pool.gt_label)
-    scores = segment_scores(model, bank, batch_size)
-    spearman = None
-    if scores.size >= 3 and np.ptp(bank.returns) > 0 and np.ptp(scores) > 0:
-        spearman = float(spearmanr(scores, bank.returns).statistic)
+    gt_acc, n_gt = gt_accuracy(pe.score_logits, pool.gt_label)
+    spearman = return_spearman(segment_scores(model, bank, batch_size), bank.returns)
     ceiling = pool_stats(pool).get("bayes_ceiling")
     result: dict[str, Any] = {
         "model": config.get("model"),
@@ -84,7 +87,41 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
     if pe.gates is not None:
         truths = {"type": pool.annotator_type, "annotator": pool.annotator, "corrupted": pool.corrupted}
         result["routing"] = routing_report(pe.gates, truths, n_shuffles=n_shuffles, seed=seed)
+    held = model.memberships()
+    if held is not None:
+        ids, q, pi = held
+        types = annotator_types(ids, whole.annotator, whole.annotator_type)
+        report = membership_report(ids, q, pi, types, n_shuffles, seed)
+        report["population_accuracy"] = _num(evaluate_pairs(model, bank.without_annotators(), labels,
+                                                            batch_size).accuracy)
+        report["rewards"] = reward_choice_metrics(model, bank, pool.gt_label, batch_size)
+        result["annotators"] = report
     return result
+
+
+def return_spearman(scores: np.ndarray, returns: np.ndarray) -> float | None:
+    """Spearman correlation of segment scores with true returns; None where undefined."""
+    if scores.size >= 3 and np.ptp(returns) > 0 and np.ptp(scores) > 0:
+        return float(spearmanr(scores, returns).statistic)
+    return None
+
+
+def reward_choice_metrics(model: RewardModel, bank: SegmentBank, gt_label: np.ndarray | None,
+                          batch_size: int = 512) -> dict[str, dict[str, Any]]:
+    """Per reward the model can relabel with: task-reward accuracy of its pair preferences and return Spearman."""
+    out: dict[str, dict[str, Any]] = {}
+    chosen = model.reward_choice
+    try:
+        for name in model.reward_choices():
+            model.choose_reward(name)
+            scores = segment_scores(model, bank, batch_size)
+            logits = scores[bank.second.cpu().numpy()] - scores[bank.first.cpu().numpy()]
+            acc, n = gt_accuracy(logits, gt_label)
+            out[name] = {"gt_accuracy": acc, "n_gt": n, "return_spearman": return_spearman(scores, bank.returns)}
+    finally:
+        if chosen is not None:
+            model.choose_reward(chosen)
+    return out
 
 
 def _num(value: Any) -> float | None:

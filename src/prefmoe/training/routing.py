@@ -79,3 +79,48 @@ def routing_report(pair_gates: np.ndarray, truths: dict[str, np.ndarray | None],
         pair_mean = g.mean(axis=1)  # (M, K) the mean of each pair's two segments' weights
         out["load_by_type"] = {str(int(k)): pair_mean[t == k].mean(axis=0).tolist() for k in np.unique(t) if k >= 0}
     return out
+
+
+CONFIDENT = 0.9  # an annotator's membership is confident when its largest weight is at least this
+
+
+def annotator_types(ids: np.ndarray, annotator: np.ndarray | None, annotator_type: np.ndarray | None) -> np.ndarray:
+    """(A,) the latent type of each annotator id (A,) from per-label (M,) arrays (its first label's); -1 unknown."""
+    out = np.full(np.shape(ids), -1, dtype=np.int64)
+    if annotator is None or annotator_type is None:
+        return out
+    labeled, first = np.unique(np.asarray(annotator), return_index=True)
+    types = dict(zip(labeled.tolist(), np.asarray(annotator_type)[first].tolist(), strict=True))
+    return np.array([types.get(int(a), -1) for a in ids], dtype=np.int64)
+
+
+def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.ndarray, types: np.ndarray,
+                      n_shuffles: int = 200, seed: int = 0, confident: float = CONFIDENT) -> dict[str, Any]:
+    """How an annotator-aware model spreads the annotators over its experts, and whether that follows their types.
+
+    `memberships` (A, K) is q_a of each annotator id of `ids` (A,), `population` (K,) pi, `types` (A,) each
+    annotator's latent type (-1 unknown). `ami_type` is the AMI between each annotator's argmax expert and its
+    type over the annotators of known type (one row per annotator, not per label), with its permutation null;
+    `confident_share` the share of annotators whose largest membership is at least `confident`;
+    `expert_annotators` the annotators per argmax expert (an expert no annotator holds is unused);
+    `annotators` each one's id, type, argmax expert and its weight.
+    """
+    q = np.asarray(memberships, dtype=np.float64).reshape(-1, np.shape(population)[0])
+    t = np.asarray(types)
+    choice = q.argmax(axis=1)
+    known = t >= 0
+    stats = None
+    if known.sum() >= 2 and np.unique(t[known]).size >= 2:
+        stats = ami_with_null(choice[known], t[known], n_shuffles, seed)
+    return {
+        "n_annotators": int(q.shape[0]),
+        "n_typed": int(known.sum()),
+        "population": np.asarray(population, dtype=np.float64).tolist(),
+        "expert_annotators": np.bincount(choice, minlength=q.shape[1]).tolist(),
+        "membership_entropy": float(entropy(q).mean()) if q.size else None,
+        "confident_share": float(np.mean(q.max(axis=1) >= confident)) if q.size else None,
+        "ami_type": None if stats is None else stats["ami"],
+        "ami_type_null": None if stats is None else {k: v for k, v in stats.items() if k != "ami"},
+        "annotators": [{"id": int(a), "type": int(t[i]), "expert": int(choice[i]), "weight": float(q[i].max())}
+                       for i, a in enumerate(np.asarray(ids).tolist())],
+    }

@@ -61,7 +61,8 @@ def open_inputs(dataset: OfflineDataset | str | os.PathLike[str], pool: Preferen
 
 def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrides: dict[str, Any] | None,
                     train_overrides: dict[str, Any] | None) -> tuple[ModelConfig, TrainConfig]:
-    """The preset's configs with overrides; the model's window (max_timestep) defaults to the pool's segments.
+    """The preset's configs with overrides; the model's window (max_timestep) defaults to the pool's segments,
+    and an annotator-aware model's membership table (annotators) to the pool's distinct annotators.
 
     A model class may carry `train_defaults` (TrainConfig fields it needs, e.g. an ensemble's optimizer); they
     replace the preset's values and the user's overrides replace them.
@@ -70,11 +71,20 @@ def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrid
     if model not in names:
         raise PrefMoEError(f"unknown reward model {model!r} (choose from {', '.join(names)})")
     overrides = {"max_timestep": int(pool.segment_len), **(model_overrides or {})}
+    # a factory may be a plain function: its models then ignore annotators (RewardModel.uses_annotators)
+    if getattr(MODELS[model], "uses_annotators", False):
+        overrides["annotators"] = n_annotators(pool)
     mcfg = model_preset(preset).replace(**overrides)
     if mcfg.max_timestep < int(pool.segment_len):
         raise PrefMoEError(f"max_timestep {mcfg.max_timestep} is shorter than the pool's {pool.segment_len}-step "
                            f"segments ({pool.source})")
     return mcfg, model_train_config(MODELS[model], train_preset(preset), train_overrides)
+
+
+def n_annotators(pool: PreferencePool) -> int:
+    """The number of distinct known annotator ids of `pool`'s labels."""
+    ids = pool.annotators()
+    return int(np.unique(ids[ids >= 0]).size)
 
 
 def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: PreferencePool | str | os.PathLike[str],
@@ -89,9 +99,11 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     {"experts": 2} or {"epochs": 10}.
     """
     ds, pl = open_inputs(dataset, pool)
-    mcfg, tcfg = resolve_configs(model, preset, pl, model_overrides, train_overrides)
-    dev = resolve_device(device)
+    _, tcfg = resolve_configs(model, preset, pl, model_overrides, train_overrides)
     train_pool, val_pool = pl.split(tcfg.val_fraction, seed)
+    # the membership table holds the training labels' annotators; those seen only in validation are unseen
+    mcfg, _ = resolve_configs(model, preset, train_pool, model_overrides, train_overrides)
+    dev = resolve_device(device)
     if train_pool.n_labels == 0 or val_pool.n_labels == 0:
         raise PrefMoEError(f"{pl.source}: {pl.n_labels} labels are too few to hold out a validation split")
     config = {
@@ -127,6 +139,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     torch.manual_seed(seed)
     net = build_model(model, mcfg, ds.obs_dim, ds.act_dim)
     net.fit_normalizer(ds.observations)
+    net.fit_annotators(train_pool.annotators())  # the annotator index map, kept in the state dict
     net.to(dev)
     # A model that asks for a label filter (RIME's ensemble: `label_filter = "rime"`) gets its per-epoch hook.
     hooks = (*hooks, *label_filter_hooks(net, train_pool, config=filter_config, given=tuple(hooks)))

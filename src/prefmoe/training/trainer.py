@@ -1,14 +1,18 @@
 """The one trainer for every reward model: Bradley-Terry on pair batches, AdamW + cosine, best-on-validation, resume.
 
 Model-specific behaviour enters through the model, never through its name: the RewardOutput's `aux_loss` (PrefMoE's
-load balance) is added to the loss, and a model may define `preference_loss(output, labels) -> ()` to replace the
-objective (an ensemble summing its members' losses). Per-epoch behaviour (a label set filtered each epoch, as in
+load balance) is added to the loss, the model's `pair_logits(output, annotators)` is the label likelihood the loss
+and the accuracies read (a mixture over the labeling annotator's experts for prefmoe-annotator), its
+`optimizer_groups` may scale some parameters' learning rate, and a model may define
+`preference_loss(output, labels) -> ()` to replace the objective (an ensemble summing its members' losses).
+Per-epoch behaviour (a label set filtered each epoch, as in
 RIME) enters through `TrainerHook`s.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import sys
 import time
@@ -58,8 +62,9 @@ class PairEval:
 
     loss: float
     accuracy: float  # on labels != 0.5; NaN when every label is a tie
-    logits: np.ndarray  # (M,) score(second) - score(first)
+    logits: np.ndarray  # (M,) the model's log-odds of each label (pair_logits, with the label's annotator)
     gates: np.ndarray | None  # (M, 2, K) routing weights of each label's two segments
+    score_logits: np.ndarray | None = None  # (M,) score(second) - score(first): the relabeling reward's preference
 
 
 def lr_at(step: int, total_steps: int, warmup_steps: int, config: TrainConfig) -> float:
@@ -101,25 +106,29 @@ def training_step(forward: Callable[..., RewardOutput], optimizer: torch.optim.O
 @torch.no_grad()
 def evaluate_pairs(model: RewardModel, bank: SegmentBank, labels: torch.Tensor, batch_size: int = 512,
                    rows: torch.Tensor | None = None) -> PairEval:
-    """BT loss (without auxiliary terms) and non-tie accuracy of `model` on the labels at `rows` of `bank`."""
+    """BT loss (without auxiliary terms) and non-tie accuracy of `model` on the labels at `rows` of `bank`,
+    each label predicted with its annotator (the pair_logits of the model)."""
     was_training = model.training
     model.eval()
     rows = torch.arange(labels.shape[0]) if rows is None else rows
-    logits, gates = [], []
+    logits, score_logits, gates = [], [], []
     for i in range(0, rows.shape[0], batch_size):
         b = bank.pairs(rows[i:i + batch_size])
         out = model(b.observations, b.actions, b.timesteps, b.mask)
-        logits.append(pair_logits(out.score).float().cpu())
+        logits.append(model.pair_logits(out, b.annotators).float().cpu())
+        score_logits.append(pair_logits(out.score).float().cpu())
         if out.gates is not None:
             n = out.gates.shape[0] // 2
             gates.append(torch.stack([out.gates[:n], out.gates[n:]], dim=1).float().cpu())  # (B, 2, K)
     model.train(was_training)
     z = torch.cat(logits) if logits else torch.zeros(0)
+    zs = torch.cat(score_logits).numpy() if score_logits else np.zeros(0, np.float32)
     y = labels[rows].float().cpu()
     loss = float(torch.nn.functional.binary_cross_entropy_with_logits(z, y)) if z.numel() else float("nan")
     decided = y != 0.5
     acc = float(((z[decided] > 0).float() == y[decided]).float().mean()) if decided.any() else float("nan")
-    return PairEval(loss=loss, accuracy=acc, logits=z.numpy(), gates=torch.cat(gates).numpy() if gates else None)
+    return PairEval(loss=loss, accuracy=acc, logits=z.numpy(), gates=torch.cat(gates).numpy() if gates else None,
+                    score_logits=zs)
 
 
 class Trainer:
@@ -139,7 +148,7 @@ class Trainer:
         self.progress = progress
         self.tensorboard = tensorboard
         self.device = train_bank.device
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        self.optimizer = torch.optim.AdamW(model.optimizer_groups(), lr=config.lr, weight_decay=config.weight_decay)
         self.steps_per_epoch = math.ceil(self.train_labels.shape[0] / config.batch_size)
         self.total_steps = self.steps_per_epoch * config.epochs
         self.warmup_steps = int(round(config.warmup_epochs * self.steps_per_epoch))
@@ -153,7 +162,7 @@ class Trainer:
         self.epochs_since_best = 0
         self.stopped_early = False
         self.wall_s = 0.0  # training time over all sessions of the run
-        self.loss_fn = getattr(model, "preference_loss", None) or preference_loss
+        self.model_loss = getattr(model, "preference_loss", None)
 
     # ----------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -203,6 +212,14 @@ class Trainer:
         return self.stopped_early or self.epoch >= self.config.epochs
 
     # ----------------------------------------------------------------- training
+    def objective(self, output: RewardOutput, labels: torch.Tensor, annotators: torch.Tensor | None = None
+                  ) -> torch.Tensor:
+        """The loss of one batch: the model's own `preference_loss` where it defines one, else the soft-target
+        cross-entropy of its pair_logits (each label with its annotator) plus its auxiliary term."""
+        if self.model_loss is not None:
+            return self.model_loss(output, labels)
+        return preference_loss(output, labels, self.model.pair_logits(output, annotators))
+
     def train_epoch(self, rows: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
         """One pass over `rows` of the training bank with `labels`; returns train metrics."""
         self.model.train()
@@ -218,17 +235,19 @@ class Trainer:
             take = perms[:, i:i + self.config.batch_size].reshape(-1)  # (S*B,), block-major
             batch_rows = rows[take].to(self.device)
             y = labels[take].to(self.device)  # (S*B,)
+            lr = lr_at(self.step, self.total_steps, self.warmup_steps, self.config)
             for group in self.optimizer.param_groups:
-                group["lr"] = lr_at(self.step, self.total_steps, self.warmup_steps, self.config)
+                group["lr"] = lr * group.get("lr_scale", 1.0)
             b = self.train_bank.pairs(batch_rows)
-            out, loss = training_step(forward, self.optimizer, b, y, self.loss_fn, self.config.grad_clip,
+            loss_fn = functools.partial(self.objective, annotators=b.annotators)
+            out, loss = training_step(forward, self.optimizer, b, y, loss_fn, self.config.grad_clip,
                                       self.config.precision)
             self.step += 1
             with torch.no_grad():
                 k = take.shape[0] // shuffles  # pairs of the step (each member's block has k)
                 total_loss += float(loss) * k
                 total_aux += float(out.aux_loss) * k
-                z = pair_logits(out.score)
+                z = self.model.pair_logits(out, b.annotators)
                 mask = y != 0.5
                 correct += int(((z[mask] > 0).float() == y[mask]).sum())
                 decided += int(mask.sum())

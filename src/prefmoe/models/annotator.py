@@ -1,0 +1,168 @@
+"""prefmoe-annotator: K Bradley-Terry experts on PrefMoE's backbone, mixed per annotator in the likelihood.
+
+PrefMoE mixes the experts' scores before the sigmoid, so it is one Bradley-Terry model of one content-dependent
+reward. This model mixes their likelihoods with weights that belong to the annotator who gave the label:
+
+    P(y = 1 | sigma_0, sigma_1, a) = sum_k q_a(k) sigmoid(rho_k(sigma_1) - rho_k(sigma_0)),   q_a = softmax(u_a),
+
+with u_a a learned row of logits per annotator of the training labels (`annotator_ids`, kept in the state dict and
+so in every checkpoint) and, for a label whose annotator is unknown or was not in training, the population
+mixture pi = sum_a n_a q_a / sum_a n_a (n_a: the annotator's training labels). The expert rewards rho_k are
+PrefMoE's (Eqs. 7-9), and with K = 1 the model is exactly PrefMMT.
+
+Collapse: all experts start from one backbone and see the same pairs, so with equal memberships they all fit the
+majority criterion. Random membership logits (`membership_init`) give each expert a different share of each
+annotator's labels from the first step, the logits learn at `membership_lr_scale` times the network's rate, and
+an optional entropy penalty (`membership_entropy`) pushes each annotator to a single expert.
+
+Relabeling reads one reward (`choose_reward`): `population`, sum_k pi_k r^k_t (the default: the crowd's reward,
+the one a label of an unknown annotator is predicted with), or `expert-k`, r^k_t (the reward of one group).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from prefmoe.errors import PrefMoEError
+from prefmoe.models.attention import attention_mask
+from prefmoe.models.backbone import IntraModalBackbone
+from prefmoe.models.base import RewardModel, RewardOutput, register_model
+from prefmoe.models.config import ModelConfig
+from prefmoe.models.intermodal import InterModalEncoder
+
+POPULATION = "population"
+
+
+def expert_reward_name(k: int) -> str:
+    return f"expert-{k}"
+
+
+@dataclass
+class AnnotatorOutput(RewardOutput):
+    expert_scores: torch.Tensor | None = None  # (K, B) every expert's segment score rho_k
+
+
+@register_model("prefmoe-annotator")
+class AnnotatorMixture(RewardModel):
+    """A mixture of K Bradley-Terry experts whose weights are the labeling annotator's membership q_a."""
+
+    uses_annotators = True
+
+    def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
+        super().__init__(config, obs_dim, act_dim)
+        k, a = config.experts, config.annotators
+        self.backbone = IntraModalBackbone(config, obs_dim, act_dim)
+        self.experts = InterModalEncoder(config, experts=k)
+        self.membership_logits = nn.Parameter(torch.randn(a, k) * config.membership_init)  # (A, K) u_a
+        self.register_buffer("annotator_ids", torch.arange(a, dtype=torch.long))  # (A,) sorted, from the pool
+        self.register_buffer("annotator_counts", torch.ones(a))  # (A,) training labels n_a
+        self.reward_choice = POPULATION
+
+    # ----------------------------------------------------------------- annotators
+    def fit_annotators(self, annotators: np.ndarray) -> None:
+        ids, counts = np.unique(np.asarray(annotators, dtype=np.int64), return_counts=True)
+        known = ids >= 0
+        ids, counts = ids[known], counts[known]
+        if ids.size != self.annotator_ids.numel():
+            raise PrefMoEError(f"{type(self).__name__}: the labels have {ids.size} distinct annotators, the model "
+                               f"was built for config.annotators = {self.annotator_ids.numel()}")
+        self.annotator_ids.copy_(torch.as_tensor(ids))
+        self.annotator_counts.copy_(torch.as_tensor(counts, dtype=torch.float32))
+
+    def slots(self, annotators: torch.Tensor) -> torch.Tensor:
+        """(B,) the membership row of each annotator id (B,); -1 (the population) for unknown or unseen ids."""
+        ids = self.annotator_ids
+        if ids.numel() == 0:
+            return torch.full_like(annotators, -1)
+        pos = torch.searchsorted(ids, annotators).clamp_max(ids.numel() - 1)
+        return torch.where((ids[pos] == annotators) & (annotators >= 0), pos, -1)
+
+    def log_population(self, log_q: torch.Tensor) -> torch.Tensor:
+        """(K,) log pi, pi = the label-weighted mean membership; uniform when there are no annotators."""
+        k = self.config.experts
+        if log_q.shape[0] == 0:
+            return log_q.new_full((k,), -float(np.log(k)))
+        w = (self.annotator_counts / self.annotator_counts.sum()).log()  # (A,) log n_a / n
+        return torch.logsumexp(w[:, None] + log_q, dim=0)  # (K,)
+
+    def memberships(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            log_q = self.membership_logits.float().log_softmax(dim=-1)  # (A, K)
+            pi = self.log_population(log_q).exp()
+        return self.annotator_ids.cpu().numpy(), log_q.exp().cpu().numpy(), pi.cpu().numpy()
+
+    def optimizer_groups(self) -> list[dict[str, object]]:
+        rest = [p for n, p in self.named_parameters() if n != "membership_logits"]
+        return [{"params": rest},
+                {"params": [self.membership_logits], "lr_scale": self.config.membership_lr_scale,
+                 "weight_decay": 0.0}]
+
+    # ----------------------------------------------------------------- rewards
+    def reward_choices(self) -> tuple[str, ...]:
+        return (POPULATION, *(expert_reward_name(k) for k in range(self.config.experts)))
+
+    def reward_weights(self) -> torch.Tensor:
+        """(K,) the weights of the chosen reward over the experts: pi, or one expert's indicator."""
+        if self.reward_choice == POPULATION:
+            return self.log_population(self.membership_logits.log_softmax(dim=-1)).exp()
+        w = self.annotator_counts.new_zeros(self.config.experts)
+        w[self.reward_choices().index(str(self.reward_choice)) - 1] = 1.0
+        return w
+
+    def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                mask: torch.Tensor) -> AnnotatorOutput:
+        self.check_inputs(observations, actions, timesteps, mask)
+        attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
+        xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
+        r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask) * mask  # (K, B, T)  Eqs. 7-8
+        rho_k = r_k.sum(dim=-1)  # (K, B)  Eq. 9
+        w = self.reward_weights().to(r_k.dtype)  # (K,)
+        rewards = torch.einsum("k,kbt->bt", w, r_k)  # (B, T) the chosen reward
+        score = torch.einsum("k,kb->b", w, rho_k)  # (B,)
+        return AnnotatorOutput(rewards=rewards, score=score, aux_loss=self.entropy_penalty(), expert_scores=rho_k)
+
+    def last_step_rewards(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                          mask: torch.Tensor) -> torch.Tensor:
+        """(B,) the chosen reward at the last position, equal to forward's (the experts' final layer computes
+        only the last query)."""
+        self.check_inputs(observations, actions, timesteps, mask)
+        attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
+        xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
+        r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask, last_only=True)[..., -1]  # (K, B)
+        return torch.einsum("k,kb->b", self.reward_weights().to(r_k.dtype), r_k) * mask[:, -1]  # (B,)
+
+    # ----------------------------------------------------------------- likelihood
+    def entropy_penalty(self) -> torch.Tensor:
+        """() membership_entropy * sum_a (n_a / n) H(q_a): zero when every annotator holds one expert."""
+        log_q = self.membership_logits.log_softmax(dim=-1)  # (A, K)
+        if self.config.membership_entropy == 0 or log_q.shape[0] == 0:
+            return log_q.new_zeros(())
+        h = -(log_q.exp() * log_q).sum(dim=-1)  # (A,)
+        w = self.annotator_counts / self.annotator_counts.sum()
+        return self.config.membership_entropy * (w * h).sum()
+
+    def log_memberships(self, annotators: torch.Tensor | None, n: int) -> torch.Tensor:
+        """(n, K) log q of each label's annotator; log pi for unknown or unseen annotators (or None)."""
+        log_q = self.membership_logits.float().log_softmax(dim=-1)  # (A, K)
+        table = torch.cat([log_q, self.log_population(log_q)[None]])  # (A + 1, K): row -1 is the population
+        if annotators is None:
+            return table[-1].expand(n, -1)
+        return table[self.slots(annotators.to(self.annotator_ids.device))]  # (n, K)
+
+    def pair_logits(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) log P / (1 - P) of the mixture P = sum_k q_a(k) sigmoid(Delta_k), in log-sum-exp form."""
+        if not isinstance(output, AnnotatorOutput) or output.expert_scores is None:
+            raise TypeError("AnnotatorMixture.pair_logits needs the AnnotatorOutput of its forward")
+        rho = output.expert_scores.float()  # (K, 2B)
+        b = rho.shape[1] // 2
+        delta = (rho[:, b:] - rho[:, :b]).T  # (B, K) each expert's log-odds of the second segment
+        log_q = self.log_memberships(annotators, b)  # (B, K)
+        log_p1 = torch.logsumexp(log_q + F.logsigmoid(delta), dim=-1)  # (B,) log P(y = 1)
+        log_p0 = torch.logsumexp(log_q + F.logsigmoid(-delta), dim=-1)  # (B,) log P(y = 0)
+        return log_p1 - log_p0
+
