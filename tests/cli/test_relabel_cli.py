@@ -130,3 +130,25 @@ def test_relabel_accepts_a_task_name_and_records_the_task(trained, tmp_path, mon
     rel = load_hdf5(out)
     assert rel.metadata["task"] == "hopper-medium-replay"
     assert rel.metadata["relabel"]["dataset"].endswith("hopper-medium-replay.hdf5")
+
+
+def test_relabel_with_an_expert_of_the_annotator_model_names_it_in_the_provenance(tmp_path, capsys) -> None:
+    data = save_hdf5(make_dataset(n_episodes=6, length=30), tmp_path / "toy.hdf5")
+    ds = load_hdf5(data)
+    pool = action_sum_pool(ds, n_pairs=60, seg=8)
+    train_reward_model(ds, pool, model="prefmoe-annotator", preset="smoke", out=tmp_path / "run", device="cpu",
+                       model_overrides={"experts": 2}, train_overrides={"epochs": 1})
+    out = tmp_path / "expert.hdf5"
+    assert main(["relabel", str(tmp_path / "run"), "--dataset", str(data), "--out", str(out), "--expert", "1",
+                 "--device", "cpu", "--quiet"]) == 0
+    assert "prefmoe-annotator (expert-1 reward)" in capsys.readouterr().out
+    assert load_hdf5(out).metadata["relabel"]["reward"] == "expert-1"
+
+
+def test_relabel_with_an_expert_of_a_single_reward_model_exits_2_naming_the_run(trained, tmp_path, capsys) -> None:
+    data, run = trained
+    out = tmp_path / "x.hdf5"
+    assert main(["relabel", str(run), "--dataset", str(data), "--out", str(out), "--expert", "0", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert str(run) in err and "single reward" in err and err.count("\n") == 1
+    assert not out.exists()

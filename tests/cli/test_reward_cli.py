@@ -107,3 +107,22 @@ def test_rime_uncertainty_choice_is_recorded_and_a_resume_with_another_is_refuse
     capsys.readouterr()
     assert main(_train_args(data, pool, run, "--model", "rime", "--epochs", "2")) == 2
     assert "label_filter_config" in capsys.readouterr().err
+
+
+def test_annotator_model_eval_json_reports_memberships_and_each_relabeling_reward(files, tmp_path, capsys) -> None:
+    data, pool = files
+    run = tmp_path / "ann"
+    assert main(_train_args(data, pool, run, "--model", "prefmoe-annotator", "--experts", "2", "--epochs", "2",
+                            "--membership-entropy", "0.1")) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["model_config"]["annotators"] == 4 and config["model_config"]["membership_entropy"] == 0.1
+    capsys.readouterr()
+    assert main(["reward", "eval", str(run), "--labels", str(pool), "--json", "--shuffles", "10"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    a = m["annotators"]
+    assert m["routing"] is None and a["n_annotators"] == 4 and len(a["population"]) == 2
+    assert {"ami_type", "ami_type_null", "confident_share", "membership_entropy", "population_accuracy"} <= set(a)
+    assert set(a["rewards"]) == {"population", "expert-0", "expert-1"}
+    assert a["rewards"]["population"]["gt_accuracy"] == m["gt_accuracy"]
+    assert main(["reward", "eval", str(run), "--labels", str(pool), "--shuffles", "10"]) == 0
+    assert "AMI(argmax membership, type)" in capsys.readouterr().out

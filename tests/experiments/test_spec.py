@@ -79,3 +79,15 @@ def test_set_assignment_reads_json_values_and_rejects_unknown_fields():
 def test_reward_stage_leaves_out_oracle_and_bc_which_train_no_reward_model():
     cells = resolve_cells(load_spec("table1"), {"stage": "reward", "threads": 1}, seeds=[0])
     assert {c.config.model for c in cells} == {"mr", "rime", "prefmmt", "prefmoe"}
+
+
+def test_annotator_spec_crosses_five_models_two_crowd_sizes_two_assignments_and_adds_button_press_iql():
+    cells = resolve_cells(load_spec("annotator"), {"threads": 1})
+    reward = [c for c in cells if c.config.stage == "reward"]
+    assert len(reward) == 5 * 2 * 2 * 3 and {c.config.task for c in reward} == {"hopper-medium-replay"}
+    assert {(c.config.annotators, c.config.assignment) for c in reward} == {
+        (10, "random"), (10, "by-content"), (100, "random"), (100, "by-content")}
+    iql = [c for c in cells if c.config.stage == "all"]
+    assert {c.config.task for c in iql} == {"button-press"} and len(iql) == 3 * 3
+    assert {c.config.model for c in iql} == {"mr", "prefmoe", "prefmoe-annotator"}
+    assert {c.config.crowd for c in cells} == {"types"}

@@ -34,3 +34,10 @@ def test_unknown_field_and_preset_raise() -> None:
 def test_replace_ignores_none_overrides() -> None:
     c = model_preset("cpu").replace(experts=2, width=None)
     assert (c.experts, c.width) == (2, 64)
+
+
+def test_fields_added_later_stay_out_of_the_dict_at_their_defaults() -> None:
+    keys = set(ModelConfig().to_dict())
+    assert keys.isdisjoint(ModelConfig.later_fields)
+    assert ModelConfig(annotators=10).to_dict()["annotators"] == 10
+    assert ModelConfig.from_dict(ModelConfig(membership_entropy=0.1).to_dict()).membership_entropy == 0.1

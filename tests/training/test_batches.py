@@ -45,3 +45,14 @@ def test_a_segment_crossing_an_episode_end_is_refused() -> None:
     ds = make_dataset(n_episodes=4, length=20)
     with pytest.raises(PrefMoEError, match="crosses the end of episode"):
         SegmentBank(ds, _pool([0], [18]))
+
+
+def test_a_pair_batch_carries_each_labels_annotator_and_a_blind_bank_none() -> None:
+    ds = make_dataset(n_episodes=4, length=20)
+    pool = _pool([0, 20, 3], [7, 0, 41])
+    pool.annotator = np.array([5, -1, 2], dtype=np.int64)
+    bank = SegmentBank(ds, pool)
+    assert bank.pairs(torch.tensor([2, 0, 1])).annotators.tolist() == [2, 5, -1]
+    assert bank.without_annotators().pairs(torch.tensor([2, 0])).annotators.tolist() == [-1, -1]
+    assert bank.annotators.tolist() == [5, -1, 2]  # the bank itself is left as it was
+    assert SegmentBank(ds, _pool([0], [7])).annotators.tolist() == [-1]  # a pool without annotator ids

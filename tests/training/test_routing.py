@@ -58,3 +58,33 @@ def test_load_by_type_is_each_types_mean_pair_gates():
     gates = np.array([[[1.0, 0.0], [1.0, 0.0]], [[0.0, 1.0], [0.5, 0.5]], [[0.2, 0.8], [0.2, 0.8]]])  # (3, 2, K=2)
     report = routing_report(gates, {"type": np.array([0, 1, -1])}, n_shuffles=0)
     assert report["load_by_type"] == {"0": [1.0, 0.0], "1": [0.25, 0.75]}
+
+
+def test_membership_report_reads_each_annotators_argmax_expert_against_its_type():
+    from prefmoe.training.routing import membership_report
+
+    types = np.arange(40) % 2
+    q = np.where(types[:, None] == np.arange(3)[None, :], 0.95, 0.0)  # (40, 3): type t holds expert t
+    q[:, :2] += 0.05 * (1 - np.eye(2)[types])  # and 0.05 on the other; expert 2 nobody holds
+    report = membership_report(np.arange(100, 140), q, q.mean(0), types, n_shuffles=50, seed=0)
+    assert report["ami_type"] == pytest.approx(1.0) and report["ami_type_null"]["p_value"] == pytest.approx(1 / 51)
+    assert report["expert_annotators"] == [20, 20, 0] and report["confident_share"] == 1.0
+    assert report["annotators"][3] == {"id": 103, "type": 1, "expert": 1, "weight": pytest.approx(0.95)}
+
+
+def test_membership_report_leaves_annotators_of_unknown_type_out_of_the_ami_and_counts_unsure_ones():
+    from prefmoe.training.routing import membership_report
+
+    q = np.array([[0.6, 0.4], [0.2, 0.8], [0.5, 0.5], [0.99, 0.01]])
+    report = membership_report(np.arange(4), q, q.mean(0), np.array([0, 1, -1, -1]), n_shuffles=10)
+    assert report["n_typed"] == 2 and report["confident_share"] == pytest.approx(0.25)
+    no_types = membership_report(np.arange(4), q, q.mean(0), np.full(4, -1), n_shuffles=10)
+    assert no_types["ami_type"] is None and no_types["ami_type_null"] is None
+
+
+def test_annotator_types_are_read_from_each_annotators_labels_and_unknown_otherwise():
+    from prefmoe.training.routing import annotator_types
+
+    annotator, types = np.array([7, 3, 7, 3, 9]), np.array([1, 0, 1, 0, 2])
+    assert annotator_types(np.array([3, 7, 5]), annotator, types).tolist() == [0, 1, -1]
+    assert annotator_types(np.array([3, 7]), annotator, None).tolist() == [-1, -1]

@@ -265,3 +265,55 @@ def test_a_diverging_run_stops_with_a_user_error_naming_the_learning_rate(data) 
                       torch.as_tensor(train.label), SegmentBank(ds, val), torch.as_tensor(val.label))
     with pytest.raises(PrefMoEError, match="diverged.*epoch 1.*learning rate"):
         trainer.fit()
+
+
+def test_a_parameter_groups_lr_scale_multiplies_the_scheduled_learning_rate(data) -> None:
+    from prefmoe.models.annotator import AnnotatorMixture
+
+    ds, pool = data
+    train, val = pool.split(0.1, 0)
+    model = AnnotatorMixture(model_preset("smoke").replace(annotators=4, membership_lr_scale=50.0, max_timestep=10),
+                             ds.obs_dim, ds.act_dim)
+    model.fit_annotators(train.annotators())
+    config = TrainConfig(epochs=1, batch_size=64, lr=1e-3)
+    trainer = Trainer(model, config, SegmentBank(ds, train), torch.as_tensor(train.label), SegmentBank(ds, val),
+                      torch.as_tensor(val.label))
+    trainer.fit()
+    network, memberships = trainer.optimizer.param_groups
+    assert memberships["lr"] == pytest.approx(50.0 * network["lr"]) and network["lr"] > 0
+    assert memberships["weight_decay"] == 0.0 and network["weight_decay"] == config.weight_decay
+
+
+def test_a_single_reward_model_trains_one_parameter_group_with_the_plain_bradley_terry_loss(data) -> None:
+    ds, pool = data
+    train, val = pool.split(0.1, 0)
+    torch.manual_seed(0)
+    model = MR(model_preset("smoke"), ds.obs_dim, ds.act_dim)
+    trainer = Trainer(model, TrainConfig(epochs=1, batch_size=64), SegmentBank(ds, train),
+                      torch.as_tensor(train.label), SegmentBank(ds, val), torch.as_tensor(val.label))
+    assert len(trainer.optimizer.param_groups) == 1
+    b = trainer.train_bank.pairs(torch.arange(8))
+    out = model(b.observations, b.actions, b.timesteps, b.mask)
+    y = trainer.train_labels[:8]
+    assert torch.equal(trainer.objective(out, y, b.annotators), bradley_terry_loss(out.score, y) + out.aux_loss)
+
+
+def test_an_annotator_models_checkpoint_keeps_the_index_map_of_its_training_labels(data, tmp_path) -> None:
+    ds, pool = data
+    pool.annotator = pool.annotator * 10 + 3  # ids 3, 13, 23, 33
+    train, val = pool.split(0.1, 0)
+    only_val = val.pair_ids()[0]
+    pool.annotator[pool.pair_ids() == only_val] = 99  # an annotator the training split never sees
+    run = train_reward_model(ds, pool, model="prefmoe-annotator", preset="smoke", out=tmp_path / "run", device="cpu",
+                             train_overrides={"epochs": 1})
+    assert run.config["model_config"]["annotators"] == 4
+    model, _ = load_reward_model(run.path)
+    assert model.annotator_ids.tolist() == [3, 13, 23, 33]
+    assert model.annotator_counts.sum().item() == train.n_labels
+    assert model.slots(torch.tensor([99, 13])).tolist() == [-1, 1]
+
+
+def test_models_that_ignore_annotators_keep_their_configs_free_of_the_later_fields(data, tmp_path) -> None:
+    run = _train(data, tmp_path / "run", model="mr", epochs=1)
+    assert "annotators" not in run.config["model_config"]
+    assert not any(k.startswith("membership") for k in run.config["model_config"])
