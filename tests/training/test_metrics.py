@@ -60,3 +60,17 @@ def test_models_without_gates_report_no_routing(tmp_path) -> None:
     run = train_reward_model(ds, pool, model="mr", preset="smoke", out=tmp_path / "mr", device="cpu")
     m = evaluate_reward_model(run.model, run.config, ds, pool)
     assert m["routing"] is None and m["gt_accuracy"] is not None
+
+
+def test_accuracy_by_type_scores_each_types_non_tie_labels_against_their_ceiling() -> None:
+    from prefmoe.prefs.pool import PreferencePool
+    from prefmoe.training.metrics import accuracy_by_type
+
+    pool = PreferencePool(start0=np.zeros(5, np.int64), start1=np.zeros(5, np.int64), segment_len=1,
+                          label=np.array([1.0, 0.0, 0.5, 1.0, 0.0], np.float32),
+                          annotator_type=np.array([0, 0, 0, 1, -1]),
+                          p_second=np.array([0.9, 0.3, np.nan, 0.6, 0.5], np.float32))
+    out = accuracy_by_type(np.array([2.0, 1.0, 0.0, 3.0, -1.0]), pool)
+    assert out["0"] == {"n": 2, "accuracy": 0.5, "bayes_ceiling": pytest.approx(0.8)}
+    assert out["1"] == {"n": 1, "accuracy": 1.0, "bayes_ceiling": pytest.approx(0.6)}
+    assert set(out) == {"0", "1"}

@@ -9,8 +9,9 @@
 - `annotators` (annotator-aware models; `val_accuracy` then predicts each label with its annotator's membership):
   routing.membership_report (AMI of argmax membership with latent type per annotator, confident share, experts'
   annotators), `population_accuracy` (every label predicted with the population mixture, as for an unknown
-  annotator), and per relabeling reward (`rewards`) its task-reward accuracy and return Spearman; `gt_accuracy`
-  and `return_spearman` above are the model's default reward's.
+  annotator), `by_type` (accuracy with each label's annotator and the Bayes ceiling per latent type), and per
+  relabeling reward (`rewards`) its task-reward accuracy and return Spearman; `gt_accuracy` and
+  `return_spearman` above are the model's default reward's.
 When the pool is the one the run trained on, only its validation split (the run's seed) is evaluated.
 """
 
@@ -94,9 +95,27 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
         report = membership_report(ids, q, pi, types, n_shuffles, seed)
         report["population_accuracy"] = _num(evaluate_pairs(model, bank.without_annotators(), labels,
                                                             batch_size).accuracy)
+        report["by_type"] = accuracy_by_type(pe.logits, pool)
         report["rewards"] = reward_choice_metrics(model, bank, pool.gt_label, batch_size)
         result["annotators"] = report
     return result
+
+
+def accuracy_by_type(logits: np.ndarray, pool: PreferencePool) -> dict[str, dict[str, Any]]:
+    """Per latent type: non-tie labels, accuracy of sign(logits) and the Bayes ceiling on them (None unknown)."""
+    if pool.annotator_type is None:
+        return {}
+    decided = pool.label != TIE
+    p = None if pool.p_second is None else pool.p_second.astype(np.float64)
+    out: dict[str, dict[str, Any]] = {}
+    for t in np.unique(pool.annotator_type[pool.annotator_type >= 0]):
+        rows = decided & (pool.annotator_type == t)
+        ceiling = None
+        if p is not None and np.isfinite(p[rows]).any():
+            ceiling = float(np.nanmean(np.maximum(p[rows], 1.0 - p[rows])))
+        accuracy = float(np.mean((logits[rows] > 0) == (pool.label[rows] == 1.0))) if rows.any() else None
+        out[str(int(t))] = {"n": int(rows.sum()), "accuracy": accuracy, "bayes_ceiling": ceiling}
+    return out
 
 
 def return_spearman(scores: np.ndarray, returns: np.ndarray) -> float | None:
