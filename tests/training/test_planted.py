@@ -66,3 +66,13 @@ def test_annotator_memberships_separate_two_groups_with_opposite_criteria_and_ap
     assert a["confident_share"] >= 0.75 and sorted(a["expert_annotators"]) == [8, 8]
     assert m["val_accuracy"] > m["bayes_ceiling"] - 0.08
     assert m["val_accuracy"] > a["population_accuracy"] + 0.15  # the annotator is what tells the groups apart
+
+
+def test_annotator_memberships_collapse_to_uniform_without_their_learning_rate_scale(tmp_path: Path) -> None:
+    # At the network's learning rate the logits move ~lr per step: they stay where they start (here uniform), the
+    # model is the uniform mixture and predicts like a content-only model (0.58; PrefMMT 0.58; scale 100: 0.86).
+    m = _train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2,
+                        membership_lr_scale=1.0, membership_init=0.0)
+    a = m["annotators"]
+    assert a["membership_entropy"] > 0.99 * np.log(2) and a["confident_share"] == 0.0
+    assert m["val_accuracy"] < a["population_accuracy"] + 0.03
