@@ -115,6 +115,19 @@ def test_the_run_summary_says_where_the_policy_lies_against_the_behaviour_data()
     assert "its 95% CI includes the behaviour data's 43.0" in summary(30.0, 50.0)
 
 
+def test_the_run_summary_of_an_annotator_aware_model_shows_its_memberships():
+    from prefmoe.cli.run import format_summary
+
+    result = {"config": {"task": "hopper-medium-replay", "model": "prefmoe-annotator", "preset": "cpu", "seed": 0},
+              "dataset": {"n_transitions": 10, "n_episodes": 1, "normalized_score_mean": 13.0},
+              "reward": {"val_accuracy": 0.83, "bayes_ceiling": 0.94, "gt_accuracy": 0.95, "return_spearman": 0.97,
+                         "routing": None, "annotators": {"ami_type": 0.374, "confident_share": 0.1,
+                                                         "expert_annotators": [3, 1, 5, 1],
+                                                         "population_accuracy": 0.638}}}
+    text = format_summary(result, "out")
+    assert "AMI(argmax membership, annotator type) 0.374" in text and "population mixture 63.8%" in text
+
+
 def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged():
     from prefmoe.experiments.spec import cell_id
 

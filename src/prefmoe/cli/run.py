@@ -79,6 +79,12 @@ def format_summary(result: dict[str, Any], out: str) -> str:
             mi = _num(routing.get("mutual_information"))
             lines.append(f"  routing   expert load [{util}], mutual information {mi}, AMI with annotator type "
                          f"{_num(routing.get('ami_type'))}")
+        members = r.get("annotators")
+        if members:
+            lines.append(f"  members   AMI(argmax membership, annotator type) {_num(members.get('ami_type'))}, "
+                         f"confident {_pct(members.get('confident_share'))}, annotators per expert "
+                         f"{members.get('expert_annotators')}; accuracy with the population mixture "
+                         f"{_pct(members.get('population_accuracy'))}")
     if result.get("relabel"):
         f = result["relabel"]
         lines.append(f"  relabel   Spearman with the true reward: per step {_num(f.get('spearman_step'))}, "

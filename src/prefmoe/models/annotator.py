@@ -11,9 +11,12 @@ mixture pi = sum_a n_a q_a / sum_a n_a (n_a: the annotator's training labels). T
 PrefMoE's (Eqs. 7-9), and with K = 1 the model is exactly PrefMMT.
 
 Collapse: all experts start from one backbone and see the same pairs, so with equal memberships they all fit the
-majority criterion. Random membership logits (`membership_init`) give each expert a different share of each
-annotator's labels from the first step, the logits learn at `membership_lr_scale` times the network's rate, and
-an optional entropy penalty (`membership_entropy`) pushes each annotator to a single expert.
+majority criterion. What separates them is the likelihood's gradient on the membership logits, which therefore
+learn at `membership_lr_scale` (100) times the network's rate: at the network's rate a cpu-preset run (200-500
+AdamW steps of about lr each) leaves them where they start, and the model stays the uniform mixture, no better
+than a content-only one (docs/results/annotator-cpu). Random initial logits (`membership_init`) give each expert
+a different share of each annotator's labels from the first step; an entropy penalty (`membership_entropy`, off
+by default) pushes each annotator to one expert, but early, before the experts differ, it fixes a poor grouping.
 
 Relabeling reads one reward (`choose_reward`): `population`, sum_k pi_k r^k_t (the default: the crowd's reward,
 the one a label of an unknown annotator is predicted with), or `expert-k`, r^k_t (the reward of one group).
