@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import os
 from pathlib import Path
@@ -87,6 +88,16 @@ class ConfigDict:
                 raise PrefMoEError(f"{path}: {key} must be {base.__name__}{' or null' if optional else ''}, "
                                    f"got {value!r}")
         return {k: float(v) if field_type(fields[k])[0] is float and v is not None else v for k, v in values.items()}
+
+    @classmethod
+    def field_doc(cls, name: str) -> str:
+        """The docstring right below field `name` in the class source ("" where the field has none): --help text."""
+        source = inspect.getsource(cls)
+        marker = f"\n    {name}:"
+        if marker not in source:
+            return ""
+        below = source.split(marker, 1)[1].split("\n", 1)[1].lstrip()
+        return " ".join(below[3:].split('"""', 1)[0].split()) if below.startswith('"""') else ""
 
     def check_fields(self, checks: dict[str, bool]) -> None:
         """Raise PrefMoEError naming the first field whose check is False (call from `__post_init__`)."""

@@ -107,3 +107,22 @@ def test_the_eval_text_names_the_ceiling_an_expectation_on_the_evaluated_labels_
     text = ceiling_text({"bayes_ceiling": 0.87, "bayes_ceiling_ci95": [0.73, 1.0], "bayes_ceiling_n": 23})
     assert text == ("Bayes ceiling 0.8700 (expected on these 23 labels; 95% range 0.730-1.000, so a small split can "
                     "exceed the expectation by chance)")
+
+
+def test_annotator_model_eval_json_reports_memberships_and_each_relabeling_reward(files, tmp_path, capsys) -> None:
+    data, pool = files
+    run = tmp_path / "ann"
+    assert main(_train_args(data, pool, run, "--model", "prefmoe-annotator", "--experts", "2", "--epochs", "2",
+                            "--membership-entropy", "0.1")) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["model_config"]["annotators"] == 4 and config["model_config"]["membership_entropy"] == 0.1
+    capsys.readouterr()
+    assert main(["reward", "eval", str(run), "--labels", str(pool), "--json", "--shuffles", "10"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    a = m["annotators"]
+    assert m["routing"] is None and a["n_annotators"] == 4 and len(a["population"]) == 2
+    assert {"ami_type", "ami_type_null", "confident_share", "membership_entropy", "population_accuracy"} <= set(a)
+    assert set(a["rewards"]) == {"population", "expert-0", "expert-1"}
+    assert a["rewards"]["population"]["gt_accuracy"] == m["gt_accuracy"]
+    assert main(["reward", "eval", str(run), "--labels", str(pool), "--shuffles", "10"]) == 0
+    assert "AMI(argmax membership, type)" in capsys.readouterr().out

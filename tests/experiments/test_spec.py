@@ -106,3 +106,15 @@ def test_a_spec_whose_cells_name_no_task_or_model_is_an_error_listing_what_is_mi
 def test_a_task_or_model_given_at_run_time_completes_a_spec():
     cells = resolve_cells(parse_spec({"defaults": {"task": "door-open"}}), {"threads": 1, "model": "mr"})
     assert [c.config.model for c in cells] == ["mr"]
+
+
+def test_annotator_spec_crosses_five_models_two_crowd_sizes_two_assignments_and_adds_button_press_iql():
+    cells = resolve_cells(load_spec("annotator"), {"threads": 1})
+    reward = [c for c in cells if c.config.stage == "reward"]
+    assert len(reward) == 5 * 2 * 2 * 3 and {c.config.task for c in reward} == {"hopper-medium-replay"}
+    assert {(c.config.annotators, c.config.assignment) for c in reward} == {
+        (10, "random"), (10, "by-content"), (100, "random"), (100, "by-content")}
+    iql = [c for c in cells if c.config.stage == "all"]
+    assert {c.config.task for c in iql} == {"button-press"} and len(iql) == 3 * 3
+    assert {c.config.model for c in iql} == {"mr", "prefmoe", "prefmoe-annotator"}
+    assert {c.config.crowd for c in cells} == {"types"}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -30,16 +30,8 @@ from tests.hostile.filesystems import (
     small_filesystem,
 )
 from tests.prefs.unirlhf_files import write_unirlhf
-from tests.rl.conftest import hopper_random_dataset
+from tests.rl.conftest import _one_thread, hopper_random_dataset  # noqa: F401  (_one_thread: autouse here too)
 from tests.training.planted import action_sum_pool
-
-
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

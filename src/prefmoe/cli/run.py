@@ -47,16 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _doc(name: str) -> str:
     """The attribute docstring right below field `name` of PipelineConfig ("" where the field has none)."""
-    import inspect
-
     from prefmoe.experiments.pipeline import PipelineConfig
 
-    source = inspect.getsource(PipelineConfig)
-    marker = f"\n    {name}:"
-    if marker not in source:
-        return ""
-    below = source.split(marker, 1)[1].split("\n", 1)[1].lstrip()
-    return below[3:].split('"""', 1)[0].strip() if below.startswith('"""') else ""
+    return PipelineConfig.field_doc(name)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -116,6 +109,12 @@ def format_summary(result: dict[str, Any], out: str) -> str:
             mi = _num(routing.get("mutual_information"))
             lines.append(f"  routing   expert load [{util}], mutual information {mi}, AMI with annotator type "
                          f"{_num(routing.get('ami_type'))}")
+        members = r.get("annotators")
+        if members:
+            lines.append(f"  members   AMI(argmax membership, annotator type) {_num(members.get('ami_type'))}, "
+                         f"confident {_pct(members.get('confident_share'))}, annotators per expert "
+                         f"{members.get('expert_annotators')}; accuracy with the population mixture "
+                         f"{_pct(members.get('population_accuracy'))}")
     if result.get("relabel"):
         f = result["relabel"]
         lines.append(f"  relabel   Spearman with the true reward: per step {_num(f.get('spearman_step'))}, "

@@ -214,7 +214,9 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
                     progress: Progress | None = None, readout: str = DEFAULT_READOUT) -> OfflineDataset:
     """`dataset` with the learned rewards of `model` (config: its run's config.json) read out by `readout`, the true
     rewards kept in `infos/true_reward`, and metadata `relabel` = provenance and fidelity (and `task`, where it can
-    be told)."""
+    be told).
+
+    A model that holds several rewards relabels with its chosen one (`model.choose_reward`), named in `reward`."""
     horizon = relabel_horizon(config)
     learned = relabel_rewards(model, dataset, horizon, batch_size=batch_size, stride=stride, progress=progress,
                               readout=readout)
@@ -233,6 +235,8 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
         "prefmoe_version": __version__,
         "fidelity": relabel_fidelity(dataset, learned, horizon=horizon),
     }
+    if model.reward_choice is not None:
+        provenance["reward"] = model.reward_choice
     metadata: dict[str, Any] = {"relabel": provenance}
     task = _task_name(dataset)
     if task is not None:
