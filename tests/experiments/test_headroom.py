@@ -51,3 +51,12 @@ def test_tasks_of_the_spec_without_any_record_are_listed_as_not_run_yet(tmp_path
     rows = headroom_rows(load_sweep(root))
     assert [r.verdict for r in rows if r.task == "sweep-into"] == ["not run yet"]
     assert [r.task for r in rows][-1] == "sweep-into"  # MetaWorld rows after locomotion, in spec order
+
+
+def test_the_headroom_plot_draws_a_score_at_the_edge_of_its_interval(tmp_path):
+    from prefmoe.experiments.headroom import Estimate, HeadroomRow
+    from prefmoe.experiments.report_plots import plot_headroom
+
+    edge = Estimate(0.0, 1e-15, 7.1, 1, 50)  # a Wilson interval at 0 successes, its lower bound rounded above 0
+    fig = plot_headroom([HeadroomRow("door-open", 32.0, {"oracle": edge, "zero": edge, "bc": edge}, headroom=0.0)])
+    assert len(fig.axes) == 2

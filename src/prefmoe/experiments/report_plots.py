@@ -245,8 +245,9 @@ def plot_headroom(rows: list[HeadroomRow]) -> Any:
         for r in rows:
             e = r.estimates.get(method)
             means.append(np.nan if e is None else e.mean)
-            err[0].append(0.0 if e is None else e.mean - e.lo)
-            err[1].append(0.0 if e is None else e.hi - e.mean)
+            # clipped at 0: a Wilson bound at 0 or 100 % can sit a rounding error past the mean
+            err[0].append(0.0 if e is None else max(e.mean - e.lo, 0.0))
+            err[1].append(0.0 if e is None else max(e.hi - e.mean, 0.0))
         left.errorbar(means, y + (i - 1) * 0.22, xerr=err, fmt="o", capsize=3, label=method, markersize=5)
     behaviour = [np.nan if r.behaviour is None else r.behaviour for r in rows]
     left.scatter(behaviour, y, marker="|", s=200, color="grey", label="behaviour data", zorder=3)
