@@ -129,7 +129,7 @@ class PipelineConfig(ConfigDict):
         if self.relabel_stride < 1:
             raise PrefMoEError(f"relabel_stride must be at least 1, got {self.relabel_stride}")
         if self.readout not in READOUTS:
-            raise PrefMoEError(f"unknown readout {self.readout!r} (choose from {', '.join(READOUTS)})")
+            raise unknown_name("readout", self.readout, READOUTS)
         if self.relabel_stride > 1 and self.readout != "last":
             raise PrefMoEError(f"relabel_stride {self.relabel_stride} applies to the `last` readout only")
         return task

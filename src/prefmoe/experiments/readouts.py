@@ -46,10 +46,10 @@ def readout_rows(data: SweepData) -> list[ReadoutRow]:
     for row in data.rows:
         if row.status == "done" and row.score is not None:
             groups[(row.task, row.model, row.config.get("readout") or BASE_READOUT)].append(row)
+    task_order = {t: i for i, t in enumerate(data.tasks())}
     out = []
-    for (task, model, readout), rows in sorted(groups.items(), key=lambda kv: (data.tasks().index(kv[0][0]),
-                                                                             kv[0][1], kv[0][2] != BASE_READOUT,
-                                                                             kv[0][2])):
+    for (task, model, readout), rows in sorted(groups.items(), key=lambda kv: (task_order[kv[0][0]], kv[0][1],
+                                                                             kv[0][2] != BASE_READOUT, kv[0][2])):
         entry = ReadoutRow(task, model, readout, estimate(rows))
         for key in FIDELITY_KEYS:
             vals = [float(r.relabel[key]) for r in rows if r.relabel.get(key) is not None]

@@ -40,7 +40,7 @@ from scipy.stats import spearmanr
 from prefmoe import __version__
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.envs.tasks import get_task
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.models.base import RewardModel
 from prefmoe.relabel.windows import iter_windows, stride_targets
 
@@ -86,7 +86,7 @@ def relabel_rewards(model: RewardModel, dataset: OfflineDataset, horizon: int, b
     if horizon < 1:
         raise PrefMoEError(f"relabel horizon must be positive, got {horizon}")
     if readout not in READOUTS:
-        raise PrefMoEError(f"unknown readout {readout!r} (choose from {', '.join(READOUTS)})")
+        raise unknown_name("readout", readout, READOUTS)
     if stride < 1 or stride > horizon:
         raise PrefMoEError(f"stride must be in 1..{horizon} (the window length), got {stride}")
     if stride > 1 and readout != "last":
