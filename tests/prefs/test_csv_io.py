@@ -81,21 +81,14 @@ def test_spaces_around_column_names_are_ignored(toy_dataset, tmp_path):
     assert import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10).n_labels == 1
 
 
-def test_a_header_without_a_needed_column_is_refused(toy_dataset, tmp_path):
-    (tmp_path / "h.csv").write_text("start0,start_1,label\n0,45,1\n")
-    with pytest.raises(PrefMoEError, match=r"h.csv: missing column\(s\) start1"):
-        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
-
-
-def test_a_repeated_column_is_refused(toy_dataset, tmp_path):
-    (tmp_path / "h.csv").write_text("start0,start1,label,label\n0,45,1,0\n")
-    with pytest.raises(PrefMoEError, match=r"h.csv: column\(s\) 'label' appear more than once"):
-        import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
-
-
-def test_a_row_with_more_filled_cells_than_columns_is_refused(toy_dataset, tmp_path):
-    (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1\n50,130,0.5,7\n")
-    with pytest.raises(PrefMoEError, match=r"h.csv: line 3 has 4 cells, the header names 3 columns"):
+@pytest.mark.parametrize(("text", "error"), [
+    ("start0,start_1,label\n0,45,1\n", r"h.csv: missing column\(s\) start1"),
+    ("start0,start1,label,label\n0,45,1,0\n", r"h.csv: column\(s\) 'label' appear more than once"),
+    ("start0,start1,label\n0,45,1\n50,130,0.5,7\n", r"h.csv: line 3 has 4 cells, the header names 3 columns"),
+], ids=["a header without a needed column", "a repeated column", "a row with more filled cells than columns"])
+def test_a_malformed_table_is_refused(toy_dataset, tmp_path, text, error):
+    (tmp_path / "h.csv").write_text(text)
+    with pytest.raises(PrefMoEError, match=error):
         import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10)
 
 
