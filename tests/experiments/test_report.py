@@ -4,6 +4,7 @@ intervals, missing cells with their reason, and the plots an ablation supports."
 from __future__ import annotations
 
 import csv
+import json
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -62,6 +63,19 @@ def test_bootstrap_interval_covers_the_mean_and_narrows_with_more_pairs():
 def test_latex_table_bolds_the_best_and_carries_the_reference_column(tmp_path):
     tex = table_latex(main_table(load_sweep(write_table_sweep(tmp_path))), "cap")
     assert "\\textbf{51.0$\\pm$1.0}" in tex and "PrefMoE (paper)" in tex and "\\bottomrule" in tex
+
+
+def test_reports_name_no_folder_of_the_machine_that_ran_the_sweep(tmp_path):
+    root = write_table_sweep(tmp_path / "sw")
+    cell = next((root / "missing").glob("*.json"))
+    record = {**json.loads(cell.read_text()), "reason": (
+        "no dataset for task antmaze-medium-play (looked for antmaze-medium-play.hdf5 in /srv/secret/data, "
+        "/home/me/.cache/prefmoe/datasets); set PREFMOE_DATA to a folder holding it")}
+    write_json(cell, record)
+    written = write_report(root, plots=False)
+    text = written["report.md"].read_text() + written["cells.csv"].read_text()
+    assert str(tmp_path) not in text and "/srv/secret" not in text and "/home/me" not in text
+    assert "no dataset for task antmaze-medium-play; set PREFMOE_DATA" in written["report.md"].read_text()
 
 
 def test_report_writes_markdown_latex_csv_and_png_plots_with_the_published_caveat(tmp_path):

@@ -94,8 +94,7 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
         oracle = row.estimates[ORACLE]
         floor = [e for m, e in row.estimates.items() if m != ORACLE and e is not None]
         if oracle is None or not floor:
-            reasons = {r.reason.splitlines()[0].split(" (looked for")[0] for rows in methods.values() for r in rows
-                       if r.reason}
+            reasons = {r.reason_line for rows in methods.values() for r in rows if r.reason}
             row.verdict = "; ".join(sorted(reasons)) or "not run yet"
             out.append(row)
             continue

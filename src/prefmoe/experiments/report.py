@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import math
+import re
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +71,12 @@ class Row:
     """The behaviour data's summary (success_rate or normalized_score_mean, sizes)."""
     relabel: dict[str, Any] = field(default_factory=dict)
     """The relabeled rewards' fidelity against the true ones (Spearman per step, segment, episode return)."""
+
+    @property
+    def reason_line(self) -> str:
+        """The reason's first line without the folders searched on the machine that ran it (reports travel)."""
+        line = self.reason.splitlines()[0] if self.reason else ""
+        return re.sub(r" \(looked for [^)]*\)", "", line)
 
     @property
     def task(self) -> str:
@@ -208,7 +215,7 @@ def main_table(data: SweepData) -> MainTable:
         bad = [r for r in rows if r.status != "done"]
         if bad:
             cell.note = bad[0].status
-            notes.setdefault(key[0], f"{bad[0].status}: {bad[0].reason.splitlines()[0] if bad[0].reason else ''}")
+            notes.setdefault(key[0], f"{bad[0].status}: {bad[0].reason_line}")
         cells[key] = cell
     methods = [c for c in columns if not _is_reference(c)]
     for task in tasks:
@@ -518,7 +525,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
         from prefmoe.experiments.report_plots import write_plots
 
         figures = write_plots(data, out / "plots")
-    intro = f"Sweep folder `{data.root}`. {data.spec.get('description', '')}".strip()
+    intro = f"Sweep `{spec_name}` ({len(data.rows)} cells). {data.spec.get('description', '')}".strip()
     md = [f"# Report: {spec_name}", "", intro, "", "## What the numbers show", ""]
     md += [f"- {line}" for line in findings(data, table, paired)]
     md += ["", f"## Main table: {data.metric_name}", "", caption + ".", "", table_markdown(table), ""]
@@ -601,7 +608,7 @@ def _cells_csv(data: SweepData) -> str:
                     _csv_num(r.score), *(r.reward.get(k, "") if r.reward.get(k) is not None else "" for k in
                                          ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman")),
                     *("" if routing[k] is None else routing[k] for k in ROUTING_KEYS),
-                    r.reason.splitlines()[0] if r.reason else ""])
+                    r.reason_line])
     return buf.getvalue()
 
 
