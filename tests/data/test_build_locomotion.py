@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -12,7 +14,7 @@ import torch
 from prefmoe.checkpoint import load_checkpoint
 from prefmoe.data.build_locomotion import LocomotionBuildConfig, build_locomotion, default_work_dir
 from prefmoe.data.hdf5 import load_hdf5
-from prefmoe.data.sac_snapshots import SACTrainConfig, train_sac
+from prefmoe.data.sac_snapshots import SACTrainConfig, make_sac, train_sac
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 
@@ -191,3 +193,12 @@ def test_sigkilled_cli_build_resumes_to_the_uninterrupted_file(tmp_path: Path) -
     a, b = load_hdf5(killed), load_hdf5(straight)
     for name in ("observations", "actions", "rewards", "terminals", "timeouts"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_sac_training_leaves_no_logger_folder_in_the_temp_dir(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    model = make_sac(gym.make("Pendulum-v1"), SACTrainConfig(total_steps=40, random_steps=20, eval_every=40,
+                                                             eval_episodes=1, net_arch=(8,)), seed=0)
+    model.learn(total_timesteps=40)
+    assert not list(tmp_path.glob("SB3-*"))

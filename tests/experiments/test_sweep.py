@@ -250,3 +250,18 @@ def test_loading_a_damaged_result_record_names_the_file(tmp_path, text, needle):
     (tmp_path / "results" / "c.json").write_text(text)
     with pytest.raises(PrefMoEError, match=rf"results/c.json: .*{re.escape(needle)}.*delete it to rerun that cell"):
         load_records(tmp_path, "results")
+
+
+def test_spec_json_lists_the_cells_of_every_call_so_runners_with_different_filters_add_up(tmp_path):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "antmaze-medium-play", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"},
+                       "grids": [{"model": ["mr", "pt"]}], "seeds": [0, 1]})
+    cells = resolve_cells(spec)
+    ids = [c.cell_id for c in cells]
+    root = tmp_path / "sw"
+    root.mkdir()
+    (root / "spec.json").write_text("{not json")  # a damaged list is started afresh, not fatal
+    run_sweep(spec, cells[2:], root, _locator(tmp_path), progress=False, write=_quiet)
+    run_sweep(spec, cells[:2], root, _locator(tmp_path), progress=False, write=_quiet)
+    run_sweep(spec, cells[1:3], root, _locator(tmp_path), progress=False, write=_quiet)
+    assert json.loads((root / "spec.json").read_text())["cells"] == ids[2:] + ids[:2]

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from tqdm.auto import tqdm
 
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
@@ -112,8 +113,11 @@ def make_sac(env: gym.Env, config: SACTrainConfig, seed: int) -> SAC:
     kwargs: dict[str, Any] = {}
     if config.net_arch:
         kwargs["policy_kwargs"] = {"net_arch": list(config.net_arch)}
-    return SAC("MlpPolicy", env, learning_starts=config.random_steps, buffer_size=config.total_steps, seed=seed,
-               verbose=0, device="cpu", **kwargs)
+    model = SAC("MlpPolicy", env, learning_starts=config.random_steps, buffer_size=config.total_steps, seed=seed,
+                verbose=0, device="cpu", **kwargs)
+    # A logger with no outputs: SB3's default one makes an empty /tmp/SB3-<date> folder at every learn() call.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def chunk_seed(seed: int, chunk: int, stream: int = 0) -> int:

@@ -23,6 +23,7 @@ import numpy as np
 from prefmoe.atomic import read_json, write_text
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows
 from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.pipeline import REFERENCE_METHODS
 from prefmoe.experiments.published import PUBLISHED_CAVEAT, published
@@ -570,6 +571,9 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     readouts = readout_rows(data)
     if readouts:
         md += readout_markdown(readouts)
+    annotators = annotator_rows(data)
+    if annotators:
+        md += annotator_markdown(annotators)
     headroom = headroom_rows(data)
     if headroom:
         md += headroom_markdown(headroom)

@@ -2,7 +2,8 @@
 
 Layout of a sweep folder:
 
-    spec.json                 the spec and the run-time overrides of the latest call
+    spec.json                 the spec, the run-time overrides of the latest call and the cells every call so far
+                              asked for (runners with different --tasks or --seeds add theirs to one list)
     cells/<cell_id>/          the cell's pipeline run folder (stages resume inside it) and its log.txt; a
                               `.lock` while a runner holds the cell (cell_lock.py)
     rewards/<reward_id>/      the pool and reward model of every cell with that reward id: cells that differ only
@@ -270,6 +271,15 @@ class Progress:
             self.bar.close()
 
 
+def _cells_asked_before(path: Path) -> list[str]:
+    """The cell ids an earlier call listed in the folder's spec.json ([] when there is none or it is unreadable)."""
+    try:
+        cells = read_json(path).get("cells", []) if path.exists() else []
+    except (PrefMoEError, AttributeError):
+        return []
+    return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
+
+
 def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocator, backend: str = "local",
               address: str | None = None, gpus_per_cell: float | None = None, progress: bool = True,
               write: Callable[[str], None] = print, overrides: dict[str, Any] | None = None) -> SweepSummary:
@@ -280,8 +290,8 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
     layout.root.mkdir(parents=True, exist_ok=True)
     if not (layout.root / ".gitignore").exists():
         write_text(layout.root / ".gitignore", GITIGNORE)
-    write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {},
-                                           "cells": [c.cell_id for c in cells]})
+    asked = list(dict.fromkeys(_cells_asked_before(layout.root / "spec.json") + [c.cell_id for c in cells]))
+    write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {}, "cells": asked})
     summary = SweepSummary(total=len(cells))
     todo: list[Cell] = []
     for cell in cells:

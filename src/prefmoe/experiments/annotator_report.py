@@ -1,0 +1,123 @@
+"""Annotator-aware reward models in a sweep: do they use who labeled what?
+
+Per task and crowd setting (the cells' non-model settings, e.g. annotators 10, assignment random), one row per
+model over its seeds:
+- validation accuracy (an annotator-aware model predicts each label with its annotator's membership; a content-only
+  model has no choice) against the Bayes ceiling of the same labels, and the share of the gap between the best
+  content-only model of that setting and the ceiling that the row closes;
+- for annotator-aware models: the accuracy with every label predicted by the population mixture (as for an unknown
+  annotator), the AMI between each annotator's argmax membership and its latent type with the number of seeds above
+  the permutation null's 95th percentile, the share of confident annotators, and the task-reward accuracy of each
+  relabeling reward (population mixture, each expert).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from prefmoe.experiments.report import Row, SweepData
+
+
+@dataclass
+class AnnotatorRow:
+    task: str
+    setting: str
+    """The cells' non-model settings, as `key value` pairs."""
+    model: str
+    seeds: int
+    val_accuracy: float | None
+    bayes_ceiling: float | None
+    gt_accuracy: float | None
+    aware: bool
+    """True when the model keeps per-annotator memberships (its cells carry an `annotators` block)."""
+    gap_closed: float | None = None
+    """(val - best content-only val) / (ceiling - best content-only val) in this setting; None for content models."""
+    population_accuracy: float | None = None
+    ami_type: list[float] = field(default_factory=list)
+    """Per seed: AMI between argmax membership and latent type (annotator level)."""
+    ami_above_null: int = 0
+    """Seeds whose AMI exceeds its permutation null's 95th percentile."""
+    confident_share: float | None = None
+    reward_gt_accuracy: dict[str, float] = field(default_factory=dict)
+    """Per relabeling reward: task-reward accuracy, mean over seeds."""
+
+
+def annotator_rows(data: SweepData) -> list[AnnotatorRow]:
+    """Rows for every (task, setting) in which some finished cell is annotator-aware; [] when none is."""
+    groups: dict[tuple[str, str], dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
+    for row in data.rows:
+        if row.status == "done" and row.reward:
+            setting = ", ".join(f"{k} {v}" for k, v in row.context)
+            groups[(row.task, setting)][row.model].append(row)
+    out: list[AnnotatorRow] = []
+    for (task, setting), models in groups.items():
+        if not any(r.reward.get("annotators") for rows in models.values() for r in rows):
+            continue
+        entries = [_entry(task, setting, model, rows) for model, rows in models.items()]
+        content = [e.val_accuracy for e in entries if not e.aware and e.val_accuracy is not None]
+        best = max(content) if content else None
+        for e in entries:
+            if e.aware and best is not None and e.val_accuracy is not None and e.bayes_ceiling is not None \
+                    and e.bayes_ceiling > best:
+                e.gap_closed = (e.val_accuracy - best) / (e.bayes_ceiling - best)
+        out += sorted(entries, key=lambda e: (e.aware, e.model))
+    return out
+
+
+def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{100 * v:.1f}"
+
+    lines = ["## Annotator-aware models", "",
+             "Validation accuracy (an annotator-aware model predicts each label with its annotator's membership) "
+             "against the Bayes ceiling of the same labels, the share of the gap between the best content-only "
+             "model of the setting and the ceiling closed, the same model predicting every label with its "
+             "population mixture, the AMI of each annotator's argmax membership with its latent type (per seed; "
+             "seeds above the permutation null's 95th percentile), the share of annotators with a membership of "
+             "0.9 or more, and the task-reward accuracy of each relabeling reward. Means over seeds, in %.", "",
+             "| task | setting | model | seeds | val accuracy | Bayes ceiling | gap closed | population mixture "
+             "| AMI with type | above null | confident | task-reward accuracy |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        gap = "-" if r.gap_closed is None else f"{100 * r.gap_closed:.0f}%"
+        ami = ", ".join(f"{a:.2f}" for a in r.ami_type) or "-"
+        above = f"{r.ami_above_null} of {len(r.ami_type)}" if r.ami_type else "-"
+        rewards = "; ".join(f"{k} {pct(v)}" for k, v in r.reward_gt_accuracy.items()) or pct(r.gt_accuracy)
+        lines.append(f"| {r.task} | {r.setting or '-'} | {r.model} | {r.seeds} | {pct(r.val_accuracy)} | "
+                     f"{pct(r.bayes_ceiling)} | {gap} | {pct(r.population_accuracy)} | {ami} | {above} | "
+                     f"{pct(r.confident_share)} | {rewards} |")
+    return lines + [""]
+
+
+def _entry(task: str, setting: str, model: str, rows: list[Row]) -> AnnotatorRow:
+    blocks = [r.reward["annotators"] for r in rows if r.reward.get("annotators")]
+    entry = AnnotatorRow(task, setting, model, len(rows), _mean(r.reward.get("val_accuracy") for r in rows),
+                         _mean(r.reward.get("bayes_ceiling") for r in rows),
+                         _mean(r.reward.get("gt_accuracy") for r in rows), aware=bool(blocks))
+    if not blocks:
+        return entry
+    entry.population_accuracy = _mean(b.get("population_accuracy") for b in blocks)
+    entry.confident_share = _mean(b.get("confident_share") for b in blocks)
+    for b in blocks:
+        if b.get("ami_type") is None:
+            continue
+        entry.ami_type.append(float(b["ami_type"]))
+        null = b.get("ami_type_null") or {}
+        if null.get("null_p95") is not None and b["ami_type"] > null["null_p95"]:
+            entry.ami_above_null += 1
+    names = {name for b in blocks for name in b.get("rewards", {})}
+    for name in sorted(names, key=lambda n: (n.startswith("expert"), n)):  # shared rewards first, then experts
+        value = _mean(b.get("rewards", {}).get(name, {}).get("gt_accuracy") for b in blocks)
+        if value is not None:
+            entry.reward_gt_accuracy[name] = value
+    return entry
+
+
+def _mean(values: Any) -> float | None:
+    vals = [float(v) for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None

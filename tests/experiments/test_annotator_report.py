@@ -1,0 +1,60 @@
+"""The annotator-aware section of a report: accuracy against the ceiling, the gap closed over the best
+content-only model of the same setting, AMI against its null, and the relabeling rewards' task-reward accuracy."""
+
+from __future__ import annotations
+
+from prefmoe.atomic import write_json
+from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows
+from prefmoe.experiments.report import load_sweep, write_report
+from tests.experiments.report_fixtures import _record
+
+
+def _reward(val: float, gt: float, annotators: dict | None = None) -> dict:
+    out = {"val_accuracy": val, "gt_accuracy": gt, "bayes_ceiling": 0.94, "return_spearman": 0.7, "routing": None}
+    if annotators is not None:
+        out["annotators"] = annotators
+    return out
+
+
+def _write(root, ami_by_seed=(0.6, 0.3, 0.55)):
+    for seed in range(3):
+        for n in (10, 100):
+            for model, val in (("prefmmt", 0.62), ("pt", 0.60)):
+                rec = _record("hopper-medium-replay", model, seed, None, {"annotators": n},
+                              reward=_reward(val, 0.76))
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+            block = {"population_accuracy": 0.63, "confident_share": 0.1 * (seed + 1), "ami_type": ami_by_seed[seed],
+                     "ami_type_null": {"null_p95": 0.4, "null_mean": 0.0, "p_value": 0.01},
+                     "rewards": {"population": {"gt_accuracy": 0.95}, "expert-0": {"gt_accuracy": 0.4 + 0.1 * seed}}}
+            rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, {"annotators": n},
+                          reward=_reward(0.83, 0.95, block))
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-annotator"})
+    return root
+
+
+def test_gap_closed_is_measured_against_the_best_content_model_of_the_same_setting(tmp_path):
+    rows = annotator_rows(load_sweep(_write(tmp_path / "sw")))
+    assert {(r.setting, r.model) for r in rows} == {(f"annotators {n}", m) for n in (10, 100)
+                                                   for m in ("pt", "prefmmt", "prefmoe-annotator")}
+    aware = [r for r in rows if r.aware]
+    assert len(aware) == 2 and all(r.seeds == 3 for r in aware)
+    assert abs(aware[0].gap_closed - (0.83 - 0.62) / (0.94 - 0.62)) < 1e-9
+    assert all(r.gap_closed is None for r in rows if not r.aware)
+
+
+def test_ami_counts_only_the_seeds_above_the_permutation_null(tmp_path):
+    row = next(r for r in annotator_rows(load_sweep(_write(tmp_path / "sw"))) if r.aware)
+    assert row.ami_type == [0.6, 0.3, 0.55] and row.ami_above_null == 2
+    assert abs(row.confident_share - 0.2) < 1e-9
+    assert abs(row.reward_gt_accuracy["expert-0"] - 0.5) < 1e-9 and abs(row.reward_gt_accuracy["population"] - 0.95) < 1e-9
+    md = "\n".join(annotator_markdown([row]))
+    assert "| 83.0 | 94.0 | 66% | 63.0 | 0.60, 0.30, 0.55 | 2 of 3 | 20.0 | population 95.0; expert-0 50.0 |" in md
+
+
+def test_a_sweep_without_annotator_aware_cells_has_no_such_section(tmp_path):
+    root = tmp_path / "sw"
+    rec = _record("hopper-medium-replay", "prefmmt", 0, None, reward=_reward(0.62, 0.76))
+    write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    assert annotator_rows(load_sweep(root)) == []
+    assert "Annotator-aware models" not in write_report(root, plots=False)["report.md"].read_text()
