@@ -3,6 +3,8 @@ content-only model of the same setting, AMI against its null, and the relabeling
 
 from __future__ import annotations
 
+import pytest
+
 from prefmoe.atomic import write_json
 from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows
 from prefmoe.experiments.report import load_sweep, write_report
@@ -47,7 +49,7 @@ def test_ami_counts_only_the_seeds_above_the_permutation_null(tmp_path):
     row = next(r for r in annotator_rows(load_sweep(_write(tmp_path / "sw"))) if r.aware)
     assert row.ami_type == [0.6, 0.3, 0.55] and row.ami_above_null == 2
     assert abs(row.confident_share - 0.2) < 1e-9
-    assert abs(row.reward_gt_accuracy["expert-0"] - 0.5) < 1e-9 and abs(row.reward_gt_accuracy["population"] - 0.95) < 1e-9
+    assert row.reward_gt_accuracy == pytest.approx({"population": 0.95, "expert-0": 0.5})
     md = "\n".join(annotator_markdown([row]))
     assert "| 83.0 | 94.0 | 66% | 63.0 | 0.60, 0.30, 0.55 | 2 of 3 | 20.0 | population 95.0; expert-0 50.0 |" in md
 
