@@ -74,7 +74,7 @@ def test_rerunning_a_finished_run_returns_its_result_without_training(hopper_dat
 
 def test_a_run_dir_with_other_settings_is_refused(hopper_dataset: OfflineDataset, tmp_path: Path) -> None:
     _train(hopper_dataset, tmp_path / "run", replace(TINY, steps=30, eval_every=0))
-    with pytest.raises(PrefMoEError, match="other settings \\(steps\\)"):
+    with pytest.raises(PrefMoEError, match="other settings \\(config.steps 30 -> 40\\)"):
         _train(hopper_dataset, tmp_path / "run", replace(TINY, steps=40, eval_every=0))
 
 

@@ -9,6 +9,7 @@ from a fixed pool seed: the run seed varies the reward model and the policy, nev
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import preset_config
 from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
+from prefmoe.run_folder import RunFolder
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import train_reward_model
 from prefmoe.training.run_dir import RunDir
@@ -239,20 +241,14 @@ class PipelineResult(ResultDict):
         return text
 
 
-def _claim_folder(root: Path, resolved: dict[str, Any]) -> None:
-    """Write `resolved` as the folder's config.json, or check that the folder's run has the same settings."""
-    config_path = root / "config.json"
-    if config_path.exists():
-        try:
-            previous = read_json(config_path)
-        except PrefMoEError as exc:
-            raise PrefMoEError(f"{exc}; it says which run the folder holds: restore it, or use another --out"
-                               ) from None
-        changed = sorted(k for k in resolved if k != "prefmoe_version" and previous.get(k) != resolved[k])
-        if changed:
-            raise PrefMoEError(f"{root}: holds a run with other settings ({', '.join(changed)}); use another --out")
-    else:
-        write_json(config_path, resolved)
+class CellFolder(RunFolder):
+    """A pipeline cell's folder (or the shared folder of its pool and reward model): the same run has the same
+    settings, whichever prefmoe version wrote them."""
+
+    ignore = frozenset({"prefmoe_version"})
+
+    def defaults(self) -> dict[str, Any]:
+        return dataclasses.asdict(PipelineConfig())
 
 
 def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
@@ -272,7 +268,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     root.mkdir(parents=True, exist_ok=True)
     threads = config.threads or torch.get_num_threads()
     resolved = {**config.to_dict(), "prefmoe_version": __version__, "threads": threads}
-    _claim_folder(root, resolved)
+    CellFolder(root).claim(resolved)
     if config.threads:
         torch.set_num_threads(config.threads)
     stages = Stages(root, log)
@@ -294,8 +290,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         with held_lock(reward_home, log) if shared else contextlib.nullcontext():
             reward_stages = stages
             if shared:
-                _claim_folder(reward_home, {**config.reward_config(), "prefmoe_version": __version__,
-                                            "threads": threads})
+                CellFolder(reward_home).claim({**config.reward_config(), "prefmoe_version": __version__,
+                                               "threads": threads})
                 reward_stages = Stages(reward_home, log)
             pool = reward_stages.run("pool", pool_path, lambda: make_pool(config, task, dataset).save(pool_path),
                                      load=lambda: PreferencePool.load(pool_path, dataset))

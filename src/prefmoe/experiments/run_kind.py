@@ -23,7 +23,7 @@ from typing import Any, Literal
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import POLICY_DIR, REFERENCE_METHODS, REWARD_DIR
 from prefmoe.experiments.sweep import RESULTS
-from prefmoe.rl.policy_run import CONFIG
+from prefmoe.run_folder import CONFIG
 
 Want = Literal["reward", "policy"]
 NAMES: dict[str, str] = {"reward": "a reward-model run", "policy": "a policy run"}

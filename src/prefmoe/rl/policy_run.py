@@ -16,8 +16,7 @@ batched model (prefmoe.rl.multiseed), each still written to its own run director
 
 from __future__ import annotations
 
-import csv
-import io
+import dataclasses
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -29,9 +28,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from prefmoe.atomic import read_json, write_json, write_text
+from prefmoe.atomic import read_json, write_json
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
-from prefmoe.config_base import read_config_file
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.device import resolve_device
 from prefmoe.envs.tasks import TASKS, TaskSpec, get_task
@@ -44,14 +42,32 @@ from prefmoe.rl.multiseed import StackedIQL
 from prefmoe.rl.networks import GaussianActor
 from prefmoe.rl.replay import Batch, TransitionBuffer, observation_stats
 from prefmoe.rl.reward_scaling import fit_reward_scaling
+from prefmoe.run_folder import CONFIG, RunFolder
 from prefmoe.training.scalar_log import ScalarWriter, WandbRun, open_scalar_writer
 
-CONFIG = "config.json"
-METRICS = "metrics.csv"
 RESULT = "result.json"
 CHECKPOINT = "checkpoints/latest"
 POLICY = "policy"
 EVAL_COLUMNS = ("eval/score", "eval/return_mean", "eval/episodes")
+
+
+class PolicyRunDir(RunFolder):
+    """A policy run's config.json and metrics.csv: the same run is the same IQL config (device and compilation may
+    change between sessions: a resumed run is then equal within float tolerance, not bitwise) on the same data."""
+
+    identity = ("config", "dataset_fingerprint")
+    ignore = frozenset({"config.device", "config.compile"})
+
+    def defaults(self) -> dict[str, Any]:
+        return {"config": dataclasses.asdict(IQLConfig())}
+
+    def read_config(self) -> dict[str, Any]:
+        if not self.config_path.exists():
+            raise PrefMoEError(f"{self.path}: not a policy run (no {CONFIG})")
+        doc = super().read_config()
+        if not isinstance(doc.get("config"), dict) or "steps" not in doc["config"] or "task" not in doc:
+            raise PrefMoEError(f"{self.path}: not a policy run (its {CONFIG} holds no IQL config and task)")
+        return doc
 
 
 class PolicyResult(ResultDict):
@@ -98,13 +114,7 @@ def dataset_task(dataset: OfflineDataset, task: str | None = None) -> TaskSpec:
 
 def read_run_config(run_dir: str | Path) -> dict[str, Any]:
     """config.json of a policy run; a folder without one, or with another kind of run's, raises naming it."""
-    path = Path(run_dir) / CONFIG
-    if not path.exists():
-        raise PrefMoEError(f"{run_dir}: not a policy run (no {CONFIG})")
-    doc = read_config_file(path)
-    if not isinstance(doc.get("config"), dict) or "steps" not in doc["config"] or "task" not in doc:
-        raise PrefMoEError(f"{run_dir}: not a policy run (its {CONFIG} holds no IQL config and task)")
-    return doc
+    return PolicyRunDir(run_dir).read_config()
 
 
 def run_status(run_dir: str | Path) -> dict[str, Any]:
@@ -171,7 +181,7 @@ def train_policies(dataset: OfflineDataset, run_dirs: Sequence[str | Path], conf
     results: dict[int, dict[str, Any]] = {}
     for i, (run_dir, config) in enumerate(zip(run_dirs, configs, strict=True)):
         if (run_dir / RESULT).exists():
-            _check_same_run(run_dir, config, dataset)
+            PolicyRunDir(run_dir).check_same_run(_identity(config, dataset))
             results[i] = PolicyResult(read_json(run_dir / RESULT))
     todo = [i for i in range(len(run_dirs)) if i not in results]
     if todo:
@@ -186,14 +196,13 @@ class _Run:
 
     def __init__(self, run_dir: Path, config: IQLConfig, dataset: OfflineDataset, device: torch.device,
                  obs_mean: np.ndarray, obs_std: np.ndarray) -> None:
-        self.dir, self.config = run_dir, config
+        self.dir, self.config, self.folder = run_dir, config, PolicyRunDir(run_dir)
         init_seed, sample_seed = (int(s.generate_state(1)[0]) for s in np.random.SeedSequence(config.seed).spawn(2))
         self.sample_gen = torch.Generator(device=device).manual_seed(sample_seed)
         self.algo = make_algorithm(config, dataset.obs_dim, dataset.act_dim, torch.Generator().manual_seed(init_seed),
                                    device)
         self.algo.actor.obs_mean.copy_(torch.from_numpy(obs_mean))
         self.algo.actor.obs_std.copy_(torch.from_numpy(obs_std))
-        self.rows: list[dict[str, Any]] = []
         self.evals: list[dict[str, Any]] = []
         self.step = 0
         if checkpoint_exists(run_dir / CHECKPOINT):
@@ -201,7 +210,7 @@ class _Run:
             self.algo.load_state_dict(state["algo"])
             self.sample_gen.set_state(state["generator"])
             self.step, self.evals = int(meta["step"]), list(meta["evals"])
-            self.rows = [r for r in _read_rows(run_dir / METRICS) if int(r["step"]) <= self.step]
+        self.folder.truncate_metrics(self.step)  # rows after the checkpoint (or a kill before it) are trained again
 
 
 class _Single:
@@ -245,14 +254,10 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
     scaling = fit_reward_scaling(config.reward_scaling, dataset, task)
     obs_mean, obs_std = observation_stats(dataset, config.normalize_states)
     for run_dir, c in zip(run_dirs, configs, strict=True):
-        if (run_dir / CONFIG).exists():
-            _check_same_run(run_dir, c, dataset)
-        else:
-            write_json(run_dir / CONFIG, {
-                "config": c.to_dict(), "task": task.name, "dataset": dataset.source,
-                "dataset_fingerprint": dataset.fingerprint(), "reward_scaling": scaling.to_json(),
-                "n_transitions": dataset.n_transitions, "obs_dim": dataset.obs_dim, "act_dim": dataset.act_dim,
-            })
+        PolicyRunDir(run_dir).claim({
+            **_identity(c, dataset), "task": task.name, "dataset": dataset.source, "reward_scaling": scaling.to_json(),
+            "n_transitions": dataset.n_transitions, "obs_dim": dataset.obs_dim, "act_dim": dataset.act_dim,
+        })
 
     buffer = TransitionBuffer.from_dataset(dataset, scaling.apply(dataset.rewards), obs_mean, obs_std, device)
     runs = [_Run(d, c, dataset, device, obs_mean, obs_std) for d, c in zip(run_dirs, configs, strict=True)]
@@ -267,8 +272,7 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
     writers = [report.writer(r.dir, r.config.seed, len(runs) > 1) for r in runs]
 
     def add_row(i: int, row: dict[str, Any]) -> None:
-        runs[i].rows.append(row)
-        write_text(runs[i].dir / METRICS, _csv(columns, runs[i].rows))
+        runs[i].folder.append_metrics(row, columns)
         writer = writers[i]
         if writer is not None:
             for key, value in row.items():
@@ -450,30 +454,6 @@ def resume_point(run_dir: str | Path) -> str:
     return f"step {status['step']} of {status['steps']} (its latest checkpoint, {Path(run_dir) / CHECKPOINT})"
 
 
-def _check_same_run(run_dir: Path, config: IQLConfig, dataset: OfflineDataset) -> None:
-    doc = read_run_config(run_dir)
-    if doc.get("dataset_fingerprint") != dataset.fingerprint():
-        raise PrefMoEError(f"{run_dir}: holds a run on another dataset ({doc.get('dataset')}); choose another --out")
-    stored = doc.get("config", {})
-    # The device and compilation may change between sessions (a resumed run is then equal within float tolerance,
-    # not bitwise); a setting an older config.json lacks counts as its default.
-    defaults = IQLConfig().to_dict()
-    diff = sorted(k for k, v in config.to_dict().items()
-                  if stored.get(k, defaults[k]) != v and k not in ("device", "compile"))
-    if diff:
-        raise PrefMoEError(f"{run_dir}: holds a run with other settings ({', '.join(diff)}); choose another --out")
-
-
-def _csv(columns: list[str], rows: list[dict[str, Any]]) -> str:
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return out.getvalue()
-
-
-def _read_rows(path: Path) -> list[dict[str, Any]]:
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return [dict(r) for r in csv.DictReader(f)]
+def _identity(config: IQLConfig, dataset: OfflineDataset) -> dict[str, Any]:
+    """The config.json entries that identify a policy run (PolicyRunDir.identity)."""
+    return {"config": config.to_dict(), "dataset_fingerprint": dataset.fingerprint()}
