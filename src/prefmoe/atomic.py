@@ -58,7 +58,7 @@ def write_text(target: str | os.PathLike[str], text: str) -> None:
 
 def json_text(obj: Any) -> str:
     """The text `write_json` writes for `obj`."""
-    return json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
+    return json.dumps(obj, indent=2, sort_keys=True, default=json_default) + "\n"
 
 
 def write_json(target: str | os.PathLike[str], obj: Any) -> None:
@@ -110,7 +110,7 @@ def _new_temp_file(target: Path, suffix: str) -> Path:
     raise FileExistsError(f"no free temporary name beside {target}")
 
 
-def _json_default(value: Any) -> Any:
+def json_default(value: Any) -> Any:
     """Numpy scalars and arrays, tuples and paths in JSON."""
     if hasattr(value, "tolist"):
         return value.tolist()

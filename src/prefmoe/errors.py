@@ -31,3 +31,8 @@ def unknown_name(what: str, name: str, choices: Iterable[str], listing: str | No
     choices = list(choices)
     tail = listing if listing is not None else f"choose from {', '.join(choices)}"
     return PrefMoEError(f"unknown {what} {name!r}{did_you_mean(name, choices)} ({tail})")
+
+
+def first_line(exc: BaseException) -> str:
+    """An exception's first message line (at most 160 characters), or its type's name when it has no message."""
+    return str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__

@@ -13,7 +13,7 @@ import numpy as np
 
 from prefmoe.atomic import write_bytes
 from prefmoe.data.dataset import FIELDS, OfflineDataset
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, first_line
 
 
 def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
@@ -53,7 +53,7 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
     except PrefMoEError:
         raise
     except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-        raise PrefMoEError(f"{path}: not a readable HDF5 file ({_short(exc)})") from None
+        raise PrefMoEError(f"{path}: not a readable HDF5 file ({first_line(exc)})") from None
     if derive_next:
         arrays["next_observations"] = _next_from_rows(arrays["observations"], arrays["timeouts"], path)
         metadata["next_observations"] = ("derived from the next row (the file has none); the observation itself "
@@ -91,7 +91,7 @@ def save_hdf5(dataset: OfflineDataset, path: str | os.PathLike[str], compression
             for key, value in dataset.metadata.items():
                 f.attrs[key] = _to_attr(value)
     except (OSError, TypeError) as exc:
-        raise PrefMoEError(f"{path}: cannot write the dataset ({_short(exc)})") from None
+        raise PrefMoEError(f"{path}: cannot write the dataset ({first_line(exc)})") from None
     write_bytes(path, image.getvalue(), what="the dataset")
     return path
 
@@ -118,8 +118,8 @@ def _read(f: h5py.File, key: str, path: Path) -> np.ndarray:
     try:
         return f[key][()]
     except (OSError, ValueError, RuntimeError) as exc:
-        raise PrefMoEError(f"{path}: field '{key}' cannot be read, the file is truncated or corrupt ({_short(exc)})"
-                           ) from None
+        raise PrefMoEError(f"{path}: field '{key}' cannot be read, the file is truncated or corrupt "
+                           f"({first_line(exc)})") from None
 
 
 def _attr(value: Any) -> Any:
@@ -152,7 +152,3 @@ def json_default(value: Any) -> Any:
     if isinstance(value, set | frozenset):
         return sorted(value, key=str)
     return str(value)
-
-
-def _short(exc: BaseException) -> str:
-    return str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__

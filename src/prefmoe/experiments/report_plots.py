@@ -10,14 +10,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prefmoe.atomic import atomic_path
+from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, SHORT_NAMES, Row, SweepData
 
 if TYPE_CHECKING:
     from prefmoe.experiments.headroom import HeadroomRow
-    from prefmoe.experiments.report import Row, SweepData
 
 AXIS_LABELS = {"experts": "number of experts K", "flip_rate": "extra label flip rate", "subsample":
                "annotators in the pool (N_ann)", "annotators": "crowd size", "balance_coef": "load-balance lambda"}
-PLOTTED_FIELDS = ("experts", "flip_rate", "subsample")
 
 
 def write_plots(data: SweepData, out: Path) -> list[Path]:
@@ -70,9 +69,7 @@ def _series(data: SweepData, name: str) -> dict[tuple[str, str], dict[float, dic
 
 
 def _short(name: str) -> str:
-    from prefmoe.experiments.report import _SHORT
-
-    return _SHORT.get(name, name)
+    return SHORT_NAMES.get(name, name)
 
 
 def plot_versus(data: SweepData, name: str, retention: bool = False) -> Any:

@@ -1,7 +1,8 @@
 """PreferencePool: labeled pairs of segments of one offline dataset, with annotator identity.
 
 One row per label (a pair may be labeled several times, by different annotators or by the same one twice).
-Indices address the dataset's full transition order. `save` / `load` live in `pool_file.py`.
+Indices address the dataset's full transition order. `save` / `load` read and write the pool file through
+`pool_file.py` (its format and the arrays' dtypes).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prefmoe.errors import PrefMoEError
+from prefmoe.prefs.pool_file import OPTIONAL_ARRAYS, read_pool_file, write_pool_file
 
 if TYPE_CHECKING:
     from prefmoe.data.dataset import OfflineDataset
@@ -26,14 +28,6 @@ LABEL_VALUES = (FIRST, TIE, SECOND)
 # Longer than any episode of the paper's datasets (D4RL 1000 steps, MetaWorld 500) ten times over: a longer segment
 # is a corrupt or mistyped value, whose windows would not even fit in memory.
 MAX_SEGMENT_LEN = 10_000
-
-# Per-label arrays besides start0 / start1 / label, in file order; each is None or has one row per label.
-OPTIONAL_ARRAYS = ("annotator", "query_order", "pair_id", "gt_label", "annotator_type", "corrupted", "p_second")
-ARRAY_DTYPES = {
-    "start0": np.int64, "start1": np.int64, "label": np.float32, "annotator": np.int64, "query_order": np.int64,
-    "pair_id": np.int64, "gt_label": np.float32, "annotator_type": np.int64, "corrupted": np.bool_,
-    "p_second": np.float32,
-}
 
 
 @dataclass
@@ -223,15 +217,17 @@ class PreferencePool:
 
     # ----------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> Path:
-        from prefmoe.prefs.pool_file import save_pool
-
-        return save_pool(self, path)
+        """Validate the pool and write it atomically to `path` (a complete file or none)."""
+        self.validate()
+        arrays = {name: getattr(self, name) for name in ("start0", "start1", "label", *OPTIONAL_ARRAYS)}
+        return write_pool_file(path, arrays, self.segment_len, self.metadata)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], dataset: OfflineDataset | None = None) -> PreferencePool:
-        from prefmoe.prefs.pool_file import load_pool
-
-        return load_pool(path, dataset)
+        """Read a pool file; with `dataset`, also check the pool was built for it. Every problem is a PrefMoEError."""
+        pool = cls(**read_pool_file(path), source=str(Path(path)))
+        pool.validate(dataset)
+        return pool
 
 
 def dataset_metadata(dataset: OfflineDataset) -> dict[str, Any]:

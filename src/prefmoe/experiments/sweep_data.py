@@ -1,0 +1,156 @@
+"""A sweep folder as data: one `Row` per cell (its settings, status, scores and metrics), the settings that vary
+across the cells, and the column each cell belongs to (`prefmoe K=2`, `mr flip=0.1`)."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from prefmoe.atomic import read_json
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.pipeline import REFERENCE_METHODS
+from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
+
+DOMAINS = (LOCOMOTION, ANTMAZE, METAWORLD)
+DOMAIN_NAMES = {LOCOMOTION: "D4RL Locomotion", ANTMAZE: "AntMaze", METAWORLD: "MetaWorld"}
+DOMAIN_METRICS = {LOCOMOTION: "normalized score", ANTMAZE: "normalized score", METAWORLD: "success rate, %"}
+# Settings that never name a column: they identify the cell. Anything else that varies (the thread count or the
+# device too: results depend on them) becomes part of the column's name.
+NOT_COLUMNS = {"task", "seed", "model", "dataset", "labels"}
+SHORT_NAMES = {"experts": "K", "flip_rate": "flip", "subsample": "N", "annotators": "crowd", "balance_coef": "lambda"}
+"""A setting's short name in column labels."""
+# Fields that belong to one model's architecture: ignored when matching PrefMoE with a baseline.
+MODEL_FIELDS = {"experts", "balance_coef"}
+PLOTTED_FIELDS = ("experts", "flip_rate", "subsample")
+"""The ablated settings whose trend the report plots and states."""
+PREFMOE = "prefmoe"
+MODEL_ORDER = ("mr", "pt", "rime", "mr-ensemble", "prefmmt", "prefmmt-wide", "prefmoe-uniform", PREFMOE,
+               *REFERENCE_METHODS)
+
+
+def model_rank(model: str) -> int:
+    """The model's place in MODEL_ORDER; a model this list does not know sits with PrefMoE, before the references."""
+    return MODEL_ORDER.index(model) if model in MODEL_ORDER else MODEL_ORDER.index(PREFMOE)
+
+
+def is_reference(column: str) -> bool:
+    """Whether a column is a reference method (oracle, zero, BC) rather than a reward model."""
+    return column.split(" ")[0] in REFERENCE_METHODS
+
+
+def fmt_value(v: Any) -> str:
+    """A setting's value in a column label."""
+    return "default" if v is None else (f"{v:g}" if isinstance(v, float) else str(v))
+
+
+@dataclass
+class Row:
+    """One cell of the sweep, flattened."""
+
+    cell_id: str
+    status: str
+    """`done`, `failed` or `missing`."""
+    config: dict[str, Any]
+    column: str = ""
+    context: tuple[tuple[str, Any], ...] = ()
+    """The column's non-model settings (matched in paired comparisons)."""
+    score: float | None = None
+    reward: dict[str, Any] = field(default_factory=dict)
+    reason: str = ""
+    evaluation: dict[str, Any] = field(default_factory=dict)
+    """The policy's final evaluation (score, ci95, episodes); empty at stage `reward`."""
+    dataset: dict[str, Any] = field(default_factory=dict)
+    """The behaviour data's summary (success_rate or normalized_score_mean, sizes)."""
+    relabel: dict[str, Any] = field(default_factory=dict)
+    """The relabeled rewards' fidelity against the true ones (Spearman per step, segment, episode return)."""
+
+    @property
+    def reason_line(self) -> str:
+        """The reason's first line without the folders searched on the machine that ran it (reports travel)."""
+        line = self.reason.splitlines()[0] if self.reason else ""
+        return re.sub(r" \(looked for [^)]*\)", "", line)
+
+    @property
+    def task(self) -> str:
+        return self.config["task"]
+
+    @property
+    def model(self) -> str:
+        return self.config["model"]
+
+    @property
+    def seed(self) -> int:
+        return self.config["seed"]
+
+    @property
+    def domain(self) -> str:
+        return get_task(self.task).domain
+
+
+@dataclass
+class SweepData:
+    """Every row of a sweep folder and what varies across them."""
+
+    root: Path
+    rows: list[Row]
+    varying: list[str]
+    stage: str
+    """`all` when any finished cell has a policy score, else `reward`."""
+    spec: dict[str, Any]
+
+    @property
+    def metric_name(self) -> str:
+        return "policy score" if self.stage == "all" else "task-reward accuracy of the reward model (%)"
+
+    def columns(self) -> list[str]:
+        """Method columns in a fixed model order (baselines first, PrefMoE last), then oracle, zero and BC."""
+        keys = {r.column: (model_rank(r.model), json.dumps(r.context, default=str), r.column) for r in self.rows}
+        return sorted(keys, key=keys.__getitem__)
+
+    def tasks(self) -> list[str]:
+        order = {t: i for i, t in enumerate(dict.fromkeys(r.task for r in self.rows))}
+        return sorted(order, key=lambda t: (DOMAINS.index(get_task(t).domain), order[t]))
+
+
+def load_sweep(root: str | Path) -> SweepData:
+    """Read results, failures and missing records of a sweep folder."""
+    root = Path(root)
+    if not (root / RESULTS).is_dir() and not (root / MISSING).is_dir() and not (root / FAILURES).is_dir():
+        raise PrefMoEError(f"{root}: not a sweep folder (no results/, failures/ or missing/; run `prefmoe bench`)")
+    spec_path = root / "spec.json"
+    spec = read_json(spec_path) if spec_path.exists() else {}
+    done = load_records(root, RESULTS)
+    done_ids = {r["cell_id"] for r in done}
+    others = [r for r in load_records(root, FAILURES) + load_records(root, MISSING) if r["cell_id"] not in done_ids]
+    records = done + others
+    if not records:
+        raise PrefMoEError(f"{root}: the sweep folder holds no records yet")
+    varying = sorted(k for k in records[0]["config"]
+                     if k not in NOT_COLUMNS and len({json.dumps(r["config"].get(k)) for r in records}) > 1)
+    rows = []
+    for rec in records:
+        cfg = rec["config"]
+        context = tuple((k, cfg.get(k)) for k in varying)
+        label = " ".join([cfg["model"]] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in context
+                                           if not (k in MODEL_FIELDS and cfg["model"] in REFERENCE_METHODS)])
+        row = Row(cell_id=rec["cell_id"], status=rec.get("status", "done"), config=cfg, column=label,
+                  context=tuple((k, v) for k, v in context if k not in MODEL_FIELDS),
+                  reason=rec.get("reason") or rec.get("error") or "")
+        result = rec.get("result") or {}
+        row.reward = result.get("reward") or {}
+        row.evaluation = result.get("eval") or {}
+        row.dataset = result.get("dataset") or {}
+        row.relabel = result.get("relabel") or {}
+        if result.get("eval") and result["eval"].get("score") is not None:
+            row.score = float(result["eval"]["score"])
+        rows.append(row)
+    stage = "all" if any(r.score is not None for r in rows) else "reward"
+    if stage == "reward":
+        for row in rows:
+            gt = row.reward.get("gt_accuracy")
+            row.score = None if gt is None else 100.0 * float(gt)
+    return SweepData(root=root, rows=rows, varying=varying, stage=stage, spec=spec)
