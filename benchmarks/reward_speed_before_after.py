@@ -20,7 +20,7 @@ import sys
 
 import torch
 
-from prefmoe.experiments.speed import REWARD_MODELS, matmul_peak, reward_row, reward_workload, time_workloads
+from prefmoe.bench.speed import REWARD_MODELS, matmul_peak, reward_row, reward_workload, time_workloads
 
 
 def main() -> None:

@@ -1,5 +1,5 @@
 """`prefmoe bench speed`: FLOP-accounted throughput of reward training, relabeling and IQL against the machine's
-matmul peak, measured in one run (prefmoe.experiments.speed)."""
+matmul peak, measured in one run (prefmoe.bench.speed)."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_speed(args: argparse.Namespace) -> int:
-    from prefmoe.experiments.speed import REWARD_MODELS, bench_speed
+    from prefmoe.bench.speed import REWARD_MODELS, bench_speed
     from prefmoe.training.run import check_model
 
     set_threads(args.threads)

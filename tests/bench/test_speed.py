@@ -8,8 +8,8 @@ import statistics
 import pytest
 import torch
 
+from prefmoe.bench import speed
 from prefmoe.cli.main import main
-from prefmoe.experiments import speed
 from prefmoe.models.config import model_preset
 from prefmoe.models.registry import build_model
 
@@ -70,7 +70,7 @@ def test_bench_iql_reports_ours_against_plain_and_stacked_against_separate_seeds
 
 def test_plain_iql_baseline_is_the_same_update_as_ours() -> None:
     """The benchmark's baseline (CORL's code) and the project's IQL, from the same weights on the same batches."""
-    from prefmoe.experiments.iql_plain import PlainIQL
+    from prefmoe.bench.iql_plain import PlainIQL
     from prefmoe.rl.config import IQLConfig
     from prefmoe.rl.iql import IQL
     from prefmoe.rl.replay import TransitionBuffer
@@ -107,7 +107,7 @@ def test_cli_bench_speed_json_is_keyed_by_model(capsys: pytest.CaptureFixture[st
 
 def test_cli_bench_speed_relabel_adds_transitions_per_second(capsys: pytest.CaptureFixture[str],
                                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    import prefmoe.relabel.speed as relabel_speed
+    import prefmoe.bench.relabel_speed as relabel_speed
 
     monkeypatch.setattr(relabel_speed, "measure_relabel_speed",
                         lambda models, preset, n_transitions: {m: {"transitions_per_s": 5.0, "gflops_per_s": 1.0}

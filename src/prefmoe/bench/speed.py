@@ -209,7 +209,7 @@ def bench_iql(obs_dim: int = 17, act_dim: int = 6, batch_size: int = 256, update
     """
     from dataclasses import replace
 
-    from prefmoe.experiments.iql_plain import PlainIQL, PlainReplay
+    from prefmoe.bench.iql_plain import PlainIQL, PlainReplay
     from prefmoe.rl.config import IQLConfig
     from prefmoe.rl.iql import IQL
     from prefmoe.rl.multiseed import StackedIQL
@@ -285,7 +285,7 @@ def bench_speed(what: str = "reward", preset: str = "cpu", models: Sequence[str]
     """The `prefmoe bench speed` report: {"peak": {...}, model: {pairs_per_s, ..., transitions_per_s}, "iql": {...}}.
 
     reward: each model's training rate; relabel: adds `transitions_per_s` (and relabel_gflops) per model, from
-    prefmoe.relabel.speed.measure_relabel_speed; iql: adds an "iql" entry with `updates_per_s`; all: everything.
+    prefmoe.bench.relabel_speed.measure_relabel_speed; iql: adds an "iql" entry with `updates_per_s`; all: everything.
     """
     from prefmoe.errors import PrefMoEError
 
@@ -297,7 +297,7 @@ def bench_speed(what: str = "reward", preset: str = "cpu", models: Sequence[str]
         result = {"peak": {"fp32_gflops": matmul_peak(torch.float32), "bf16_gflops": matmul_peak(torch.bfloat16)}}
     peak = result["peak"]["fp32_gflops"]
     if what in ("relabel", "all"):
-        from prefmoe.relabel.speed import measure_relabel_speed
+        from prefmoe.bench.relabel_speed import measure_relabel_speed
 
         for name, row in measure_relabel_speed(models, preset, n_transitions=relabel_transitions).items():
             entry = result.setdefault(name, {})

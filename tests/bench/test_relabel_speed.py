@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from prefmoe.relabel.speed import measure_relabel_speed, random_episodes
+from prefmoe.bench.relabel_speed import measure_relabel_speed, random_episodes
 
 
 def test_random_episodes_have_the_requested_length() -> None:
