@@ -20,18 +20,18 @@ def _policy_train(hopper_file: Path, out: Path, *extra: str) -> list[str]:
 
 
 class _NoCompile:
-    """Stands in for CompiledStep: the step as it is (the message logic is what is tested, not inductor)."""
+    """Stands in for Compiled: the losses as they are (the message logic is what is tested, not inductor)."""
 
-    def __init__(self, step: object) -> None:
-        self.step = step
+    def __init__(self, fn: object) -> None:
+        self.fn = fn
 
-    def __call__(self, batch: object) -> object:
-        return self.step(batch)  # type: ignore[operator]
+    def __call__(self, *args: object) -> object:
+        return self.fn(*args)  # type: ignore[operator]
 
 
 def test_policy_train_off_a_terminal_draws_no_bar_but_says_it_compiles_and_how_long_it_took(
         hopper_file, tmp_path, capsys, monkeypatch) -> None:
-    monkeypatch.setattr(prefmoe.rl.iql, "CompiledStep", _NoCompile)
+    monkeypatch.setattr(prefmoe.rl.iql, "Compiled", _NoCompile)
     assert main(_policy_train(hopper_file, tmp_path / "run", "--steps", "50", "--compile")) == 0
     err = capsys.readouterr().err
     assert not any(mark in err for mark in BAR_MARKS), err

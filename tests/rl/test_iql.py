@@ -2,7 +2,6 @@ from __future__ import annotations
 
 import copy
 import math
-import sys
 from dataclasses import replace
 
 import pytest
@@ -127,20 +126,6 @@ def _params(algo: IQL) -> list[torch.Tensor]:
     return [t.detach().clone() for t in algo.tensors().values()]
 
 
-def test_adam_fast_path_is_bit_identical_to_torch_adam_step() -> None:
-    algo, buffer, gen = _setup()
-    ref = copy.deepcopy(algo)
-    ref._adam.step = ref.optimizer.step  # type: ignore[method-assign]
-    ref_gen = copy.deepcopy(gen)
-    for step in range(6):
-        algo.update(buffer.sample(32, gen), step)
-        ref.update(buffer.sample(32, ref_gen), step)
-    assert algo._adam._calls is not None and len(algo._adam._calls) == 2  # critics share a call, the actor has one
-    assert all(torch.equal(a, b) for a, b in zip(_params(algo), _params(ref), strict=True))
-    for key, state in ref.optimizer.state_dict()["state"].items():
-        assert torch.equal(algo.optimizer.state_dict()["state"][key]["exp_avg_sq"], state["exp_avg_sq"])
-
-
 def test_update_survives_cleared_gradients_and_a_reloaded_optimizer() -> None:
     algo, buffer, gen = _setup()
     ref = copy.deepcopy(algo)
@@ -171,6 +156,7 @@ def test_a_failing_compile_falls_back_to_the_uncompiled_update(monkeypatch: pyte
     ref_gen = copy.deepcopy(gen)
     with pytest.warns(UserWarning, match="torch.compile of the update failed"):
         algo.update(buffer.sample(32, gen), 0)
+    assert algo.losses.failure == "RuntimeError: no compiler here" and algo.losses.compiled_calls == 0
     ref.update(buffer.sample(32, ref_gen), 0)
     algo.update(buffer.sample(32, gen), 1)
     ref.update(buffer.sample(32, ref_gen), 1)
@@ -185,29 +171,21 @@ def test_compiled_update_matches_the_uncompiled_one() -> None:
     for step in range(20):
         torch.testing.assert_close(algo.update(buffer.sample(32, gen), step), ref.update(buffer.sample(32, ref_gen),
                                                                                           step), rtol=1e-4, atol=1e-5)
+    assert algo.losses.failure is None and algo.losses.compiled_calls == 20  # compiled, whole graph, every update
     for a, b in zip(_params(algo), _params(ref), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_adam_falls_back_to_torch_step_where_the_private_fused_op_is_refused(monkeypatch: pytest.MonkeyPatch
-                                                                            ) -> None:
-    algo, buffer, gen = _setup()
-    ref = copy.deepcopy(algo)
-    ref._adam.step = ref.optimizer.step  # type: ignore[method-assign]
-    ref_gen = copy.deepcopy(gen)
 
-    real = torch._fused_adam_
-
-    def refuse(*args: object, **kwargs: object) -> None:  # torch's own Adam still gets the op, our direct call not
-        if sys._getframe(1).f_globals["__name__"] == "prefmoe.rl.iql":
-            raise TypeError("_fused_adam_() got an unexpected keyword argument")
-        real(*args, **kwargs)
-
-    monkeypatch.setattr(torch, "_fused_adam_", refuse)
-    for step in range(5):
-        algo.update(buffer.sample(32, gen), step)
-        ref.update(buffer.sample(32, ref_gen), step)
-    assert not algo._adam.fast and algo._adam._calls is None
-    assert all(torch.equal(a, b) for a, b in zip(_params(algo), _params(ref), strict=True))
-    monkeypatch.delattr(torch, "_fused_adam_")
-    assert not IQL(3, 2, TINY, torch.Generator().manual_seed(0), torch.device("cpu"))._adam.fast
+def test_hand_written_gradients_follow_the_autograd_reference() -> None:
+    """The opt-in hand-written step (IQLConfig.hand_gradients) is the reference update up to float order."""
+    ref, buffer, gen = _setup()
+    hand = copy.deepcopy(ref)
+    hand.config = replace(TINY, hand_gradients=True)
+    hand_gen = copy.deepcopy(gen)
+    for step in range(30):
+        torch.testing.assert_close(hand.update(buffer.sample(32, hand_gen), step),
+                                   ref.update(buffer.sample(32, gen), step), rtol=1e-4, atol=1e-5)
+    for a, b in zip(_params(hand), _params(ref), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert not all(torch.equal(a, b) for a, b in zip(_params(hand), _params(_setup()[0]), strict=True))  # it trained

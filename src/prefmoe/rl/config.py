@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from prefmoe.config_base import ConfigDict
 from prefmoe.envs.tasks import TaskSpec
@@ -61,6 +61,13 @@ class IQLConfig(ConfigDict):
     """torch.compile IQL's update (prefmoe.rl.iql.CompiledStep): 9-15% more updates/s measured at the
     reference size after a one-time compilation of 10-60 s, so it pays from a few thousand updates on; results equal
     the uncompiled update's within float tolerance (not bitwise); falls back to uncompiled where compiling fails."""
+    hand_gradients: bool = False
+    """Run IQL's update with hand-written gradients (prefmoe.rl.iql_hand) instead of autograd: the same update up
+    to float reassociation, HAND_SPEEDUP in the same run (docs/performance.md); a speed option, so a run may
+    switch it between sessions."""
+
+    later_fields: ClassVar[dict[str, Any]] = {"hand_gradients": False}
+    """Added after 0.1.0: left out of `to_dict` at its default, so earlier policy-run configs stay as they were."""
 
 
 PRESETS: dict[str, dict[str, Any]] = {

@@ -2,8 +2,8 @@
 
 Every tensor of the S single-seed IQL objects is stacked along a new leading axis: the twin Q of all members is
 one ensemble of 2S (member s holds Q members 2s and 2s + 1), V and the actor are S-member ensembles, and one
-fused Adam steps all of them (Adam is elementwise, so a stacked member follows its own run). The update is
-prefmoe.rl.iql's `IQLStep`, the code a single run uses, with S > 1.
+fused Adam steps all of them (Adam is elementwise, so a stacked member follows its own run). The losses are
+prefmoe.rl.iql's `IQLNetworks.forward`, the code a single run uses, mapped over the members with torch.func.vmap.
 
 Member s is the run with seed s: it starts from the networks IQL builds from that run's generator (the members
 are built as single IQL objects and then stacked), draws its batches from its own generator as the separate run
@@ -15,14 +15,15 @@ reassociation in the batched matmuls (tests/rl/test_multiseed.py follows both fo
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
 from torch import nn
 
 from prefmoe.errors import PrefMoEError
-from prefmoe.rl.iql import IQL, NETWORKS, TRAINED, AdamStep, CompiledStep, IQLStep, cosine_lr, make_adam
+from prefmoe.rl.iql import IQL, NETWORKS, TRAINED, Compiled, Losses, cosine_lr, make_adam, soft_update
+from prefmoe.rl.iql_hand import IQLStep
 from prefmoe.rl.networks import GaussianActor
 from prefmoe.rl.replay import Batch
 
@@ -47,28 +48,39 @@ class StackedIQL:
                 self.tensors[key] = nn.Parameter(stacked) if first.requires_grad else stacked
         self.groups = [[k for k in per_member[0] if k.startswith(f"{net}.") and self.tensors[k].requires_grad]
                        for net in TRAINED]
-        for keys in self.groups:
-            for k in keys:
-                self.tensors[k].grad = torch.zeros_like(self.tensors[k])
         self.optimizer = make_adam([{"params": [self.tensors[k] for k in keys]} for keys in self.groups], c.lr)
         if template.optimizer.state:
             self.optimizer.load_state_dict(_stack_optimizer_states([m.optimizer.state_dict() for m in members]))
-        self._template = copy.deepcopy(template)  # the single-run structure: layer layout, state-dict keys
-        step = IQLStep(self._template, self.tensors, {k: p.grad for k, p in self.tensors.items()
-                                                      if p.grad is not None}, c)
-        self._step = CompiledStep(step) if c.compile else step
-        self._adam = AdamStep(self.optimizer)
+        self._template = copy.deepcopy(template)  # the single-run structure: the networks, state-dict keys
+        losses: Losses = torch.func.vmap(self._member_losses)
+        self._losses = Compiled(losses) if c.compile else losses
+        self._hand: Callable[[Batch], torch.Tensor] | None = None
+        if c.hand_gradients:  # the hand-written step writes the gradients in place, where the optimizer reads them
+            for keys in self.groups:
+                for k in keys:
+                    self.tensors[k].grad = torch.zeros_like(self.tensors[k])
+            step = IQLStep(self._template, self.tensors, {k: p.grad for k, p in self.tensors.items()
+                                                          if p.grad is not None}, c)
+            self._hand = Compiled(step, fullgraph=False) if c.compile else step
         self._q = [self.tensors[k] for k in self.groups[0]]
         self._q_target = [self.tensors[k.replace("q.", "q_target.", 1)] for k in self.groups[0]]
+
+    def _member_losses(self, tensors: dict[str, torch.Tensor], batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """One member's losses: the single run's IQLNetworks.forward on that member's tensors."""
+        return torch.func.functional_call(self._template.nets, tensors, (batch,))
 
     def update(self, batch: Batch, step: int) -> torch.Tensor:
         """One update of every member from `batch` (fields (S, B, ...)); returns the metrics (S, len(metric_names))."""
         c = self.config
-        metrics = self._step(batch)
+        if self._hand is not None:
+            metrics = self._hand(batch)
+        else:
+            losses, metrics = self._losses(self.tensors, batch)  # (S,), (S, len(metric_names))
+            self.optimizer.zero_grad(set_to_none=True)
+            losses.sum().backward()  # member s's loss reads only member s's tensors
         self.optimizer.param_groups[2]["lr"] = cosine_lr(c.lr, step, c.steps)
-        self._adam.step()
-        with torch.no_grad():
-            torch._foreach_lerp_(self._q_target, self._q, c.polyak)
+        self.optimizer.step()
+        soft_update(self._q_target, self._q, c.polyak)
         return metrics
 
     def actor(self, member: int) -> GaussianActor:

@@ -1,6 +1,4 @@
-"""IQL's networks: MLPs, a twin Q as one stacked (ensemble) MLP, a state value, a Gaussian actor; and the same
-MLPs as stacked tensor views with a hand-written backward (`Dense`, `stack_forward`, `stack_backward`), which the
-fused IQL update runs on.
+"""IQL's networks: MLPs, a twin Q as one stacked (ensemble) MLP, a state value, a Gaussian actor.
 
 Every initialization draws from an explicit torch.Generator (no global RNG); the distribution is PyTorch's
 nn.Linear default, uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases.
@@ -9,7 +7,7 @@ nn.Linear default, uniform(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and bias
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
@@ -143,71 +141,3 @@ class GaussianActor(nn.Module):
         action = self.act(batch.unsqueeze(0) if obs.ndim == 1 else batch)
         return (action[0] if obs.ndim == 1 else action).cpu().numpy(), None
 
-
-class Dense(NamedTuple):
-    """A linear layer of E members as views of a stacked weight and bias (and of their gradients): y = x W + b.
-
-    `weight` is (E, in, out), or (E, out, in) when `transposed` (nn.Linear's layout), so both layouts multiply
-    without a copy; `bias` is (E, 1, out). The gradients are written into `weight_grad` and `bias_grad`.
-    """
-
-    weight: torch.Tensor
-    bias: torch.Tensor
-    weight_grad: torch.Tensor | None
-    bias_grad: torch.Tensor | None
-    transposed: bool
-
-    @classmethod
-    def of(cls, weight: torch.Tensor, bias: torch.Tensor, grads: tuple[torch.Tensor, torch.Tensor] | None,
-           transposed: bool) -> Dense:
-        """Views of a weight (E, in, out) or, `transposed`, (E, out, in), and a bias with E * out elements."""
-        n_members = weight.shape[0]
-        out_dim = weight.shape[1] if transposed else weight.shape[2]
-        weight_grad, bias_grad = grads if grads is not None else (None, None)
-        if not transposed and out_dim == 1:
-            # (E, in, 1) is (E, 1, in) in memory; in that form the batched matmuls take their fast path (6x here)
-            transposed = True
-            weight = weight.view(n_members, 1, -1)
-            weight_grad = None if weight_grad is None else weight_grad.view(n_members, 1, -1)
-        bias = bias.view(n_members, 1, out_dim)
-        bias_grad = None if bias_grad is None else bias_grad.view(n_members, 1, out_dim)
-        return cls(weight, bias, weight_grad, bias_grad, transposed)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(E, B, in) -> (E, B, out)"""
-        return torch.baddbmm(self.bias, x, self.weight.mT if self.transposed else self.weight)
-
-    def backward(self, x: torch.Tensor, grad: torch.Tensor, input_grad: bool) -> torch.Tensor | None:
-        """Write dL/dW and dL/db of the input x (E, B, in) and dL/dy (E, B, out); return dL/dx if `input_grad`."""
-        if self.transposed:
-            torch.bmm(grad.mT, x, out=self.weight_grad)
-        else:
-            torch.bmm(x.mT, grad, out=self.weight_grad)
-        torch.sum(grad, 1, keepdim=True, out=self.bias_grad)
-        if not input_grad:
-            return None
-        if self.transposed and self.weight.shape[1] == 1:
-            return grad * self.weight  # (E, B, 1) x (E, 1, in): an outer product, 4x faster as a broadcast
-        return torch.bmm(grad, self.weight if self.transposed else self.weight.mT)
-
-
-def stack_forward(layers: list[Dense], x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """An MLP of E members (ReLU between layers, none after the last): (E, B, in) -> (E, B, out), and the input
-    of every layer (what `stack_backward` needs)."""
-    inputs = [x]
-    for layer in layers[:-1]:
-        x = layer.forward(x).relu_()
-        inputs.append(x)
-    return layers[-1].forward(x), inputs
-
-
-def stack_backward(layers: list[Dense], inputs: list[torch.Tensor], grad: torch.Tensor) -> None:
-    """Write every layer's parameter gradients from dL/d(output) (E, B', out), for the first B' rows of the
-    forward's batch (the rest were a gradient-free part of the same forward); no gradient into the input."""
-    rows = grad.shape[1]
-    for i in range(len(layers) - 1, -1, -1):
-        x = inputs[i][:, :rows]
-        input_grad = layers[i].backward(x, grad, input_grad=i > 0)
-        if input_grad is not None:
-            # ReLU' as autograd computes it (masked_fill_ and where with a bool mask are 20x slower on CPU)
-            grad = torch.ops.aten.threshold_backward(input_grad, x, 0.0)
