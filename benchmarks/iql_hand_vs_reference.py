@@ -1,22 +1,31 @@
-"""IQL update speed: the readable autograd update (prefmoe.rl.iql, compiled and not) against the opt-in
-hand-written gradients (IQLConfig.hand_gradients, compiled and not) and CORL's plain update
-(prefmoe.bench.iql_plain), and 5 seeds as one stacked model against 5 separate runs, all in ONE process with the
-workloads interleaved round by round:
+"""IQL update speed: the readable autograd update (prefmoe.rl.iql, compiled and not) against CORL's plain update
+(prefmoe.bench.iql_plain), 5 seeds as one stacked model against 5 separate runs, and, with --baseline, the
+hand-written gradient path that the autograd update replaced; all in ONE process, the workloads interleaved round
+by round.
 
-    .venv/bin/python benchmarks/iql_hand_vs_reference.py --threads 1
+The hand-written path was kept as an opt-in (IQLConfig.hand_gradients) only while it measured at least 1.2x the
+compiled reference; it measured 1.10x (docs/performance.md) and was removed. Its last version is commit 18f36e1,
+copied as the package `prefmoe_base` (as for benchmarks/reward_speed_before_after.py):
+
+    mkdir -p /tmp/iql_base && git archive 18f36e1 src/prefmoe | tar -x -C /tmp/iql_base
+    mv /tmp/iql_base/src/prefmoe /tmp/iql_base/prefmoe_base
+    grep -rl "prefmoe\\." /tmp/iql_base/prefmoe_base \\
+        | xargs sed -i -E 's/(from|import) prefmoe\\./\\1 prefmoe_base./g'
+    .venv/bin/python benchmarks/iql_hand_vs_reference.py --threads 1 --baseline /tmp/iql_base
 
 Every workload trains its own IQL from the same seed on batches of the same random data (hopper's dims, batch
 256, 2 x 256 networks). The result is the median updates/s of each (member updates for the stacked and separate
-seeds) and the median over rounds of each workload's rate over the compiled reference's in the same round; the
-hand-written path stays in the library only while `ratio_to_compiled_reference["hand_compiled"]` is at least 1.2.
+seeds) and the median over rounds of each workload's rate over the compiled reference's in the same round.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import statistics
 import subprocess
+import sys
 import time
 from dataclasses import replace
 from typing import Any
@@ -32,6 +41,7 @@ from prefmoe.rl.replay import Batch, TransitionBuffer
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--baseline", help="folder holding prefmoe_base (commit 18f36e1): adds the hand-written rows")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--rounds", type=int, default=15)
     p.add_argument("--updates", type=int, default=20, help="updates per workload per round")
@@ -57,9 +67,15 @@ def main() -> None:
     agents = {
         "reference": agent(IQL, config),
         "reference_compiled": agent(IQL, replace(config, compile=True)),
-        "hand": agent(IQL, replace(config, hand_gradients=True)),
-        "hand_compiled": agent(IQL, replace(config, hand_gradients=True, compile=True)),
     }
+    hand_config = None
+    if args.baseline:
+        sys.path.insert(0, args.baseline)
+        base = importlib.import_module("prefmoe_base.rl.iql")
+        base_multiseed = importlib.import_module("prefmoe_base.rl.multiseed")
+        hand_config = importlib.import_module("prefmoe_base.rl.config").IQLConfig(**fields, hand_gradients=True)
+        agents["hand"] = agent(base.IQL, hand_config)
+        agents["hand_compiled"] = agent(base.IQL, replace(hand_config, compile=True))
     plain = PlainIQL(obs_dim, act_dim, 256, steps=config.steps)
     plain_buffer = PlainReplay(data, obs_dim, act_dim, 0)
     updates: dict[str, Any] = {k: a.update for k, a in agents.items()}
@@ -69,9 +85,10 @@ def main() -> None:
         separate = [agent(IQL, replace(config, seed=s)) for s in range(args.seeds)]
         updates["separate"] = lambda batch, step: [a.update(batch, step) for a in separate]
         stacked = StackedIQL([agent(IQL, config) for _ in range(args.seeds)])
-        hand_stacked = StackedIQL([agent(IQL, replace(config, hand_gradients=True)) for _ in range(args.seeds)])
         updates["stacked"] = lambda batch, step: stacked.update(_members(batch, args.seeds), step)
-        updates["hand_stacked"] = lambda batch, step: hand_stacked.update(_members(batch, args.seeds), step)
+        if hand_config is not None:
+            hand_stacked = base_multiseed.StackedIQL([agent(base.IQL, hand_config) for _ in range(args.seeds)])
+            updates["hand_stacked"] = lambda batch, step: hand_stacked.update(_members(batch, args.seeds), step)
         per_call.update(dict.fromkeys(("separate", "stacked", "hand_stacked"), args.seeds))
     gens = {k: torch.Generator().manual_seed(1) for k in updates}
     steps = dict.fromkeys(updates, 0)
@@ -105,7 +122,7 @@ def main() -> None:
     if args.seeds > 1:
         sep = rates["separate"]
         out["ratio_to_separate_seeds"] = {k: statistics.median(a / b for a, b in zip(rates[k], sep, strict=True))
-                                          for k in ("stacked", "hand_stacked")}
+                                          for k in ("stacked", "hand_stacked") if k in rates}
     print(json.dumps(out, indent=1))
 
 

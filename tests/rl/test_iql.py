@@ -176,16 +176,3 @@ def test_compiled_update_matches_the_uncompiled_one() -> None:
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-
-def test_hand_written_gradients_follow_the_autograd_reference() -> None:
-    """The opt-in hand-written step (IQLConfig.hand_gradients) is the reference update up to float order."""
-    ref, buffer, gen = _setup()
-    hand = copy.deepcopy(ref)
-    hand.config = replace(TINY, hand_gradients=True)
-    hand_gen = copy.deepcopy(gen)
-    for step in range(30):
-        torch.testing.assert_close(hand.update(buffer.sample(32, hand_gen), step),
-                                   ref.update(buffer.sample(32, gen), step), rtol=1e-4, atol=1e-5)
-    for a, b in zip(_params(hand), _params(ref), strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
-    assert not all(torch.equal(a, b) for a, b in zip(_params(hand), _params(_setup()[0]), strict=True))  # it trained

@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import replace
 
 import pytest
 import torch
@@ -110,17 +109,3 @@ def test_members_must_be_at_the_same_optimizer_step() -> None:
     with pytest.raises(Exception, match="different optimizer steps"):
         StackedIQL([a, b])
 
-
-def test_stacked_members_with_hand_written_gradients_follow_the_autograd_stack() -> None:
-    buffer = _buffer()
-    hand_config = replace(TINY, hand_gradients=True)
-    stack = StackedIQL([_member(buffer, s) for s in SEEDS])
-    hand = StackedIQL([IQL(buffer.obs_dim, buffer.act_dim, hand_config, torch.Generator().manual_seed(s),
-                           torch.device("cpu")) for s in SEEDS])
-    gens, hand_gens = [_sample_gen(s) for s in SEEDS], [_sample_gen(s) for s in SEEDS]
-    for step in range(50):
-        torch.testing.assert_close(hand.update(buffer.sample_members(TINY.batch_size, hand_gens), step),
-                                   stack.update(buffer.sample_members(TINY.batch_size, gens), step),
-                                   rtol=1e-4, atol=1e-5)
-    for key, value in stack.tensors.items():
-        torch.testing.assert_close(hand.tensors[key], value, rtol=1e-4, atol=1e-5, msg=key)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, ClassVar
+from typing import Any
 
 from prefmoe.config_base import ConfigDict
 from prefmoe.envs.tasks import TaskSpec
@@ -58,16 +58,10 @@ class IQLConfig(ConfigDict):
     device: str = "auto"
     """`auto` (cuda if available), `cpu` or `cuda`."""
     compile: bool = False
-    """torch.compile IQL's update (prefmoe.rl.iql.CompiledStep): 9-15% more updates/s measured at the
-    reference size after a one-time compilation of 10-60 s, so it pays from a few thousand updates on; results equal
-    the uncompiled update's within float tolerance (not bitwise); falls back to uncompiled where compiling fails."""
-    hand_gradients: bool = False
-    """Run IQL's update with hand-written gradients (prefmoe.rl.iql_hand) instead of autograd: the same update up
-    to float reassociation, HAND_SPEEDUP in the same run (docs/performance.md); a speed option, so a run may
-    switch it between sessions."""
-
-    later_fields: ClassVar[dict[str, Any]] = {"hand_gradients": False}
-    """Added after 0.1.0: left out of `to_dict` at its default, so earlier policy-run configs stay as they were."""
+    """torch.compile IQL's losses, forward and backward (prefmoe.rl.iql.Compiled): 10-14% more updates/s measured
+    at the reference size (docs/performance.md) after a one-time compilation of 7-60 s, so it pays from a few
+    thousand updates on; results equal the uncompiled update's within float tolerance (not bitwise); falls back to
+    uncompiled, with a warning, where compiling fails."""
 
 
 PRESETS: dict[str, dict[str, Any]] = {

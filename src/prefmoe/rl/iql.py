@@ -12,7 +12,8 @@ update; tests/rl/test_iql.py checks it against CORL's three autograd steps.
 
 The losses are written for one run. Several seeds of one cell, trained as one model (prefmoe.rl.multiseed), map
 the same `IQLNetworks.forward` over a leading member axis with torch.func.vmap. `IQLConfig.compile` compiles the
-losses (forward and backward) with torch.compile.
+losses (forward and backward) with torch.compile. The hand-written-gradient update this replaced measured 1.10x
+the compiled one with torch's own Adam step (docs/performance.md), short of the 1.2x that would keep it.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import torch
 from torch import nn
 
 from prefmoe.rl.config import IQLConfig
-from prefmoe.rl.iql_hand import IQLStep
 from prefmoe.rl.networks import GaussianActor, TwinQ, ValueFunction
 from prefmoe.rl.replay import Batch
 
@@ -95,15 +95,15 @@ class IQLNetworks(nn.Module):
 
 
 class Compiled:
-    """torch.compile of an update function (the losses, or the hand-written step) after a one-time compilation
-    (10-60 s on CPU); `fullgraph` asks for the whole function as one graph (the losses: forward and backward).
+    """torch.compile of the update's loss function after a one-time compilation (10-60 s on CPU), as one graph
+    (forward and, through AOTAutograd, backward): a graph break is a failure, not a silent partial compile.
     If compiling fails (no C++ compiler, an unsupported op), it warns once and runs the function uncompiled from
     then on; `compiled_calls` counts the calls the compiled function served. The results equal the uncompiled
     function's within float tolerance, not bitwise."""
 
-    def __init__(self, fn: Callable[..., Any], fullgraph: bool = True) -> None:
+    def __init__(self, fn: Callable[..., Any]) -> None:
         self.fn = fn
-        self._compiled: Callable[..., Any] | None = torch.compile(fn, fullgraph=fullgraph, dynamic=False)
+        self._compiled: Callable[..., Any] | None = torch.compile(fn, fullgraph=True, dynamic=False)
         self.compiled_calls = 0
         self.failure: str | None = None
         """Why compiling failed (the exception, one line), or None."""
@@ -144,10 +144,9 @@ class IQL:
             self.nets.value
         self.optimizer = make_adam([{"params": list(self.network(name).parameters())} for name in TRAINED], c.lr)
         self._losses: Losses | None = None
-        self._hand: Callable[[Batch], torch.Tensor] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_losses": None, "_hand": None}  # a copy builds and compiles its own
+        return {**self.__dict__, "_losses": None}  # a copy compiles its own
 
     @property
     def losses(self) -> Losses:
@@ -155,20 +154,6 @@ class IQL:
         if self._losses is None:
             self._losses = Compiled(self.nets) if self.config.compile else self.nets
         return self._losses
-
-    def hand_step(self) -> Callable[[Batch], torch.Tensor]:
-        """The hand-written step (IQLConfig.hand_gradients) on views of this run's tensors and gradients, rebuilt
-        where the gradients were cleared (they are the tensors the step writes and the optimizer reads)."""
-        if self._hand is None or self.q.layers[0].weight.grad is None:
-            with torch.no_grad():
-                tensors = self.tensors()
-                for p in tensors.values():
-                    if p.requires_grad and p.grad is None:
-                        p.grad = torch.zeros_like(p)
-                step = IQLStep(self, {k: p.unsqueeze(0) for k, p in tensors.items()},
-                               {k: p.grad.unsqueeze(0) for k, p in tensors.items() if p.grad is not None}, self.config)
-            self._hand = Compiled(step, fullgraph=False) if self.config.compile else step
-        return self._hand
 
     def network(self, name: str) -> nn.Module:
         return {"q": self.q, "q_target": self.q_target, "value": self.value, "actor": self.actor}[name]
@@ -182,12 +167,9 @@ class IQL:
     def update(self, batch: Batch, step: int) -> torch.Tensor:
         """One IQL update from `batch` at update `step` (0-based); returns the metrics (len(metric_names),)."""
         c = self.config
-        if c.hand_gradients:
-            metrics = self.hand_step()(Batch(*(field.unsqueeze(0) for field in batch)))[0]  # writes the gradients
-        else:
-            loss, metrics = self.losses(batch)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+        loss, metrics = self.losses(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
         self.optimizer.param_groups[2]["lr"] = cosine_lr(c.lr, step, c.steps)  # (load_state_dict replaces groups)
         self.optimizer.step()
         # 3. target critic (after Q's step, as in CORL)

@@ -15,7 +15,7 @@ reassociation in the batched matmuls (tests/rl/test_multiseed.py follows both fo
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -23,7 +23,6 @@ from torch import nn
 
 from prefmoe.errors import PrefMoEError
 from prefmoe.rl.iql import IQL, NETWORKS, TRAINED, Compiled, Losses, cosine_lr, make_adam, soft_update
-from prefmoe.rl.iql_hand import IQLStep
 from prefmoe.rl.networks import GaussianActor
 from prefmoe.rl.replay import Batch
 
@@ -54,14 +53,6 @@ class StackedIQL:
         self._template = copy.deepcopy(template)  # the single-run structure: the networks, state-dict keys
         losses: Losses = torch.func.vmap(self._member_losses)
         self._losses = Compiled(losses) if c.compile else losses
-        self._hand: Callable[[Batch], torch.Tensor] | None = None
-        if c.hand_gradients:  # the hand-written step writes the gradients in place, where the optimizer reads them
-            for keys in self.groups:
-                for k in keys:
-                    self.tensors[k].grad = torch.zeros_like(self.tensors[k])
-            step = IQLStep(self._template, self.tensors, {k: p.grad for k, p in self.tensors.items()
-                                                          if p.grad is not None}, c)
-            self._hand = Compiled(step, fullgraph=False) if c.compile else step
         self._q = [self.tensors[k] for k in self.groups[0]]
         self._q_target = [self.tensors[k.replace("q.", "q_target.", 1)] for k in self.groups[0]]
 
@@ -72,12 +63,9 @@ class StackedIQL:
     def update(self, batch: Batch, step: int) -> torch.Tensor:
         """One update of every member from `batch` (fields (S, B, ...)); returns the metrics (S, len(metric_names))."""
         c = self.config
-        if self._hand is not None:
-            metrics = self._hand(batch)
-        else:
-            losses, metrics = self._losses(self.tensors, batch)  # (S,), (S, len(metric_names))
-            self.optimizer.zero_grad(set_to_none=True)
-            losses.sum().backward()  # member s's loss reads only member s's tensors
+        losses, metrics = self._losses(self.tensors, batch)  # (S,), (S, len(metric_names))
+        self.optimizer.zero_grad(set_to_none=True)
+        losses.sum().backward()  # member s's loss reads only member s's tensors
         self.optimizer.param_groups[2]["lr"] = cosine_lr(c.lr, step, c.steps)
         self.optimizer.step()
         soft_update(self._q_target, self._q, c.polyak)
