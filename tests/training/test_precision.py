@@ -54,7 +54,7 @@ def test_bf16_step_keeps_fp32_weights_and_gradients_close_to_fp32(name: str) -> 
     _, loss32 = training_step(a, opt_a, batch, y, preference_loss)
     _, loss16 = training_step(b, opt_b, batch, y, preference_loss, precision="bf16")
     assert all(p.dtype == torch.float32 and p.grad.dtype == torch.float32 for p in b.parameters())
-    assert float(loss16) == pytest.approx(float(loss32), abs=2e-2)
+    assert float(loss16.detach()) == pytest.approx(float(loss32.detach()), abs=2e-2)
     g32 = torch.cat([p.grad.flatten() for p in a.parameters()])
     g16 = torch.cat([p.grad.flatten() for p in b.parameters()])
     assert torch.nn.functional.cosine_similarity(g32, g16, dim=0) > 0.98
