@@ -109,3 +109,20 @@ def test_members_must_be_at_the_same_optimizer_step() -> None:
     with pytest.raises(Exception, match="different optimizer steps"):
         StackedIQL([a, b])
 
+
+
+@pytest.mark.slow
+def test_compiled_stack_matches_the_uncompiled_one() -> None:
+    buffer = _buffer()
+    fast_config = TINY.replace(compile=True)
+    stack = StackedIQL([_member(buffer, s) for s in SEEDS])
+    fast = StackedIQL([IQL(buffer.obs_dim, buffer.act_dim, fast_config, torch.Generator().manual_seed(s),
+                           torch.device("cpu")) for s in SEEDS])
+    gens, fast_gens = [_sample_gen(s) for s in SEEDS], [_sample_gen(s) for s in SEEDS]
+    for step in range(10):
+        torch.testing.assert_close(fast.update(buffer.sample_members(TINY.batch_size, fast_gens), step),
+                                   stack.update(buffer.sample_members(TINY.batch_size, gens), step),
+                                   rtol=1e-4, atol=1e-5)
+    assert fast.losses.failure is None and fast.losses.compiled_calls == 10  # the vmapped losses, one graph
+    for key, value in stack.tensors.items():
+        torch.testing.assert_close(fast.tensors[key], value, rtol=1e-4, atol=1e-5, msg=key)

@@ -52,7 +52,7 @@ class StackedIQL:
             self.optimizer.load_state_dict(_stack_optimizer_states([m.optimizer.state_dict() for m in members]))
         self._template = copy.deepcopy(template)  # the single-run structure: the networks, state-dict keys
         losses: Losses = torch.func.vmap(self._member_losses)
-        self._losses = Compiled(losses) if c.compile else losses
+        self.losses = Compiled(losses) if c.compile else losses
         self._q = [self.tensors[k] for k in self.groups[0]]
         self._q_target = [self.tensors[k.replace("q.", "q_target.", 1)] for k in self.groups[0]]
 
@@ -63,7 +63,7 @@ class StackedIQL:
     def update(self, batch: Batch, step: int) -> torch.Tensor:
         """One update of every member from `batch` (fields (S, B, ...)); returns the metrics (S, len(metric_names))."""
         c = self.config
-        losses, metrics = self._losses(self.tensors, batch)  # (S,), (S, len(metric_names))
+        losses, metrics = self.losses(self.tensors, batch)  # (S,), (S, len(metric_names))
         self.optimizer.zero_grad(set_to_none=True)
         losses.sum().backward()  # member s's loss reads only member s's tensors
         self.optimizer.param_groups[2]["lr"] = cosine_lr(c.lr, step, c.steps)
