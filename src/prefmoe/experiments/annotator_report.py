@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from prefmoe.experiments.report import Row, SweepData
+    from prefmoe.experiments.sweep_data import Row, SweepData
 
 
 @dataclass

@@ -21,7 +21,7 @@ from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
 
 if TYPE_CHECKING:
-    from prefmoe.experiments.report import Row, SweepData
+    from prefmoe.experiments.sweep_data import Row, SweepData
 
 METHODS = (ORACLE, ZERO, BC)
 HEADROOM_THRESHOLD = 10.0

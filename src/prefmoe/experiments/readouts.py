@@ -18,7 +18,7 @@ from prefmoe.experiments.headroom import Estimate, estimate
 from prefmoe.experiments.statistics import bootstrap_ci
 
 if TYPE_CHECKING:
-    from prefmoe.experiments.report import Row, SweepData
+    from prefmoe.experiments.sweep_data import Row, SweepData
 
 BASE_READOUT = "last"
 FIDELITY_KEYS = ("spearman_step", "spearman_segment", "spearman_return")
