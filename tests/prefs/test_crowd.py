@@ -137,6 +137,19 @@ def test_by_content_assignment_makes_the_type_predictable_from_the_data_labeled(
     assert type_return_spread("by-content") > 0.3 > type_return_spread("random")
 
 
+def test_by_feature_assignment_switches_the_type_at_a_threshold_of_the_pairs_first_observation(toy) -> None:
+    pool = simulate_pool(toy, crowd_config("switch", seed=9, n_annotators=40, assignment="by-feature"), 600, 30)
+    idx = np.concatenate([pool.start0, pool.start1])[:, None] + np.arange(30)
+    feature = toy.observations[idx, 0].mean(axis=1).reshape(2, -1).mean(axis=0)  # (L,) the pair's mean obs[0]
+    assert sorted(np.unique(pool.annotator_type)) == [0, 1]
+    low, high = feature[pool.annotator_type == 0], feature[pool.annotator_type == 1]
+    assert low.max() <= high.min()  # one threshold splits the types
+    shuffled = simulate_pool(toy, crowd_config("switch", seed=9, n_annotators=40, assignment="random"), 600, 30)
+    feature_r = toy.observations[np.concatenate([shuffled.start0, shuffled.start1])[:, None] + np.arange(30), 0]
+    feature_r = feature_r.mean(axis=1).reshape(2, -1).mean(axis=0)
+    assert feature_r[shuffled.annotator_type == 0].max() > feature_r[shuffled.annotator_type == 1].min()
+
+
 def test_simulation_is_deterministic(toy) -> None:
     a = simulate_pool(toy, crowd_config("mixed", seed=9), 300, 30)
     b = simulate_pool(toy, crowd_config("mixed", seed=9), 300, 30)

@@ -42,7 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     notes = "; ".join(f"{k}: {v}" for k, v in PRESET_NOTES.items()).replace("%", "%%")  # argparse formats %
     p.add_argument("--preset", choices=tuple(PRESETS), default="mixed", help=f"crowd preset (default mixed): {notes}")
     p.add_argument("--assignment", choices=ASSIGNMENTS, default=None,
-                   help="random (default) or by-content (annotators of one type see one return region)")
+                   help="random (default), by-content (annotators of one type see one return region) or "
+                        "by-feature (one region of the pair's mean first observation coordinate)")
     p.add_argument("--redundancy", type=int, default=None, help="labels per pair by distinct annotators (default 1)")
     p.add_argument("--aggregate", choices=METHODS, default=None,
                    help="with --redundancy > 1: keep one aggregated label per pair")

@@ -81,7 +81,7 @@ class PipelineConfig(ConfigDict):
     segment_len: int | None = None
     """Segment length of the pool; None: the preset's (paper 200, MetaWorld 100; cpu 50; smoke 20)."""
     assignment: str = "random"
-    """How pairs are assigned to annotators: `random` or `by-content`."""
+    """How pairs are assigned to annotators: `random`, `by-content` or `by-feature`."""
     flip_rate: float = 0.0
     """Extra label flips on non-tie labels (the noise ablation), seeded by the pool seed."""
     subsample: int | None = None

@@ -27,7 +27,7 @@ from prefmoe.prefs.criteria import dataset_domain, segment_criteria, teacher_lab
 from prefmoe.prefs.pool import TIE, PreferencePool, dataset_metadata
 from prefmoe.prefs.sampling import sample_pairs, segment_returns
 
-ASSIGNMENTS = ("random", "by-content")
+ASSIGNMENTS = ("random", "by-content", "by-feature")
 CAUSES = ("type", "myopia", "inconsistency", "noise", "careless", "adversarial")
 # Real AntMaze crowds tie 13-20% of the time against 2-15% on locomotion (sparse rewards: many segments look
 # alike); the annotators' tie threshold is scaled up there. Reasoned from a normal score difference (P[|z| < 0.16]
@@ -72,7 +72,9 @@ class CrowdConfig:
     adversarial: float = 0.01
     """Fraction of annotators who reverse their preferences."""
     assignment: str = "random"
-    """`random` (independent of content) or `by-content` (annotators of one type see one return region)."""
+    """`random` (independent of content), `by-content` (annotators of one type see one return region) or
+    `by-feature` (annotators of one type see one region of the pair's mean first observation coordinate, e.g.
+    the torso height on locomotion: a criterion that switches with a feature visible in every step)."""
     redundancy: int = 1
     """Labels per pair, each by a distinct annotator."""
     teacher_tie_per_step: float = 0.05
@@ -126,6 +128,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "myopic": {**_NO_NOISE, "myopia": 0.9},
     "skip": {**_NO_NOISE, "skip": 0.1},
     "equal": {**_NO_NOISE, "tie": 0.1},
+    "switch": {**_NO_NOISE, "n_types": 2, "type_zipf": 0.0, "style_strength": 3.0, "rationality": 8.0, "tie": 0.08},
 }
 
 
@@ -140,6 +143,8 @@ PRESET_NOTES: dict[str, str] = {
     "myopic": "B-Pref myopic: discount 0.9 over the segment",
     "skip": "B-Pref skip: skips about 10% of queries (both segments unremarkable)",
     "equal": "B-Pref equal: ties when |dS| / std(dS) <= 0.1",
+    "switch": "two equally frequent types (task only; task and a strong first style criterion), little noise: with "
+              "`by-feature` assignment the criterion switches with a segment feature",
 }
 
 
@@ -210,8 +215,9 @@ def assign(pair_value: np.ndarray, annotators: list[Annotator], config: CrowdCon
     """(pair index, annotator index, query order), each (P * r,): every pair gets r distinct annotators and every
     annotator the same number of labels within one.
 
-    `random` ignores content. `by-content` sorts the pairs by `pair_value` (P,) and the annotators by type and
-    gives each annotator a contiguous block, so annotators of one type judge one region of the data. The query
+    `random` ignores content. `by-content` and `by-feature` sort the pairs by `pair_value` (P,) and the
+    annotators by type and give each annotator a contiguous block, so annotators of one type judge one region of
+    the data. The query
     order (the order an annotator sees its pairs, along which it drifts) is a random permutation of its labels.
     """
     n_pairs, n_ann, r = pair_value.shape[0], len(annotators), config.redundancy
@@ -233,6 +239,17 @@ def assign(pair_value: np.ndarray, annotators: list[Annotator], config: CrowdCon
         rows = np.flatnonzero(ann_idx == a)
         query[rows] = rng.permutation(rows.size)
     return pair_idx.astype(np.int64), ann_idx.astype(np.int64), query.astype(np.int64)
+
+
+def pair_values(dataset: OfflineDataset, start0: np.ndarray, start1: np.ndarray, segment_len: int,
+                assignment: str) -> np.ndarray:
+    """(P,) what a content assignment sorts the pairs by: the mean segment return of the pair (`by-content`,
+    also given for `random`, which ignores it) or the mean of observation[0] over the pair's steps (`by-feature`)."""
+    if assignment == "by-feature":
+        idx = np.concatenate([start0, start1])[:, None] + np.arange(segment_len)  # (2P, T)
+        first = dataset.observations[idx, 0].astype(np.float64).mean(axis=1)  # (2P,)
+        return (first[:start0.shape[0]] + first[start0.shape[0]:]) / 2
+    return (segment_returns(dataset, start0, segment_len) + segment_returns(dataset, start1, segment_len)) / 2
 
 
 # ----------------------------------------------------------------------------- labeling
@@ -271,9 +288,8 @@ def label_pairs(dataset: OfflineDataset, start0: np.ndarray, start1: np.ndarray,
     sd_undisc = _safe_std(d_undisc @ w_base.T)  # (A,) scale-free units of each annotator's own score
     sd_disc = _safe_std(d_disc @ w_base.T)
 
-    returns0 = segment_returns(dataset, start0, segment_len)
-    returns1 = segment_returns(dataset, start1, segment_len)
-    pair_idx, ann_idx, query = assign((returns0 + returns1) / 2, annotators, config)
+    pair_idx, ann_idx, query = assign(pair_values(dataset, start0, start1, segment_len, config.assignment),
+                                      annotators, config)
     n_labels = pair_idx.shape[0]
 
     w_query = np.zeros((n_labels, w_base.shape[1]))
