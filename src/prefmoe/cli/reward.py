@@ -164,6 +164,12 @@ def format_metrics(m: dict[str, Any]) -> str:
             extra = "" if null is None else (f" (null mean {null['null_mean']:.4f}, p95 {null['null_p95']:.4f}, "
                                              f"p={null['p_value']:.3f})")
             lines.append(f"  AMI(expert, {name}) {f(r.get(f'ami_{name}'))}{extra}")
+        if "expert_correlation" in r:
+            grads = r.get("gradient_norms") or {}
+            lines.append(f"  router: context spread {f(r.get('context_spread'))}   gate entropy "
+                         f"{f(r.get('gate_entropy'))} (mean gate {f(r.get('mean_gate_entropy'))})   expert "
+                         f"correlation {f(r.get('expert_correlation'))}   expert spread {f(r.get('expert_spread'))}"
+                         f"   gradient router / experts {f(grads.get('router_to_experts'))}")
     a = m.get("annotators")
     if a is not None:
         null = a.get("ami_type_null")

@@ -24,8 +24,6 @@ the one a label of an unknown annotator is predicted with), or `expert-k`, r^k_t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -45,9 +43,8 @@ def expert_reward_name(k: int) -> str:
     return f"expert-{k}"
 
 
-@dataclass
 class AnnotatorOutput(RewardOutput):
-    expert_scores: torch.Tensor | None = None  # (K, B) every expert's segment score rho_k
+    """The output of AnnotatorMixture: its `expert_scores` (K, B) are always set (its likelihood reads them)."""
 
 
 @register_model("prefmoe-annotator")

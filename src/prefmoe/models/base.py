@@ -23,6 +23,8 @@ class RewardOutput:
     score: torch.Tensor  # (B,) segment score rho (sum or mean of per-step outputs, per the model)
     aux_loss: torch.Tensor  # () added to the Bradley-Terry loss (lambda * L_bal for PrefMoE, else 0)
     gates: torch.Tensor | None = None  # (B, K) routing weights g(sigma), PrefMoE only
+    expert_scores: torch.Tensor | None = None  # (K, B) every expert's segment score rho_k (mixtures of experts)
+    context: torch.Tensor | None = None  # (B, d_r) the router's context vector c(sigma) (PrefMoE; d_r = 0: none)
 
 
 def pair_logits(score: torch.Tensor) -> torch.Tensor:
@@ -43,7 +45,8 @@ class RewardModel(nn.Module):
 
     Hooks whose defaults describe a single Bradley-Terry reward (override them to change that):
     `pair_logits` (the label likelihood, possibly depending on who labeled), `optimizer_groups` (parameters with
-    their own learning-rate scale), `fit_annotators` / `memberships` (annotator-aware models: `uses_annotators`),
+    their own learning-rate scale), `gradient_groups` (named parts whose gradient norms training records),
+    `fit_annotators` / `memberships` (annotator-aware models: `uses_annotators`),
     and `reward_choices` / `choose_reward` (models that hold several rewards a dataset may be relabeled with).
     """
 
@@ -51,6 +54,9 @@ class RewardModel(nn.Module):
     uses_annotators: ClassVar[bool] = False
     """True when the likelihood of a label depends on its annotator: the run sizes `config.annotators` from the
     training pool and calls `fit_annotators` with its annotator ids."""
+    model_defaults: ClassVar[dict[str, Any]] = {}
+    """ModelConfig fields this model name stands for (a named router variant of PrefMoE): a run applies them over
+    the preset, and the user's overrides over them; the resolved config then holds them."""
     reward_choice: str | None = None
     """The reward `rewards`, `score` and relabeling read, among `reward_choices()` (None: the model's only one)."""
 
@@ -109,6 +115,11 @@ class RewardModel(nn.Module):
     def optimizer_groups(self) -> list[dict[str, Any]]:
         """AdamW parameter groups; a group's `lr_scale` multiplies the scheduled learning rate (default 1)."""
         return [{"params": list(self.parameters())}]
+
+    def gradient_groups(self) -> dict[str, list[nn.Parameter]]:
+        """Named groups partitioning the parameters, whose gradient norms training records (`grad/<name>`);
+        {} (the default) records none."""
+        return {}
 
     def fit_annotators(self, annotators: np.ndarray) -> None:
         """Index the training labels' annotator ids (M,) (-1 unknown); a model that ignores annotators does nothing."""

@@ -7,8 +7,11 @@ from typing import Any, ClassVar
 
 from prefmoe.config_base import ConfigDict
 from prefmoe.errors import PrefMoEError
+from prefmoe.models.router import BALANCE_LOSSES
 
 ACTIVATIONS = ("relu", "gelu", "leaky_relu")
+ROUTER_INPUTS = ("intra", "embed", "stats")
+BALANCE_FORMS = tuple(BALANCE_LOSSES)
 
 
 @dataclass(frozen=True)
@@ -61,10 +64,29 @@ class ModelConfig(ConfigDict):
     membership_entropy: float = 0.0
     """Weight of the label-weighted mean entropy of the annotators' memberships in the aux loss
     (prefmoe-annotator): above 0 it pushes each annotator to one expert."""
+    router_input: str = "intra"
+    """What PrefMoE's router pools into c(sigma): `intra` (the paper: the intra-modal features x~S + x~A),
+    `embed` (the state and action embeddings without the timestep term) or `stats` (mean and std over the
+    segment's steps of the normalized observations and the actions)."""
+    router_temperature: float = 1.0
+    """tau in g = softmax(logits / tau): below 1 the same logits give sharper gates."""
+    router_lr_scale: float = 1.0
+    """Learning-rate multiplier of the router's parameters (PrefMoE)."""
+    gate_noise: float = 0.0
+    """Standard deviation of Gaussian noise added to the router's logits while training (off at evaluation)."""
+    balance_form: str = "squared"
+    """L_bal: `squared` (the paper's sum_k (mean g_k - 1/K)^2, Eq. 12) or `switch` (K sum_k f_k P_k, f_k the
+    share of segments whose argmax is k, P_k the mean gate; Switch Transformer's load x importance)."""
+    gate_entropy_coef: float = 0.0
+    """Weight of the mean per-segment gate entropy mean_i H(g_i) in PrefMoE's aux loss: above 0 it pushes each
+    segment to one expert (with L_bal keeping the mean gate spread, that raises the routing mutual information)."""
 
     later_fields: ClassVar[dict[str, Any]] = {"annotators": 0, "membership_lr_scale": 100.0, "membership_init": 1.0,
-                                              "membership_entropy": 0.0}
-    """Added with prefmoe-annotator: left out of `to_dict` at their defaults, so earlier run configs stay valid."""
+                                              "membership_entropy": 0.0, "router_input": "intra",
+                                              "router_temperature": 1.0, "router_lr_scale": 1.0, "gate_noise": 0.0,
+                                              "balance_form": "squared", "gate_entropy_coef": 0.0}
+    """Added with prefmoe-annotator and the router variants: left out of `to_dict` at their defaults, so earlier
+    run configs stay valid."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -88,6 +110,12 @@ class ModelConfig(ConfigDict):
             "membership_lr_scale": self.membership_lr_scale > 0,
             "membership_init": self.membership_init >= 0,
             "membership_entropy": self.membership_entropy >= 0,
+            "router_input": self.router_input in ROUTER_INPUTS,
+            "router_temperature": self.router_temperature > 0,
+            "router_lr_scale": self.router_lr_scale > 0,
+            "gate_noise": self.gate_noise >= 0,
+            "balance_form": self.balance_form in BALANCE_FORMS,
+            "gate_entropy_coef": self.gate_entropy_coef >= 0,
         }
         self.check_fields(checks)
 

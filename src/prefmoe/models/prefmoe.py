@@ -7,6 +7,7 @@ position depends on the whole window through g(sigma); given fixed gates, r_t de
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import torch
 
@@ -16,33 +17,60 @@ from prefmoe.models.backbone import IntraModalBackbone
 from prefmoe.models.base import RewardModel, RewardOutput, register_model
 from prefmoe.models.config import ModelConfig
 from prefmoe.models.intermodal import InterModalEncoder
-from prefmoe.models.router import Router, balance_loss
+from prefmoe.models.router import BALANCE_LOSSES, Router, gate_entropy
 
 
 @register_model("prefmoe")
 class PrefMoE(RewardModel):
-    """r_t = sum_k g_k r^k_t (Eq. 10), rho = sum_k g_k rho^k (Eq. 11), aux_loss = lambda L_bal (Eqs. 12-13)."""
+    """r_t = sum_k g_k r^k_t (Eq. 10), rho = sum_k g_k rho^k (Eq. 11), aux_loss = lambda L_bal (Eqs. 12-13).
+
+    The router variants of ModelConfig (router_input, router_temperature, router_lr_scale, gate_noise,
+    balance_form, gate_entropy_coef) are off at their defaults, which are the paper's router.
+    """
 
     def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__(config, obs_dim, act_dim)
+        c = config
         self.backbone = IntraModalBackbone(config, obs_dim, act_dim)
-        self.router: torch.nn.Module = Router(config.width, config.router_dim, config.experts)
+        stats = c.router_input == "stats"
+        self.router: torch.nn.Module = Router(2 * (obs_dim + act_dim) if stats else c.width, c.router_dim,
+                                              c.experts, c.router_temperature, c.gate_noise,
+                                              summary="stats" if stats else "mean")
         self.experts = InterModalEncoder(config, experts=config.experts)
+
+    def route(self, observations: torch.Tensor, actions: torch.Tensor, xs: torch.Tensor, xa: torch.Tensor,
+              mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(g (B, K), c (B, d_r)) of the router on the streams `router_input` names; observations normalized."""
+        if self.config.router_input == "embed":
+            xs, xa = self.backbone.embed.state(observations), self.backbone.embed.action(actions)  # no E_t
+        elif self.config.router_input == "stats":
+            xs, xa = observations, actions
+        c = self.router.context(xs, xa, mask)  # (B, d_r)  Eq. 5
+        return self.router.gates(c), c  # (B, K)  Eq. 6
+
+    def aux_loss(self, g: torch.Tensor) -> torch.Tensor:
+        """() lambda L_bal (Eqs. 12-13, in the configured form) plus the per-segment gate-entropy term."""
+        aux = self.config.balance_coef * BALANCE_LOSSES[self.config.balance_form](g)
+        if self.config.gate_entropy_coef > 0:
+            aux = aux + self.config.gate_entropy_coef * gate_entropy(g)
+        return aux
 
     def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
                 mask: torch.Tensor, gates: torch.Tensor | None = None) -> RewardOutput:
         """`gates` (B, K), when given, replaces the router's output (to probe experts or causality)."""
         self.check_inputs(observations, actions, timesteps, mask)
         attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
-        xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
-        g = self.router(xs, xa, mask) if gates is None else gates  # (B, K)  Eqs. 5-6
+        obs = self.normalizer(observations)
+        xs, xa = self.backbone(obs, actions, timesteps, attn_mask)  # (B, T, d) each
+        routed, c = self.route(obs, actions, xs, xa, mask)  # (B, K), (B, d_r)  Eqs. 5-6
+        g = routed if gates is None else gates
         # the experts read the shared streams as (1, B, T, d): their first LayerNorms broadcast them to K
         r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask) * mask  # (K, B, T)  Eqs. 7-8
         rho_k = r_k.sum(dim=-1)  # (K, B)  Eq. 9
         rewards = torch.einsum("bk,kbt->bt", g, r_k)  # (B, T)  Eq. 10
         score = torch.einsum("bk,kb->b", g, rho_k)  # (B,)  Eq. 11
-        aux = self.config.balance_coef * balance_loss(g)  # ()  Eqs. 12-13
-        return RewardOutput(rewards=rewards, score=score, aux_loss=aux, gates=g)
+        return RewardOutput(rewards=rewards, score=score, aux_loss=self.aux_loss(g), gates=g, expert_scores=rho_k,
+                            context=c)
 
     def last_step_rewards(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
                           mask: torch.Tensor) -> torch.Tensor:
@@ -50,10 +78,25 @@ class PrefMoE(RewardModel):
         final layer computes only the last query."""
         self.check_inputs(observations, actions, timesteps, mask)
         attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
-        xs, xa = self.backbone(self.normalizer(observations), actions, timesteps, attn_mask)  # (B, T, d) each
-        g = self.router(xs, xa, mask)  # (B, K)
+        obs = self.normalizer(observations)
+        xs, xa = self.backbone(obs, actions, timesteps, attn_mask)  # (B, T, d) each
+        g, _ = self.route(obs, actions, xs, xa, mask)  # (B, K)
         r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask, last_only=True)[..., -1]  # (K, B)
         return torch.einsum("bk,kb->b", g, r_k) * mask[:, -1]  # (B,)
+
+    def optimizer_groups(self) -> list[dict[str, Any]]:
+        """One group, or with router_lr_scale != 1 the router's parameters in a group of their own."""
+        if self.config.router_lr_scale == 1.0:
+            return super().optimizer_groups()
+        router = {id(p) for p in self.router.parameters()}
+        return [{"params": [p for p in self.parameters() if id(p) not in router]},
+                {"params": list(self.router.parameters()), "lr_scale": self.config.router_lr_scale}]
+
+    def gradient_groups(self) -> dict[str, list[torch.nn.Parameter]]:
+        """router, experts and backbone (the rest): together every parameter."""
+        taken = {id(p) for m in (self.router, self.experts) for p in m.parameters()}
+        return {"router": list(self.router.parameters()), "experts": list(self.experts.parameters()),
+                "backbone": [p for p in self.parameters() if id(p) not in taken]}
 
 
 def load_prefmmt_state(moe: RewardModel, state: Mapping[str, torch.Tensor], keep: tuple[str, ...] = ("router.",)

@@ -7,7 +7,10 @@
 - `gt_accuracy`: accuracy against the task-reward teacher's label, on pairs where that label is not a tie.
 - `return_spearman`: rank correlation between the model's score and the true return of each distinct evaluated
   segment (held out from training when the pool is the run's own).
-- `routing` (models with gates): see routing.routing_report.
+- `routing` (models with gates): see routing.routing_report, plus the router diagnostics of
+  router_diagnostics (context spread, gate entropies, expert correlation and spread over the evaluated pairs'
+  segments) and `gradient_norms`: the gradient norm of the router, the experts and the backbone for the training
+  objective on the evaluated labels (eval mode), with `router_to_experts`.
 - `annotators` (annotator-aware models; `val_accuracy` then predicts each label with its annotator's membership):
   routing.membership_report (AMI of argmax membership with latent type per annotator, confident share, experts'
   annotators), `population_accuracy` (every label predicted with the population mixture, as for an unknown
@@ -31,6 +34,7 @@ from prefmoe.models.base import RewardModel
 from prefmoe.prefs.pool import TIE, PreferencePool
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.training.batches import SegmentBank
+from prefmoe.training.router_diagnostics import evaluation_gradient_norms, with_ratio
 from prefmoe.training.routing import annotator_types, membership_report, routing_report
 from prefmoe.training.run import pool_fingerprint
 from prefmoe.training.trainer import evaluate_pairs
@@ -92,6 +96,9 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
     if pe.gates is not None:
         truths = {"type": pool.annotator_type, "annotator": pool.annotator, "corrupted": pool.corrupted}
         result["routing"] = routing_report(pe.gates, truths, n_shuffles=n_shuffles, seed=seed)
+        result["routing"].update(pe.router_diagnostics())
+        grads = evaluation_gradient_norms(model, bank, labels, batch_size)
+        result["routing"]["gradient_norms"] = None if grads is None else with_ratio(grads)
     held = model.memberships()
     if held is not None:
         ids, q, pi = held

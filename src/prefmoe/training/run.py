@@ -82,15 +82,16 @@ def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrid
     """The preset's configs with overrides; the model's window (max_timestep) defaults to the pool's segments,
     and an annotator-aware model's membership table (annotators) to the pool's distinct annotators.
 
-    A model class may carry `train_defaults` (TrainConfig fields it needs, e.g. an ensemble's optimizer); they
-    replace the preset's values and the user's overrides replace them.
+    A model class may carry `train_defaults` (TrainConfig fields it needs, e.g. an ensemble's optimizer) and
+    `model_defaults` (ModelConfig fields, e.g. a router variant's); they replace the preset's values and the user's
+    overrides replace them.
     """
     check_model(model)
     overrides = {"max_timestep": int(pool.segment_len), **(model_overrides or {})}
     # a factory may be a plain function: its models then ignore annotators (RewardModel.uses_annotators)
     if getattr(MODELS[model], "uses_annotators", False):
         overrides["annotators"] = n_annotators(pool)
-    mcfg = model_preset(preset).replace(**overrides)
+    mcfg = model_preset(preset).replace(**getattr(MODELS[model], "model_defaults", {})).replace(**overrides)
     if mcfg.max_timestep < int(pool.segment_len):
         raise PrefMoEError(f"max_timestep {mcfg.max_timestep} is shorter than the pool's {pool.segment_len}-step "
                            f"segments ({pool.source})")

@@ -28,6 +28,8 @@ from prefmoe.models.base import RewardModel, RewardOutput
 from prefmoe.training.batches import SegmentBank, SegmentBatch
 from prefmoe.training.config import TrainConfig
 from prefmoe.training.loss import pair_logits, preference_loss
+from prefmoe.training.router_diagnostics import gradient_norms, router_diagnostics, with_ratio
+from prefmoe.training.routing import routing_mutual_information
 from prefmoe.training.run_dir import RunDir
 
 
@@ -65,6 +67,19 @@ class PairEval:
     logits: np.ndarray  # (M,) the model's log-odds of each label (pair_logits, with the label's annotator)
     gates: np.ndarray | None  # (M, 2, K) routing weights of each label's two segments
     score_logits: np.ndarray | None = None  # (M,) score(second) - score(first): the relabeling reward's preference
+    expert_scores: np.ndarray | None = None  # (M, 2, K) every expert's score rho_k of each label's two segments
+    contexts: np.ndarray | None = None  # (M, 2, d_r) the router's context c(sigma) of each label's two segments
+
+    def router_diagnostics(self) -> dict[str, float | None]:
+        """router_diagnostics over every segment of the evaluated pairs (a segment in two pairs counts twice);
+        {} for a model without gates."""
+        if self.gates is None:
+            return {}
+
+        def segments(x: np.ndarray | None) -> np.ndarray | None:
+            return None if x is None else x.reshape(x.shape[0] * x.shape[1], x.shape[-1])  # (2M, .)
+
+        return router_diagnostics(segments(self.gates), segments(self.contexts), segments(self.expert_scores))
 
 
 def lr_at(step: int, total_steps: int, warmup_steps: int, config: TrainConfig) -> float:
@@ -111,24 +126,30 @@ def evaluate_pairs(model: RewardModel, bank: SegmentBank, labels: torch.Tensor, 
     was_training = model.training
     model.eval()
     rows = torch.arange(labels.shape[0]) if rows is None else rows
-    logits, score_logits, gates = [], [], []
+    logits, score_logits = [], []
+    per_pair: dict[str, list[torch.Tensor]] = {"gates": [], "expert_scores": [], "contexts": []}
     for i in range(0, rows.shape[0], batch_size):
         b = bank.pairs(rows[i:i + batch_size])
         out = model(b.observations, b.actions, b.timesteps, b.mask)
         logits.append(model.pair_logits(out, b.annotators).float().cpu())
         score_logits.append(pair_logits(out.score).float().cpu())
         if out.gates is not None:
-            n = out.gates.shape[0] // 2
-            gates.append(torch.stack([out.gates[:n], out.gates[n:]], dim=1).float().cpu())  # (B, 2, K)
+            segment_first = {"gates": out.gates, "contexts": out.context,
+                             "expert_scores": None if out.expert_scores is None else out.expert_scores.T}
+            for key, x in segment_first.items():  # (2B, .) -> (B, 2, .)
+                if x is not None:
+                    n = x.shape[0] // 2
+                    per_pair[key].append(torch.stack([x[:n], x[n:]], dim=1).float().cpu())
     model.train(was_training)
+    stacked = {k: torch.cat(v).numpy() if v else None for k, v in per_pair.items()}
     z = torch.cat(logits) if logits else torch.zeros(0)
     zs = torch.cat(score_logits).numpy() if score_logits else np.zeros(0, np.float32)
     y = labels[rows].float().cpu()
     loss = float(torch.nn.functional.binary_cross_entropy_with_logits(z, y)) if z.numel() else float("nan")
     decided = y != 0.5
     acc = float(((z[decided] > 0).float() == y[decided]).float().mean()) if decided.any() else float("nan")
-    return PairEval(loss=loss, accuracy=acc, logits=z.numpy(), gates=torch.cat(gates).numpy() if gates else None,
-                    score_logits=zs)
+    return PairEval(loss=loss, accuracy=acc, logits=z.numpy(), gates=stacked["gates"], score_logits=zs,
+                    expert_scores=stacked["expert_scores"], contexts=stacked["contexts"])
 
 
 class Trainer:
@@ -231,6 +252,8 @@ class Trainer:
         forward = self.model.forward_blocks if shuffles > 1 else self.model
         total_loss = total_aux = 0.0
         correct = decided = 0
+        groups = self.model.gradient_groups()
+        grad_sums: dict[str, float] = {}
         for i in range(0, n, self.config.batch_size):
             take = perms[:, i:i + self.config.batch_size].reshape(-1)  # (S*B,), block-major
             batch_rows = rows[take].to(self.device)
@@ -243,6 +266,9 @@ class Trainer:
             out, loss = training_step(forward, self.optimizer, b, y, loss_fn, self.config.grad_clip,
                                       self.config.precision)
             self.step += 1
+            if groups:
+                for name, norm in gradient_norms(groups).items():
+                    grad_sums[name] = grad_sums.get(name, 0.0) + norm
             with torch.no_grad():
                 k = take.shape[0] // shuffles  # pairs of the step (each member's block has k)
                 total_loss += float(loss) * k
@@ -251,10 +277,13 @@ class Trainer:
                 mask = y != 0.5
                 correct += int(((z[mask] > 0).float() == y[mask]).sum())
                 decided += int(mask.sum())
+        steps = math.ceil(n / self.config.batch_size)
+        grads = with_ratio({k: v / max(1, steps) for k, v in grad_sums.items()}) if grad_sums else {}
         return {
             "train/loss": total_loss / max(1, n),
             "train/aux_loss": total_aux / max(1, n),
             "train/accuracy": correct / decided if decided else float("nan"),
+            **{f"grad/{k}": (float("nan") if v is None else v) for k, v in grads.items()},
         }
 
     def fit(self) -> dict[str, Any]:
@@ -283,6 +312,7 @@ class Trainer:
                 train_s = time.perf_counter() - t0
                 val = evaluate_pairs(self.model, self.val_bank, self.val_labels, self.config.eval_batch_size)
                 metrics.update({"val/loss": val.loss, "val/accuracy": val.accuracy})
+                metrics.update(router_metrics(val))
                 metrics["charts/lr"] = float(self.optimizer.param_groups[0]["lr"])
                 metrics["charts/pairs_per_s"] = rows.shape[0] / max(train_s, 1e-9)
                 metrics["charts/epoch_s"] = time.perf_counter() - t0
@@ -341,6 +371,17 @@ class Trainer:
             "n_parameters": sum(p.numel() for p in self.model.parameters()),
             "train_wall_s": self.wall_s,
         }
+
+
+def router_metrics(val: PairEval) -> dict[str, float]:
+    """The validation pairs' routing mutual information and router diagnostics as `router/` metrics (NaN where
+    undefined); {} for a model without gates."""
+    if val.gates is None:
+        return {}
+    k = val.gates.shape[-1]
+    diag = {"mutual_information": routing_mutual_information(val.gates.reshape(-1, k)),
+            **val.router_diagnostics()}
+    return {f"router/{k}": (float("nan") if v is None else float(v)) for k, v in diag.items()}
 
 
 def _finite(value: float) -> float | None:
