@@ -118,3 +118,22 @@ def test_annotator_spec_crosses_five_models_two_crowd_sizes_two_assignments_and_
     assert {c.config.task for c in iql} == {"button-press"} and len(iql) == 3 * 3
     assert {c.config.model for c in iql} == {"mr", "prefmoe", "prefmoe-annotator"}
     assert {c.config.crowd for c in cells} == {"types"}
+
+
+def test_router_spec_crosses_the_router_variants_and_references_with_three_crowds_and_three_seeds():
+    from prefmoe.models.router_variants import ROUTER_VARIANTS
+
+    cells = resolve_cells(load_spec("router"), {"threads": 1})
+    models = {"prefmmt", "prefmoe-uniform", "prefmoe", *ROUTER_VARIANTS}
+    crowds = {("switch", "by-feature"), ("types", "by-content"), ("types", "random")}
+    assert len(cells) == len(models) * len(crowds) * 3
+    assert {c.config.model for c in cells} == models
+    assert {(c.config.crowd, c.config.assignment) for c in cells} == crowds
+    assert {(c.config.stage, c.config.preset, c.config.task) for c in cells} == {
+        ("reward", "cpu", "hopper-medium-replay")}
+    assert sorted({c.config.seed for c in cells}) == [0, 1, 2]
+    # the references and the paper router on the types crowd are the models sweep's own cells (reusable)
+    models_ids = {c.cell_id for c in resolve_cells(load_spec("models"), {"threads": 1})}
+    shared = {c.cell_id for c in cells if c.config.crowd == "types" and c.config.model in ("prefmmt", "prefmoe",
+                                                                                          "prefmoe-uniform")}
+    assert len(shared) == 18 and shared <= models_ids

@@ -27,6 +27,7 @@ from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.pipeline import REFERENCE_METHODS
 from prefmoe.experiments.published import PUBLISHED_CAVEAT, published
 from prefmoe.experiments.readouts import readout_markdown, readout_rows
+from prefmoe.experiments.router_report import router_markdown, router_rows
 from prefmoe.experiments.statistics import bootstrap_ci
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
 
@@ -570,6 +571,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     readouts = readout_rows(data)
     if readouts:
         md += readout_markdown(readouts)
+    md += router_markdown(router) if (router := router_rows(data)) else []
     headroom = headroom_rows(data)
     if headroom:
         md += headroom_markdown(headroom)

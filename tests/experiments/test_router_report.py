@@ -1,0 +1,69 @@
+"""The router section of a report: per crowd and model, routing against the null, accuracy and diagnostics, and
+which models route by issue 19's bar."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from prefmoe.atomic import write_json
+from prefmoe.experiments.report import load_sweep, write_report
+from prefmoe.experiments.router_report import router_rows
+from tests.experiments.report_fixtures import _record
+
+
+def _routing(mi: float, ami: float, p95: float) -> dict:
+    return {"mutual_information": mi, "ami_type": ami, "ami_type_null": {"null_mean": 0.0, "null_p95": p95},
+            "ami_annotator": ami / 2, "ami_annotator_null": {"null_mean": 0.0, "null_p95": p95},
+            "context_spread": 0.7, "gate_entropy": 1.3, "mean_gate_entropy": 1.3 + mi, "expert_correlation": 0.99,
+            "expert_spread": 0.01, "gradient_norms": {"router": 0.001, "experts": 0.1, "router_to_experts": 0.01}}
+
+
+def write_router_sweep(root: Path) -> Path:
+    """Two crowds x {prefmmt, prefmoe, prefmoe-router-sharp} x 3 seeds: the sharp variant routes on the switch
+    crowd in every seed, on the random crowd in seeds 0 and 1 only (seed 2's AMI is below its null)."""
+    for crowd, assignment in (("switch", "by-feature"), ("types", "random")):
+        for model in ("prefmmt", "prefmoe", "prefmoe-router-sharp"):
+            for seed in range(3):
+                routing = None
+                if model == "prefmoe":
+                    routing = _routing(0.002, 0.0, 0.01)
+                elif model == "prefmoe-router-sharp":
+                    weak = crowd == "types" and seed == 2
+                    routing = _routing(0.3, 0.005 if weak else 0.4, 0.01)
+                reward = {"val_accuracy": 0.8, "gt_accuracy": 0.7, "bayes_ceiling": 0.9, "routing": routing}
+                rec = _record("hopper-medium-replay", model, seed, None, {"crowd": crowd, "assignment": assignment},
+                              reward=reward)
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-router"})
+    return root
+
+
+def test_router_rows_count_seeds_above_the_null_and_call_routing_only_when_every_seed_routes(tmp_path):
+    rows = {(r.crowd, r.model): r for r in router_rows(load_sweep(write_router_sweep(tmp_path)))}
+    sharp_switch = rows[("switch / by-feature", "prefmoe-router-sharp")]
+    assert sharp_switch.seeds == 3 and sharp_switch.above_null["type"] == 3 and sharp_switch.routes
+    sharp_random = rows[("types / random", "prefmoe-router-sharp")]
+    assert sharp_random.above_null["type"] == 2 and not sharp_random.routes
+    paper = rows[("switch / by-feature", "prefmoe")]
+    assert not paper.routes and paper.means["mutual_information"] == pytest.approx(0.002)
+    assert paper.means["router_to_experts"] == pytest.approx(0.01)
+    mmt = rows[("switch / by-feature", "prefmmt")]
+    assert mmt.means["mutual_information"] is None and mmt.means["val_accuracy"] == pytest.approx(0.8)
+
+
+def test_report_has_a_router_section_naming_the_routing_models_per_crowd(tmp_path):
+    text = write_report(write_router_sweep(tmp_path / "sw"), plots=False)["report.md"].read_text()
+    assert "## Router" in text
+    assert "- switch / by-feature: routes (MI >= 0.1 and AMI(type) above the null in every seed): " \
+           "prefmoe-router-sharp" in text
+    assert "- types / random: no model routes" in text
+    assert "| hopper-medium-replay | switch / by-feature | prefmoe-router-sharp | 3 | 80.0 | 90.0 | 70.0 | 0.3000 " \
+           "| 0.400 (3) |" in text
+
+
+def test_a_sweep_without_router_diagnostics_has_no_router_section(tmp_path):
+    from tests.experiments.report_fixtures import write_table_sweep
+
+    assert router_rows(load_sweep(write_table_sweep(tmp_path / "t"))) == []
