@@ -40,6 +40,23 @@ def test_prefmoe_with_two_experts_learns_feature_dependent_criteria_and_routes_b
     assert r["ami_type_null"]["p_value"] <= 0.01
 
 
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
+def test_a_summary_statistics_router_with_sharp_gates_routes_the_feature_switch_in_every_seed(
+        tmp_path: Path, seed: int) -> None:
+    # prefmoe-router-stats-sharp: MI 0.36 / 0.69 / 0.68 nats (log 2 = 0.693) and AMI 0.54 / 1.0 / 1.0 in seeds
+    # 0 / 1 / 2; the paper router 0.28 / 0.07 / 0.06 and 1.0 / 0.46 / 0.06, gate temperature alone 1.0 / 1.0 / 0.03.
+    ds, pool = two_criteria(n_pairs=2 * N_TRAIN)
+    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
+    run = train_reward_model(ds, train, model="prefmoe-router-stats-sharp", preset="smoke", out=tmp_path / "rm",
+                             seed=seed, device="cpu", model_overrides={"experts": 2},
+                             train_overrides={"epochs": 10, "lr": 2e-3})
+    m = evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
+    r = m["routing"]
+    assert m["val_accuracy"] > 0.85
+    assert r["mutual_information"] > 0.2 and r["ami_type"] > 0.3
+    assert r["ami_type_null"]["p_value"] <= 0.01
+
+
 def test_prefmmt_learns_smoothness_preferences(tmp_path: Path) -> None:
     m = _train_and_test(tmp_path, smoothness, "prefmmt", epochs=12, lr=3e-3)
     assert m["val_accuracy"] > 0.72

@@ -3,15 +3,18 @@
 A variant is PrefMoE with some ModelConfig router fields set (`model_defaults`, applied by the run over the preset;
 the user's overrides still win). `prefmoe` itself stays the paper's router. What each variant changes:
 
-- `prefmoe-router-lr`: the router learns at 30x the network's rate (a small gradient still moves it).
 - `prefmoe-router-sharp`: gate temperature 0.25 (the same logits give sharper gates).
-- `prefmoe-router-noise`: N(0, 1) noise on the logits while training (experts see different segment mixes).
 - `prefmoe-router-entropy`: a per-segment gate-entropy penalty (0.05) with a 100x stronger balance loss (1.0), so
   segments are pushed to one expert each while the mean gate stays spread.
 - `prefmoe-router-switch`: the Switch Transformer's load x importance balance loss instead of Eq. 12.
 - `prefmoe-router-stats`: the router reads segment summary statistics (mean and std of the normalized
   observations and actions) instead of the pooled intra-modal features.
 - `prefmoe-router-embed`: the router reads the pooled state and action embeddings without the timestep term.
+- `prefmoe-router-stats-sharp`: summary statistics and temperature 0.25 together.
+
+The other two mechanisms (`router_lr_scale`, `gate_noise`) are fields without a name: at 30x the learning rate or
+with N(0, 1) logit noise the router sent every segment of the planted feature switch to one expert (routing MI
+0.000 in every seed tried; docs/results/router-cpu).
 """
 
 from __future__ import annotations
@@ -22,13 +25,12 @@ from prefmoe.models.base import register_model
 from prefmoe.models.prefmoe import PrefMoE
 
 ROUTER_VARIANTS: dict[str, dict[str, Any]] = {
-    "prefmoe-router-lr": {"router_lr_scale": 30.0},
     "prefmoe-router-sharp": {"router_temperature": 0.25},
-    "prefmoe-router-noise": {"gate_noise": 1.0},
     "prefmoe-router-entropy": {"gate_entropy_coef": 0.05, "balance_coef": 1.0},
     "prefmoe-router-switch": {"balance_form": "switch"},
     "prefmoe-router-stats": {"router_input": "stats"},
     "prefmoe-router-embed": {"router_input": "embed"},
+    "prefmoe-router-stats-sharp": {"router_input": "stats", "router_temperature": 0.25},
 }
 
 
