@@ -33,6 +33,7 @@ from prefmoe.experiments.report_tables import (
     table_latex,
     table_markdown,
 )
+from prefmoe.experiments.router_report import router_markdown, router_rows
 from prefmoe.experiments.statistics import bootstrap_ci, paired_comparisons
 from prefmoe.experiments.sweep_data import Row, SweepData, load_sweep
 
@@ -112,6 +113,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     annotators = annotator_rows(data)
     if annotators:
         md += annotator_markdown(annotators)
+    md += router_markdown(router) if (router := router_rows(data)) else []
     headroom = headroom_rows(data)
     if headroom:
         md += headroom_markdown(headroom)
