@@ -6,6 +6,7 @@ import pytest
 
 from prefmoe.experiments.headroom import headroom_rows
 from prefmoe.experiments.report import load_sweep, write_report
+from prefmoe.experiments.report_plots import score_limits
 from tests.experiments.report_fixtures import write_headroom_sweep, write_table_sweep
 
 
@@ -60,3 +61,11 @@ def test_the_headroom_plot_draws_a_score_at_the_edge_of_its_interval(tmp_path):
     edge = Estimate(0.0, 1e-15, 7.1, 1, 50)  # a Wilson interval at 0 successes, its lower bound rounded above 0
     fig = plot_headroom([HeadroomRow("door-open", 32.0, {"oracle": edge, "zero": edge, "bc": edge}, headroom=0.0)])
     assert len(fig.axes) == 2
+
+
+def test_score_axes_span_a_success_rate_and_keep_width_when_every_run_scores_the_same():
+    assert score_limits("door-open", [0.0, 0.0, 0.0]) == (-2.0, 102.0)  # not matplotlib's -0.04..0.04
+    lo, hi = score_limits("hopper-medium-replay", [0.0, 0.0])
+    assert lo <= -1.0 and hi >= 1.0
+    lo, hi = score_limits("hopper-medium-replay", [16.3, 33.2])
+    assert lo < 0.0 < 33.2 < hi < 40.0

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prefmoe.atomic import atomic_path
+from prefmoe.envs.tasks import SUCCESS_RATE, get_task
 from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, SHORT_NAMES, Row, SweepData
 
 if TYPE_CHECKING:
@@ -266,6 +267,16 @@ def plot_headroom(rows: list[HeadroomRow]) -> Any:
     return fig
 
 
+def score_limits(task: str, scores: list[float]) -> tuple[float, float]:
+    """Axis limits for a task's policy scores: 0-100 for a success rate, else the scores' range with 0 in it (and
+    some width when every score is the same, as when every run fails)."""
+    if get_task(task).metric == SUCCESS_RATE:
+        return -2.0, 102.0
+    lo, hi = min([0.0, *scores]), max([0.0, *scores])
+    pad = max(0.05 * (hi - lo), 1.0)
+    return lo - pad, hi + pad
+
+
 def plot_scores(data: SweepData) -> Any:
     """The main table as a figure: the final policy score per task and column, one dot per seed, the mean as a bar
     (one panel per task, since tasks have different metrics and scales)."""
@@ -288,6 +299,7 @@ def plot_scores(data: SweepData) -> Any:
         ax.invert_yaxis()
         ax.set_title(task, fontsize=9)
         ax.set_xlabel("final policy score (dots: seeds; bar: mean; grey: references)", fontsize=8)
+        ax.set_xlim(*score_limits(task, [r.score for r in data.rows if r.task == task and r.score is not None]))
         ax.grid(alpha=0.3, axis="x")
     for ax in axes.ravel()[len(tasks):]:
         ax.set_visible(False)
@@ -321,6 +333,8 @@ def plot_learning_curves(data: SweepData) -> Any:
         ax.set_title(task, fontsize=9)
         ax.set_xlabel("updates")
         ax.set_ylabel("periodic evaluation score")
+        ax.set_ylim(*score_limits(task, [float(e["score"]) for r in data.rows if r.task == task
+                                         for e in r.evaluation.get("evaluations") or []]))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     for ax in axes.ravel()[len(tasks):]:
