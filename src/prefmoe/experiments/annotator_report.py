@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from prefmoe.experiments.report_tables import markdown_section
+
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
 
@@ -73,25 +75,24 @@ def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
     def pct(v: float | None) -> str:
         return "-" if v is None else f"{100 * v:.1f}"
 
-    lines = ["## Annotator-aware models", "",
-             "Validation accuracy (an annotator-aware model predicts each label with its annotator's membership) "
-             "against the Bayes ceiling of the same labels, the share of the gap between the best content-only "
-             "model of the setting and the ceiling closed, the same model predicting every label with its "
-             "population mixture, the AMI of each annotator's argmax membership with its latent type (per seed; "
-             "seeds above the permutation null's 95th percentile), the share of annotators with a membership of "
-             "0.9 or more, and the task-reward accuracy of each relabeling reward. Means over seeds, in %.", "",
-             "| task | setting | model | seeds | val accuracy | Bayes ceiling | gap closed | population mixture "
-             "| AMI with type | above null | confident | task-reward accuracy |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    body = []
     for r in rows:
         gap = "-" if r.gap_closed is None else f"{100 * r.gap_closed:.0f}%"
         ami = ", ".join(f"{a:.2f}" for a in r.ami_type) or "-"
         above = f"{r.ami_above_null} of {len(r.ami_type)}" if r.ami_type else "-"
         rewards = "; ".join(f"{k} {pct(v)}" for k, v in r.reward_gt_accuracy.items()) or pct(r.gt_accuracy)
-        lines.append(f"| {r.task} | {r.setting or '-'} | {r.model} | {r.seeds} | {pct(r.val_accuracy)} | "
-                     f"{pct(r.bayes_ceiling)} | {gap} | {pct(r.population_accuracy)} | {ami} | {above} | "
-                     f"{pct(r.confident_share)} | {rewards} |")
-    return lines + [""]
+        body.append([r.task, r.setting or "-", r.model, str(r.seeds), pct(r.val_accuracy), pct(r.bayes_ceiling),
+                     gap, pct(r.population_accuracy), ami, above, pct(r.confident_share), rewards])
+    return markdown_section(
+        "Annotator-aware models",
+        "Validation accuracy (an annotator-aware model predicts each label with its annotator's membership) "
+        "against the Bayes ceiling of the same labels, the share of the gap between the best content-only "
+        "model of the setting and the ceiling closed, the same model predicting every label with its "
+        "population mixture, the AMI of each annotator's argmax membership with its latent type (per seed; "
+        "seeds above the permutation null's 95th percentile), the share of annotators with a membership of "
+        "0.9 or more, and the task-reward accuracy of each relabeling reward. Means over seeds, in %.",
+        ["task", "setting", "model", "seeds", "val accuracy", "Bayes ceiling", "gap closed", "population mixture",
+         "AMI with type", "above null", "confident", "task-reward accuracy"], body)
 
 
 def _entry(task: str, setting: str, model: str, rows: list[Row]) -> AnnotatorRow:

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from prefmoe.experiments.headroom import Estimate, estimate
+from prefmoe.experiments.report_tables import markdown_section
 from prefmoe.experiments.statistics import bootstrap_ci
 
 if TYPE_CHECKING:
@@ -68,20 +69,19 @@ def readout_markdown(rows: list[ReadoutRow]) -> list[str]:
     def num(v: float | None, digits: int = 2) -> str:
         return "-" if v is None else f"{v:.{digits}f}"
 
-    lines = ["## Readouts", "",
-             "Policy score per task, model and readout (mean over seeds, 95% interval), the relabeled rewards' "
-             "Spearman correlation with the true reward (per step / per training-length segment / per episode "
-             "return, mean over seeds) and the paired difference against `last` over matched seeds (the same "
-             "reward model relabeled two ways; 95% percentile bootstrap).", "",
-             "| task | model | readout | seeds | IQL score | Spearman step | segment | return | minus `last` | 95% CI"
-             " |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    body = []
     for r in rows:
         score = "-" if r.score is None else f"{r.score.mean:.1f} [{r.score.lo:.1f}, {r.score.hi:.1f}]"
         diff = "-" if r.diff is None else f"{r.diff:+.1f} ({r.matched})"
         ci = "-" if r.diff_ci is None else f"{r.diff_ci[0]:+.1f} to {r.diff_ci[1]:+.1f}"
         seeds = "-" if r.score is None else str(r.score.seeds)
-        lines.append(f"| {r.task} | {r.model} | {r.readout} | {seeds} | {score} | "
-                     f"{num(r.fidelity['spearman_step'])} | {num(r.fidelity['spearman_segment'])} | "
-                     f"{num(r.fidelity['spearman_return'])} | {diff} | {ci} |")
-    return lines + [""]
+        body.append([r.task, r.model, r.readout, seeds, score, num(r.fidelity["spearman_step"]),
+                     num(r.fidelity["spearman_segment"]), num(r.fidelity["spearman_return"]), diff, ci])
+    return markdown_section(
+        "Readouts",
+        "Policy score per task, model and readout (mean over seeds, 95% interval), the relabeled rewards' "
+        "Spearman correlation with the true reward (per step / per training-length segment / per episode "
+        "return, mean over seeds) and the paired difference against `last` over matched seeds (the same "
+        "reward model relabeled two ways; 95% percentile bootstrap).",
+        ["task", "model", "readout", "seeds", "IQL score", "Spearman step", "segment", "return", "minus `last`",
+         "95% CI"], body)

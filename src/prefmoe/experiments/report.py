@@ -25,6 +25,7 @@ from prefmoe.experiments.report_plots import plot_headroom, save_figure, write_p
 from prefmoe.experiments.report_tables import (
     cells_csv,
     main_table,
+    markdown_section,
     paired_csv,
     published_markdown,
     reward_metric_rows,
@@ -75,7 +76,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
         md += [f"Note: {PUBLISHED_CAVEAT}", "", "### Published reference (the paper's Table 1)", "",
                published_markdown(table.tasks), ""]
     if paired:
-        md += _md_section(
+        md += markdown_section(
             "Paired comparisons",
             "Differences in the main metric between PrefMoE and each baseline over runs matched by task, seed and "
             "every other setting; 95% percentile bootstrap over the matched runs.",
@@ -83,7 +84,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             [[p["prefmoe"], p["baseline"], f"{p['mean_diff']:+.2f}", _ci_text(p["ci95"]), str(p["n_pairs"]),
               f"{p['tasks_won']} / {p['n_tasks']}"] for p in paired])
     if reward_rows:
-        md += _md_section(
+        md += markdown_section(
             "Reward-model metrics",
             "Validation accuracy on held-out crowd labels, accuracy on the task reward's preferences, the pool's "
             "Bayes ceiling (the best validation accuracy any model can reach on these noisy labels), the Spearman "
@@ -95,7 +96,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
              for r in reward_rows])
     routing = routing_rows(data)
     if routing:
-        md += _md_section(
+        md += markdown_section(
             "Routing",
             "PrefMoE-family runs, on the validation pairs' segments: the routing mutual information H(mean g) - "
             "mean H(g) (0 when the router gives every segment the same weights), the mean routing entropy (nats), "
@@ -127,12 +128,6 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     for p in figures:
         written[f"plots/{p.name}"] = p
     return written
-
-
-def _md_section(title: str, caption: str, header: list[str], rows: list[list[str]]) -> list[str]:
-    """Markdown lines of a `## title` section: its caption, then a table of `header` and `rows`."""
-    return [f"## {title}", "", caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(row) + " |" for row in rows), ""]
 
 
 def _ci_text(ci: list[float]) -> str:

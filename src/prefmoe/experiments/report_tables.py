@@ -281,3 +281,9 @@ def paired_csv(paired: list[dict[str, Any]]) -> str:
         w.writerow([p["prefmoe"], p["baseline"], f"{p['mean_diff']:.4f}", f"{p['ci95'][0]:.4f}",
                     f"{p['ci95'][1]:.4f}", p["n_pairs"], p["n_tasks"], p["tasks_won"]])
     return buf.getvalue()
+
+
+def markdown_section(title: str, caption: str, header: list[str], rows: list[list[str]]) -> list[str]:
+    """Markdown lines of a `## title` section of a report: its caption, then a table of `header` and `rows`."""
+    return [f"## {title}", "", caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(row) + " |" for row in rows), ""]
