@@ -1,0 +1,62 @@
+"""How good is each PrefMoE expert on its own? Validation and task-reward accuracy of a trained gated model with
+its router's gates, with uniform gates, and with each expert alone (one-hot gates), on the run's validation split.
+
+Issue 19 used it on the paper router's cpu-preset run: each expert alone predicted 51-72% of the validation labels
+and one scored 43% against the task reward, while the routed mixture scored 76.1%, so the experts are co-adapted
+summands of the mixture rather than rewards that stand alone.
+
+    .venv/bin/python benchmarks/router_expert_alone.py RUN   # RUN: a `prefmoe run` folder (pool.safetensors, reward/)
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from prefmoe.data.locate import load_dataset
+from prefmoe.prefs.pool import TIE, PreferencePool
+from prefmoe.training.batches import SegmentBank
+from prefmoe.training.loss import pair_logits
+from prefmoe.training.run import load_reward_model
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", help="a `prefmoe run` folder holding pool.safetensors and reward/")
+    root = parser.parse_args().run
+    torch.set_num_threads(1)
+    model, config = load_reward_model(f"{root}/reward")
+    dataset = load_dataset(config["dataset"])
+    pool = PreferencePool.load(f"{root}/pool.safetensors", dataset)
+    _, val = pool.split(float(config["train_config"]["val_fraction"]), int(config["seed"]))
+    bank = SegmentBank(dataset, val, "cpu")
+    k = model.config.experts
+    with torch.no_grad():
+        b = bank.pairs(torch.arange(val.n_labels))
+        routed = model(b.observations, b.actions, b.timesteps, b.mask).gates
+
+    def accuracy(gates: Callable[[int], torch.Tensor]) -> tuple[float, float]:
+        with torch.no_grad():
+            out = model(b.observations, b.actions, b.timesteps, b.mask, gates=gates(b.observations.shape[0]))
+            z = pair_logits(out.score).numpy()
+        decided = val.label != TIE
+        known = np.isfinite(val.gt_label) & (val.gt_label != TIE)
+        return (float(np.mean((z[decided] > 0) == (val.label[decided] == 1))),
+                float(np.mean((z[known] > 0) == (val.gt_label[known] == 1))))
+
+    def show(name: str, gates: Callable[[int], torch.Tensor]) -> None:
+        val_acc, task_acc = accuracy(gates)
+        print(f"{name}: val {val_acc:.3f}  task {task_acc:.3f}")
+
+    show("router gates   ", lambda n: routed)
+    show("uniform gates  ", lambda n: torch.full((n, k), 1.0 / k))
+    for e in range(k):
+        one_hot = torch.nn.functional.one_hot(torch.tensor(e), k).float()
+        show(f"expert {e} alone", lambda n, g=one_hot: g.expand(n, k))
+
+
+if __name__ == "__main__":
+    main()
