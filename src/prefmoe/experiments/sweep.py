@@ -274,8 +274,8 @@ class Progress:
 def _cells_asked_before(path: Path) -> list[str]:
     """The cell ids an earlier call listed in the folder's spec.json ([] when there is none or it is unreadable)."""
     try:
-        cells = read_json(path).get("cells", []) if path.exists() else []
-    except (PrefMoEError, AttributeError):
+        cells = read_json(path).get("cells", []) if path.exists() else []  # read_json refuses a non-object
+    except PrefMoEError:
         return []
     return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
 
