@@ -10,8 +10,10 @@ import pytest
 
 from prefmoe.cli.main import main
 from prefmoe.data.build_metaworld import build_metaworld, default_config
-from prefmoe.data.locate import DataLocator, load_dataset
+from prefmoe.data.locate import DataLocator, cache_path, load_dataset
+from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
+from prefmoe.experiments import pipeline as pipeline_module
 from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
 
 
@@ -344,3 +346,18 @@ def test_resume_point_names_the_kept_stages_and_the_policys_checkpoint(button_pr
     train_policy(load_dataset(button_press), root / "policy", config, progress=False, stop_after=300)
     assert resume_point(root) == ("the finished stages (pool, reward) are kept; the policy resumes from step 250 of "
                                   f"500 (its latest checkpoint, {root / 'policy' / 'checkpoints' / 'latest'})")
+
+
+def test_a_metaworld_task_built_on_demand_uses_its_presets_cache_file_only(tmp_path, monkeypatch):
+    task = get_task("door-open")
+    locator = DataLocator(search_path=(), cache_dir=tmp_path)
+    other = cache_path(tmp_path, task.name, "0ther0recipe", 0)  # built by hand with other settings, newest file
+    other.parent.mkdir(parents=True)
+    other.write_bytes(b"not read")
+    built: list[Path] = []
+    monkeypatch.setattr(pipeline_module, "build_metaworld", lambda name, out, config, seed, progress:
+                        built.append(out) or out.write_bytes(b"built"))
+    path = pipeline_module.find_or_build_dataset(task, locator, progress=False)
+    assert path == cache_path(tmp_path, task.name, pipeline_module.data_recipe(task), 0) and built == [path]
+    assert pipeline_module.find_or_build_dataset(task, locator, progress=False) == path and len(built) == 1
+    assert pipeline_module.data_recipe(get_task("hopper-medium-replay")) is None

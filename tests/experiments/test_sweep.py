@@ -9,11 +9,15 @@ from pathlib import Path
 
 import pytest
 
+from prefmoe import __version__
+from prefmoe.atomic import write_json
 from prefmoe.cli.sweep import run_spec_command
 from prefmoe.data.build_metaworld import build_metaworld, default_config
-from prefmoe.data.locate import DataLocator
+from prefmoe.data.locate import DataLocator, cache_path
+from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import sweep as sweep_module
+from prefmoe.experiments.pipeline import data_recipe
 from prefmoe.experiments.spec import parse_spec, resolve_cells
 from prefmoe.experiments.sweep import load_records, run_sweep
 
@@ -265,3 +269,30 @@ def test_spec_json_lists_the_cells_of_every_call_so_runners_with_different_filte
     run_sweep(spec, cells[:2], root, _locator(tmp_path), progress=False, write=_quiet)
     run_sweep(spec, cells[1:3], root, _locator(tmp_path), progress=False, write=_quiet)
     assert json.loads((root / "spec.json").read_text())["cells"] == ids[2:] + ids[:2]
+
+
+def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_runs_again(tmp_path, monkeypatch):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "door-open", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"}, "grids": [{"model": ["oracle", "bc"]}]})
+    old, current = resolve_cells(spec)
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    recipe = data_recipe(get_task("door-open"))
+    for cell, used in ((old, "0ld0recipe"), (current, recipe)):
+        record = _record(cell)
+        record["result"]["dataset"] = {"path": str(cache_path(tmp_path, "door-open", used, 0))}
+        write_json(layout.result(cell.cell_id), record)
+        write_json(layout.cell_dir(cell.cell_id) / "config.json", {"made": used})
+    assert not sweep_module.is_finished(layout, old) and sweep_module.is_finished(layout, current)
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    messages: list[str] = []
+    summary = run_sweep(spec, [old, current], tmp_path / "sw", _locator(tmp_path), progress=False,
+                        write=messages.append)
+    assert ran == [old.cell_id] and summary.skipped == 1
+    kept = layout.stale_dir(old.cell_id, "0ld0recipe")
+    assert json.loads((kept / f"{old.cell_id}.json").read_text())["result"]["dataset"]["path"].endswith(
+        "door-open--0ld0recipe--seed0--v0.1.0.hdf5".replace("0.1.0", __version__))
+    assert json.loads((kept / "cells" / "config.json").read_text()) == {"made": "0ld0recipe"}
+    assert any("set aside" in m and old.cell_id in m for m in messages)
+    assert json.loads(layout.result(old.cell_id).read_text()) == _record(old)  # the rerun's record

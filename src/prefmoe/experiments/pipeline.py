@@ -153,19 +153,30 @@ class PipelineConfig(ConfigDict):
 
 def find_or_build_dataset(task: TaskSpec, locator: DataLocator, explicit: str | None = None,
                           progress: bool = True) -> Path:
-    """The task's dataset file: an explicit path, a file found by the locator, or a fresh build in the cache."""
+    """The task's dataset file: an explicit path, a file found by the locator, or a fresh build in the cache.
+
+    A MetaWorld task built on demand uses the cache file of its preset's recipe only (`data_recipe`): a file the
+    user built with other settings (`prefmoe data build door-open --random-fraction 0.25`) is never picked up.
+    """
     if explicit is not None:
         return locator.resolve(explicit)
+    recipe = data_recipe(task)
     try:
-        return locator.resolve(task.name)
+        return locator.resolve(task.name, recipe_id=recipe, seed=None if recipe is None else 0)
     except PrefMoEError:
-        if task.builder != "metaworld":
+        if recipe is None:
             raise
     config = metaworld_config(task.name)
-    out = cache_path(locator.cache_dir, task.name, config.recipe_id(), 0)
+    out = cache_path(locator.cache_dir, task.name, recipe, 0)
     if not out.exists():
         build_metaworld(task.name, out, config, seed=0, progress=progress)
     return out
+
+
+def data_recipe(task: TaskSpec) -> str | None:
+    """The recipe id of the dataset the pipeline builds for `task` on demand (MetaWorld: its preset in
+    `build_metaworld.TASK_PRESETS`), or None for a task whose dataset must be found."""
+    return metaworld_config(task.name).recipe_id() if task.builder == "metaworld" else None
 
 
 def make_pool(config: PipelineConfig, task: TaskSpec, dataset: OfflineDataset) -> PreferencePool:

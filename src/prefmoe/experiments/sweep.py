@@ -12,6 +12,8 @@ Layout of a sweep folder:
                               it is damaged or incomplete, by running the cell again)
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
+    stale/<cell_id>--<recipe>/  a finished cell set aside because its task's dataset recipe changed since: its
+                              record and folder, kept (the cell runs again on the new data)
     .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
                               and locks stay out, the records and the cells' JSON, CSV and log files go in
 
@@ -26,7 +28,9 @@ and Ray backends write the same bytes elsewhere.
 Results that outlive a machine: commit the sweep folder (its .gitignore leaves out everything large). On another
 machine, `prefmoe bench SPEC --out FOLDER` with the same options reads `results/` and runs only the cells without a
 record; `prefmoe report FOLDER` needs nothing but the records. The cell ids include the thread count and the device,
-so a rerun with other `--threads` or on a GPU makes new cells instead of reusing these.
+so a rerun with other `--threads` or on a GPU makes new cells instead of reusing these. They do not include the
+recipe of a dataset the pipeline builds on demand (MetaWorld's `TASK_PRESETS`), so a record names the file it used
+and a record made from another recipe than the task's preset now gives is stale: set aside, and the cell runs again.
 """
 
 from __future__ import annotations
@@ -40,15 +44,16 @@ from pathlib import Path
 from typing import Any
 
 from prefmoe.atomic import read_json, write_json, write_text
-from prefmoe.data.locate import DataLocator
+from prefmoe.data.locate import DataLocator, parse_cache_name
 from prefmoe.device import machine_name
+from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock
-from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, run_pipeline
+from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, data_recipe, run_pipeline
 from prefmoe.experiments.spec import Cell, Spec, reward_id
 
 BACKENDS = ("local", "ray")
-RESULTS, FAILURES, MISSING, CELLS, REWARDS = "results", "failures", "missing", "cells", "rewards"
+RESULTS, FAILURES, MISSING, CELLS, REWARDS, STALE = "results", "failures", "missing", "cells", "rewards", "stale"
 GITIGNORE = """# Written by prefmoe's sweep runner: records and the cells' small files stay, large files stay out.
 **/checkpoints/
 *.safetensors
@@ -78,6 +83,9 @@ class SweepLayout:
 
     def reward_dir(self, reward_id: str) -> Path:
         return self.root / REWARDS / reward_id
+
+    def stale_dir(self, cell_id: str, recipe: str) -> Path:
+        return self.root / STALE / f"{cell_id}--{recipe}"
 
 
 @dataclass
@@ -132,7 +140,54 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -
             return f"status {record['status']!r}, not 'done'"
         if not isinstance(result, dict) or not isinstance(result.get(needed), dict):
             return f"its result holds no {needed}"
+        if cell is not None:
+            stale = stale_recipe(record, cell)
+            if stale is not None:
+                return (f"made from dataset recipe {stale}, but {cell.config.task}'s preset now builds "
+                        f"{data_recipe(get_task(cell.config.task))}")
     return None
+
+
+def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
+    """The dataset recipe a finished record of `cell` was made from, when the pipeline now builds the cell's task
+    from another one (its preset changed); None when it is the same, or the data was a given or found file.
+
+    The recipe is read from the cache file name the record's result names (`data.locate.cache_path`)."""
+    if cell.config.dataset is not None:
+        return None
+    expected = data_recipe(get_task(cell.config.task))
+    dataset = record["result"].get("dataset")
+    path = dataset.get("path") if isinstance(dataset, dict) else None
+    parsed = parse_cache_name(Path(path).name) if isinstance(path, str) else None
+    if expected is None or parsed is None or parsed[1] == expected:
+        return None
+    return parsed[1]
+
+
+def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None]) -> None:
+    """Move a stale record of `cell` and its folder to `stale/<cell_id>--<old recipe>/`, so the cell runs again
+    on its task's current dataset in a fresh folder (nothing is deleted)."""
+    path = layout.result(cell.cell_id)
+    try:
+        record = read_json(path)
+    except PrefMoEError:
+        return
+    if record_problem(record, RESULTS) is not None:
+        return
+    old = stale_recipe(record, cell)
+    if old is None:
+        return
+    target = layout.stale_dir(cell.cell_id, old)
+    n = 1
+    while target.exists():  # set aside before with the same recipe: keep both
+        n += 1
+        target = layout.stale_dir(cell.cell_id, f"{old}-{n}")
+    target.mkdir(parents=True)
+    path.replace(target / path.name)
+    if layout.cell_dir(cell.cell_id).is_dir():
+        layout.cell_dir(cell.cell_id).replace(target / CELLS)
+    write(f"[sweep] {cell.cell_id}: its record was made from dataset recipe {old}; set aside in {target}, the "
+          "cell runs again on the task's current dataset")
 
 
 def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | None = None) -> bool:
@@ -295,6 +350,7 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
     summary = SweepSummary(total=len(cells))
     todo: list[Cell] = []
     for cell in cells:
+        set_aside_stale(layout, cell, write)
         if is_finished(layout, cell, write):
             summary.skipped += 1
             continue
