@@ -18,7 +18,7 @@ from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import sweep as sweep_module
 from prefmoe.experiments.pipeline import data_recipe
-from prefmoe.experiments.spec import parse_spec, resolve_cells
+from prefmoe.experiments.spec import load_spec, parse_spec, resolve_cells
 from prefmoe.experiments.sweep import load_records, run_sweep
 
 
@@ -296,3 +296,29 @@ def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_run
     assert json.loads((kept / "cells" / "config.json").read_text()) == {"made": "0ld0recipe"}
     assert any("set aside" in m and old.cell_id in m for m in messages)
     assert json.loads(layout.result(old.cell_id).read_text()) == _record(old)  # the rerun's record
+
+
+def test_table1_takes_its_reference_columns_from_the_headroom_sweep_without_running_them(tmp_path, monkeypatch):
+    overrides = {"preset": "cpu", "threads": 1, "device": "cpu"}
+    headroom = resolve_cells(load_spec("headroom"), overrides, tasks=["button-press"])
+    table1 = resolve_cells(load_spec("table1"), overrides, tasks=["button-press"], seeds=[0])
+    assert {c.cell_id for c in headroom} <= {c.cell_id for c in table1}  # same runs, same ids
+    source = sweep_module.SweepLayout(tmp_path / "headroom-cpu")
+    for cell in headroom:
+        write_json(source.result(cell.cell_id), _record(cell))
+    write_json(source.result(headroom[0].cell_id), {"cell_id": headroom[0].cell_id})  # damaged: not reused
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    spec = load_spec("table1")
+    summary = run_sweep(spec, table1, tmp_path / "t1", _locator(tmp_path), progress=False, write=_quiet,
+                        reuse=[source.root])
+    assert sorted(summary.reused) == sorted(c.cell_id for c in headroom[1:])
+    assert sorted(ran) == sorted(c.cell_id for c in table1 if c.cell_id not in summary.reused)
+    copied = json.loads((tmp_path / "t1" / "results" / f"{headroom[1].cell_id}.json").read_text())
+    assert copied == {**_record(headroom[1]), "reused_from": "headroom-cpu"}
+    again = run_sweep(spec, table1, tmp_path / "t1", _locator(tmp_path), progress=False, write=_quiet)
+    assert again.skipped == len(table1) and again.done == [] and again.reused == []
+    with pytest.raises(PrefMoEError, match="not a sweep folder"):
+        run_sweep(spec, table1, tmp_path / "t1", _locator(tmp_path), progress=False, write=_quiet,
+                  reuse=[tmp_path / "nope"])

@@ -63,6 +63,9 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
                    "cells on cuda, else 0)")
     p.add_argument("--set", dest="assignments", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a PipelineConfig field in every cell, e.g. --set pairs=500 (repeatable)")
+    p.add_argument("--reuse", nargs="+", default=[], metavar="FOLDER", help="other sweep folders whose finished "
+                   "cells this sweep shares (same cell id = same run): their records are copied here instead of "
+                   "running the cells again, e.g. Table 1's oracle, zero and BC from the headroom sweep")
     p.add_argument("--list", action="store_true", help="print the resolved cells and their state; run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar; one line per finished cell")
 
@@ -101,9 +104,12 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     show = not args.quiet and sys.stderr.isatty()
     summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,
                         address=args.address, gpus_per_cell=args.gpus_per_cell, progress=show,
-                        write=lambda m: print(m, file=sys.stderr, flush=True), overrides=overrides)
+                        write=lambda m: print(m, file=sys.stderr, flush=True), overrides=overrides,
+                        reuse=args.reuse)
     print(f"prefmoe bench {spec.name}: {summary.total} cells; {summary.skipped} already done, {len(summary.done)} "
           f"run now, {len(summary.failed)} failed, {len(summary.missing)} missing a dataset -> {args.out}")
+    if summary.reused:
+        print(f"  copied from {', '.join(args.reuse)} (their records, not run again): {len(summary.reused)} cells")
     if summary.failed:
         print(f"  failures (error in {args.out}/failures/<cell>.json): {', '.join(summary.failed)}")
     if summary.missing:

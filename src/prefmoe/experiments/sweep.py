@@ -9,7 +9,8 @@ Layout of a sweep folder:
     rewards/<reward_id>/      the pool and reward model of every cell with that reward id: cells that differ only
                               in what happens after the reward model (the readout, say) train it once
     results/<cell_id>.json    one finished run: config, result, timings (written atomically; rewritten only when
-                              it is damaged or incomplete, by running the cell again)
+                              it is damaged or incomplete, by running the cell again); `reused_from` names the
+                              sweep folder it was copied from (`--reuse`) instead of being run here
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
     stale/<cell_id>--<recipe>/  a finished cell set aside because its task's dataset recipe changed since: its
@@ -38,7 +39,7 @@ from __future__ import annotations
 import contextlib
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,10 +101,12 @@ class SweepSummary:
     missing: list[str] = field(default_factory=list)
     elsewhere: list[str] = field(default_factory=list)
     """Cells another runner of the same folder held, or finished, when this call came to them."""
+    reused: list[str] = field(default_factory=list)
+    """Cells whose record was copied from another sweep folder (`reuse`); also counted in `skipped`."""
 
     def to_json(self) -> dict[str, Any]:
         return {"total": self.total, "skipped": self.skipped, "done": self.done, "failed": self.failed,
-                "missing": self.missing, "elsewhere": self.elsewhere}
+                "missing": self.missing, "elsewhere": self.elsewhere, "reused": self.reused}
 
 
 def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
@@ -335,13 +338,36 @@ def _cells_asked_before(path: Path) -> list[str]:
     return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
 
 
+def reuse_record(layout: SweepLayout, cell: Cell, sources: Sequence[str | Path]) -> Path | None:
+    """Copy the first complete, current record of `cell` found in the sweep folders `sources` into this sweep's
+    `results/`, marked `reused_from` (the source folder's name); the source folder, or None when none has one.
+
+    The cell id hashes the whole pipeline config, so an equal id is the same run (Table 1 takes its oracle, zero
+    and BC columns from the headroom sweep this way instead of running them again)."""
+    for source in map(Path, sources):
+        path = SweepLayout(source).result(cell.cell_id)
+        try:
+            record = read_json(path)
+        except PrefMoEError:  # absent or unreadable there: not reusable
+            continue
+        if record_problem(record, RESULTS, cell) is None:
+            write_json(layout.result(cell.cell_id), {**record, "reused_from": source.resolve().name})
+            return source
+    return None
+
+
 def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocator, backend: str = "local",
               address: str | None = None, gpus_per_cell: float | None = None, progress: bool = True,
-              write: Callable[[str], None] = print, overrides: dict[str, Any] | None = None) -> SweepSummary:
-    """Run every cell without a result into `out`; failures and missing datasets are recorded, not raised."""
+              write: Callable[[str], None] = print, overrides: dict[str, Any] | None = None,
+              reuse: Sequence[str | Path] = ()) -> SweepSummary:
+    """Run every cell without a result into `out`; failures and missing datasets are recorded, not raised. A cell
+    with a record in one of the sweep folders `reuse` takes a copy of it instead of running (`reuse_record`)."""
     if backend not in BACKENDS:
         raise PrefMoEError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     layout = SweepLayout(Path(out))
+    for source in map(Path, reuse):
+        if not (source / RESULTS).is_dir():
+            raise PrefMoEError(f"{source}: not a sweep folder (no {RESULTS}/ inside) to reuse cells from")
     layout.root.mkdir(parents=True, exist_ok=True)
     if not (layout.root / ".gitignore").exists():
         write_text(layout.root / ".gitignore", GITIGNORE)
@@ -353,6 +379,10 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
         set_aside_stale(layout, cell, write)
         if is_finished(layout, cell, write):
             summary.skipped += 1
+            continue
+        if reuse_record(layout, cell, reuse) is not None:
+            summary.skipped += 1
+            summary.reused.append(cell.cell_id)
             continue
         reason = missing_reason(cell.config, locator)
         if reason is not None:
