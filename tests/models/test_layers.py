@@ -1,7 +1,7 @@
 import torch
 
 from prefmoe.models.attention import CrossAttentionBlock, attention_mask
-from prefmoe.models.experts import ExpertLayerNorm, ExpertLinear
+from prefmoe.models.layers import StackedLayerNorm, StackedLinear, mlp
 
 
 def test_attention_mask_is_causal_ignores_padded_keys_and_keeps_the_diagonal() -> None:
@@ -11,23 +11,49 @@ def test_attention_mask_is_causal_ignores_padded_keys_and_keeps_the_diagonal() -
     assert attention_mask(mask, causal=False)[0, 0, 1].tolist() == [False, True, True]
 
 
-def test_expert_linear_applies_each_experts_own_weights() -> None:
-    layer = ExpertLinear(3, 4, 5)
+def test_stacked_linear_applies_each_members_own_weights() -> None:
+    layer = StackedLinear(3, 4, 5)
     x = torch.randn(3, 2, 7, 4)
     y = layer(x)  # (K, B, T, out)
     for k in range(3):
         assert torch.allclose(y[k], torch.nn.functional.linear(x[k], layer.weight[k], layer.bias[k]), atol=1e-6)
 
 
-def test_expert_layers_broadcast_an_input_shared_by_all_experts() -> None:
-    layer, ln = ExpertLinear(3, 4, 5), ExpertLayerNorm(3, 4)
+
+def test_both_layouts_of_a_stacked_linear_hold_the_same_maps_and_draw_the_same_distribution() -> None:
+    out_in = StackedLinear(3, 4, 5, generator=torch.Generator().manual_seed(0))
+    in_out = StackedLinear(3, 4, 5, layout="in_out", generator=torch.Generator().manual_seed(0))
+    assert in_out.weight.shape == (3, 4, 5) and in_out.bias.shape == (3, 1, 5)
+    assert out_in.weight.shape == (3, 5, 4) and out_in.bias.shape == (3, 5)
+    with torch.no_grad():
+        in_out.weight.copy_(out_in.weight.transpose(1, 2))
+        in_out.bias.copy_(out_in.bias.unsqueeze(1))
+    x = torch.randn(3, 6, 4)
+    torch.testing.assert_close(in_out(x), out_in(x))
+    assert float(out_in.weight.detach().abs().max()) <= 0.5  # U(-1/sqrt(in), 1/sqrt(in))
+
+
+def test_an_mlp_drawn_from_a_generator_depends_on_the_generator_alone() -> None:
+    torch.manual_seed(1)
+    a = mlp([4, 8, 8, 2], torch.nn.ReLU, torch.nn.Tanh(), generator=torch.Generator().manual_seed(5))
+    torch.manual_seed(2)
+    b = mlp([4, 8, 8, 2], torch.nn.ReLU, torch.nn.Tanh(), generator=torch.Generator().manual_seed(5))
+    assert [type(m).__name__ for m in a] == ["Linear", "ReLU", "Linear", "ReLU", "Linear", "Tanh"]
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        assert torch.equal(pa, pb), name
+    torch.manual_seed(2)
+    c = mlp([4, 8, 8, 2], torch.nn.ReLU, torch.nn.Tanh())
+    assert not torch.equal(c[0].weight, b[0].weight)
+
+def test_stacked_layers_broadcast_an_input_shared_by_all_members() -> None:
+    layer, ln = StackedLinear(3, 4, 5), StackedLayerNorm(3, 4)
     x = torch.randn(1, 2, 6, 4)
     assert torch.allclose(layer(x), layer(x.expand(3, -1, -1, -1)))
     assert torch.allclose(ln(x), ln(x.expand(3, -1, -1, -1)))
 
 
-def test_expert_layer_norm_applies_each_experts_own_affine() -> None:
-    ln = ExpertLayerNorm(2, 6)
+def test_stacked_layer_norm_applies_each_members_own_affine() -> None:
+    ln = StackedLayerNorm(2, 6)
     with torch.no_grad():
         ln.weight.normal_()
         ln.bias.normal_()

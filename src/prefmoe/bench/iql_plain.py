@@ -15,25 +15,17 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from prefmoe.models.layers import mlp
+
 EXP_ADV_MAX = 100.0
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
-
-
-def _mlp(dims: list[int], out_act: type[nn.Module] | None = None) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(dims) - 2):
-        layers += [nn.Linear(dims[i], dims[i + 1]), nn.ReLU()]
-    layers.append(nn.Linear(dims[-2], dims[-1]))
-    if out_act is not None:
-        layers.append(out_act())
-    return nn.Sequential(*layers)
 
 
 class PlainTwinQ(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden_dim: int, n_hidden: int) -> None:
         super().__init__()
         dims = [obs_dim + act_dim, *([hidden_dim] * n_hidden), 1]
-        self.q1, self.q2 = _mlp(dims), _mlp(dims)
+        self.q1, self.q2 = mlp(dims, nn.ReLU), mlp(dims, nn.ReLU)
 
     def both(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sa = torch.cat([obs, act], 1)
@@ -51,8 +43,8 @@ class PlainIQL:
                  steps: int = 1_000_000) -> None:
         self.qf = PlainTwinQ(obs_dim, act_dim, hidden_dim, n_hidden)
         self.q_target = copy.deepcopy(self.qf).requires_grad_(False)
-        self.vf = _mlp([obs_dim, *([hidden_dim] * n_hidden), 1])
-        self.actor = _mlp([obs_dim, *([hidden_dim] * n_hidden), act_dim], nn.Tanh)
+        self.vf = mlp([obs_dim, *([hidden_dim] * n_hidden), 1], nn.ReLU)
+        self.actor = mlp([obs_dim, *([hidden_dim] * n_hidden), act_dim], nn.ReLU, nn.Tanh())
         self.log_std = nn.Parameter(torch.zeros(act_dim))
         self.q_optimizer = torch.optim.Adam(self.qf.parameters(), lr=lr)
         self.v_optimizer = torch.optim.Adam(self.vf.parameters(), lr=lr)

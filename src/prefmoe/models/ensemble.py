@@ -15,7 +15,6 @@ epoch by the denoising discriminator of `prefmoe.training.rime` (attached throug
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -25,6 +24,7 @@ from torch import nn
 
 from prefmoe.models.base import RewardModel, RewardOutput, register_model
 from prefmoe.models.config import ModelConfig
+from prefmoe.models.layers import StackedLinear
 
 ENSEMBLE_SIZE = 3  # RIME's M
 
@@ -34,22 +34,6 @@ class EnsembleOutput(RewardOutput):
     member_rewards: torch.Tensor | None = None  # (M, B, T) per-member per-step rewards, 0 at padding
     member_scores: torch.Tensor | None = None  # (M, B) per-member segment scores R_m = sum_t r_m,t
     blocks: bool = False  # from forward_blocks: member m scored its own block of pairs
-
-
-class StackedLinear(nn.Module):
-    """M independent Linear layers applied to M inputs at once: (M, N, d_in) -> (M, N, d_out)."""
-
-    def __init__(self, members: int, d_in: int, d_out: int) -> None:
-        super().__init__()
-        self.weight = nn.Parameter(torch.empty(members, d_in, d_out))
-        self.bias = nn.Parameter(torch.empty(members, 1, d_out))
-        # nn.Linear's default init, per member: U(-1/sqrt(d_in), 1/sqrt(d_in)) for weight and bias.
-        bound = 1.0 / math.sqrt(d_in)
-        nn.init.uniform_(self.weight, -bound, bound)
-        nn.init.uniform_(self.bias, -bound, bound)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
 
 
 class MREnsemble(RewardModel):
@@ -67,8 +51,10 @@ class MREnsemble(RewardModel):
         super().__init__(config, obs_dim, act_dim)
         self.members = members
         widths = [obs_dim + act_dim] + [config.mr_hidden] * config.mr_layers
-        self.hidden = nn.ModuleList(StackedLinear(members, a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
-        self.head = StackedLinear(members, widths[-1], 1)
+        # weight (M, in, out), bias (M, 1, out): the layout the ensemble's checkpoints hold
+        self.hidden = nn.ModuleList(StackedLinear(members, a, b, layout="in_out")
+                                    for a, b in zip(widths[:-1], widths[1:], strict=True))
+        self.head = StackedLinear(members, widths[-1], 1, layout="in_out")
 
     @property
     def shuffles(self) -> int:

@@ -10,7 +10,7 @@ from torch import nn
 
 from prefmoe.models.attention import CrossAttentionBlock, activation_layer
 from prefmoe.models.config import ModelConfig
-from prefmoe.models.experts import layer_norm, linear
+from prefmoe.models.layers import layer_norm, mlp
 
 
 class InterModalLayer(nn.Module):
@@ -42,9 +42,7 @@ class InterModalEncoder(nn.Module):
         self.layers = nn.ModuleList(InterModalLayer(c, hidden, experts) for _ in range(c.inter_layers))
         self.ln_s = layer_norm(c.width, experts)
         self.ln_a = layer_norm(c.width, experts)
-        self.head = nn.Sequential(
-            linear(2 * c.width, c.width, experts), activation_layer(c.activation), linear(c.width, 1, experts)
-        )
+        self.head = mlp([2 * c.width, c.width, 1], lambda: activation_layer(c.activation), stack=experts)
 
     def forward(self, xs: torch.Tensor, xa: torch.Tensor, mask: torch.Tensor, last_only: bool = False
                 ) -> torch.Tensor:

@@ -7,15 +7,12 @@ from torch import nn
 
 from prefmoe.models.base import RewardModel, RewardOutput, register_model
 from prefmoe.models.config import ModelConfig
+from prefmoe.models.layers import mlp
 
 
 def reward_mlp(in_dim: int, hidden: int, layers: int) -> nn.Sequential:
     """`layers` hidden layers of `hidden` units with LeakyReLU, then a tanh scalar: r in (-1, 1)."""
-    mods: list[nn.Module] = []
-    for i in range(layers):
-        mods += [nn.Linear(in_dim if i == 0 else hidden, hidden), nn.LeakyReLU()]
-    mods += [nn.Linear(hidden, 1), nn.Tanh()]
-    return nn.Sequential(*mods)
+    return mlp([in_dim, *[hidden] * layers, 1], nn.LeakyReLU, nn.Tanh())
 
 
 @register_model("mr")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from prefmoe.models.layers import mlp
+
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean over the real steps: x (B, T, ...) and mask (B, T) -> (B, ...); an all-padding row gives 0."""
@@ -34,7 +36,7 @@ class Router(nn.Module):
         self.temperature, self.noise, self.summary = temperature, noise, summary
         self.w_c = nn.Linear(width, router_dim, bias=False)
         self.ln = nn.LayerNorm(router_dim)
-        self.mlp = nn.Sequential(nn.Linear(router_dim, router_dim), nn.ReLU(), nn.Linear(router_dim, experts))
+        self.mlp = mlp([router_dim, router_dim, experts], nn.ReLU)
 
     def context(self, xs: torch.Tensor, xa: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """c(sigma) (B, d_r) from the streams xs (B, T, d_S), xa (B, T, d_A) and mask (B, T)  (Eq. 5)."""

@@ -14,44 +14,8 @@ import torch
 from torch import nn
 
 from prefmoe.errors import PrefMoEError
+from prefmoe.models.layers import StackedLinear, mlp
 from prefmoe.rl.config import IQLConfig
-
-
-def _uniform_init(tensor: torch.Tensor, fan_in: int, generator: torch.Generator) -> None:
-    bound = 1.0 / math.sqrt(fan_in)
-    with torch.no_grad():
-        tensor.uniform_(-bound, bound, generator=generator)
-
-
-def mlp(in_dim: int, out_dim: int, hidden_dim: int, n_hidden: int, generator: torch.Generator,
-        out_act: nn.Module | None = None) -> nn.Sequential:
-    """Linear-ReLU x n_hidden, then a linear output (and `out_act`)."""
-    dims = [in_dim] + [hidden_dim] * n_hidden
-    layers: list[nn.Module] = []
-    for a, b in zip(dims[:-1], dims[1:], strict=True):
-        layers += [nn.Linear(a, b), nn.ReLU()]
-    layers.append(nn.Linear(dims[-1], out_dim))
-    if out_act is not None:
-        layers.append(out_act)
-    for layer in layers:
-        if isinstance(layer, nn.Linear):
-            _uniform_init(layer.weight, layer.in_features, generator)
-            _uniform_init(layer.bias, layer.in_features, generator)
-    return nn.Sequential(*layers)
-
-
-class EnsembleLinear(nn.Module):
-    """E independent linear layers applied as one batched matmul: (E, B, in) -> (E, B, out)."""
-
-    def __init__(self, n_members: int, in_dim: int, out_dim: int, generator: torch.Generator) -> None:
-        super().__init__()
-        self.weight = nn.Parameter(torch.empty(n_members, in_dim, out_dim))
-        self.bias = nn.Parameter(torch.empty(n_members, 1, out_dim))
-        _uniform_init(self.weight, in_dim, generator)
-        _uniform_init(self.bias, in_dim, generator)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
 
 
 class TwinQ(nn.Module):
@@ -62,9 +26,9 @@ class TwinQ(nn.Module):
         super().__init__()
         dims = [obs_dim + act_dim] + [hidden_dim] * n_hidden + [1]
         self.n_members = n_members
-        self.layers = nn.ModuleList(
-            EnsembleLinear(n_members, a, b, generator) for a, b in zip(dims[:-1], dims[1:], strict=True)
-        )
+        # weight (E, in, out), bias (E, 1, out): the layout policy checkpoints (and their Adam moments) hold
+        self.layers = nn.ModuleList(StackedLinear(n_members, a, b, layout="in_out", generator=generator)
+                                    for a, b in zip(dims[:-1], dims[1:], strict=True))
 
     def forward(self, obs_act: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim + act_dim) -> (E, B): every member's Q of the concatenated state and action."""
@@ -79,7 +43,7 @@ class TwinQ(nn.Module):
 class ValueFunction(nn.Module):
     def __init__(self, obs_dim: int, hidden_dim: int, n_hidden: int, generator: torch.Generator) -> None:
         super().__init__()
-        self.net = mlp(obs_dim, 1, hidden_dim, n_hidden, generator)
+        self.net = mlp([obs_dim, *[hidden_dim] * n_hidden, 1], nn.ReLU, generator=generator)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim) -> (B,)"""
@@ -96,7 +60,7 @@ class GaussianActor(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden_dim: int, n_hidden: int, generator: torch.Generator,
                  log_std_min: float = -20.0, log_std_max: float = 2.0) -> None:
         super().__init__()
-        self.net = mlp(obs_dim, act_dim, hidden_dim, n_hidden, generator, out_act=nn.Tanh())
+        self.net = mlp([obs_dim, *[hidden_dim] * n_hidden, act_dim], nn.ReLU, nn.Tanh(), generator=generator)
         self.log_std = nn.Parameter(torch.zeros(act_dim))
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
