@@ -165,7 +165,7 @@ def test_an_epoch_hook_chooses_the_labels_trained_on_and_adds_metrics(data, tmp_
 class InverseMR(MR):
     calls = 0
 
-    def preference_loss(self, output, labels):
+    def preference_loss(self, output, labels, annotators=None):
         InverseMR.calls += 1
         return bradley_terry_loss(output.score, 1.0 - labels)
 
@@ -253,7 +253,7 @@ def test_each_step_is_one_forward_over_both_segments_of_every_pair(data) -> None
 
 
 class NaNLossMR(MR):
-    def preference_loss(self, output, labels):
+    def preference_loss(self, output, labels, annotators=None):
         return bradley_terry_loss(output.score, labels) * float("nan")
 
 

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from prefmoe.errors import PrefMoEError
@@ -33,6 +34,17 @@ def pair_logits(score: torch.Tensor) -> torch.Tensor:
     return score[b:] - score[:b]
 
 
+def preference_loss(output: RewardOutput, labels: torch.Tensor, logits: torch.Tensor | None = None) -> torch.Tensor:
+    """The training objective of a single reward model: BT loss plus the model's own auxiliary term.
+
+    `logits` (B,), the model's `pair_logits` where its likelihood is not sigmoid(rho_1 - rho_0) (a mixture of
+    Bradley-Terry experts; default: the score gap); soft-target cross-entropy on them is
+    -[y log P + (1 - y) log(1 - P)] for P = sigmoid, in the log-sum-exp form that is finite for any gap.
+    """
+    logits = pair_logits(output.score) if logits is None else logits
+    return F.binary_cross_entropy_with_logits(logits, labels.to(logits.dtype)) + output.aux_loss
+
+
 class RewardModel(nn.Module):
     """A reward model over segments.
 
@@ -44,8 +56,10 @@ class RewardModel(nn.Module):
     `fit_normalizer`, stored as buffers so it is part of the state dict and of every checkpoint).
 
     Hooks whose defaults describe a single Bradley-Terry reward (override them to change that):
-    `pair_logits` (the label likelihood, possibly depending on who labeled), `optimizer_groups` (parameters with
-    their own learning-rate scale), `gradient_groups` (named parts whose gradient norms training records),
+    `pair_logits` (the label likelihood, possibly depending on who labeled), `preference_loss` (the training
+    objective of a batch), `shuffles` / `forward_blocks` (models whose members each train on their own shuffle of
+    the pairs), `optimizer_groups` (parameters with their own learning-rate scale), `gradient_groups` (named parts
+    whose gradient norms training records),
     `fit_annotators` / `memberships` (annotator-aware models: `uses_annotators`),
     and `reward_choices` / `choose_reward` (models that hold several rewards a dataset may be relabeled with).
     """
@@ -111,6 +125,24 @@ class RewardModel(nn.Module):
         P(y = 1) = sigmoid(rho(sigma_1) - rho(sigma_0)) (Eq. 2).
         """
         return pair_logits(output.score)
+
+    def preference_loss(self, output: RewardOutput, labels: torch.Tensor, annotators: torch.Tensor | None = None
+                        ) -> torch.Tensor:
+        """() the loss of one batch with `labels` (B,) in [0, 1]: the soft-target cross-entropy of `pair_logits`
+        (each label with its annotator) plus the output's auxiliary term."""
+        return preference_loss(output, labels, self.pair_logits(output, annotators))
+
+    @property
+    def shuffles(self) -> int:
+        """Independent shuffles of the training pairs the trainer draws per epoch. With S > 1 a step gathers S
+        mini-batches, one per shuffle, and scores them with `forward_blocks`; the default 1 is one mini-batch."""
+        return 1
+
+    def forward_blocks(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
+                       mask: torch.Tensor) -> RewardOutput:
+        """Score the S = `shuffles` mini-batches of a step in one pass (segments as the trainer gathers them: the
+        first segments of blocks 0..S-1, then their second segments); with S = 1 it is the forward."""
+        return self(observations, actions, timesteps, mask)
 
     def optimizer_groups(self) -> list[dict[str, Any]]:
         """AdamW parameter groups; a group's `lr_scale` multiplies the scheduled learning rate (default 1)."""

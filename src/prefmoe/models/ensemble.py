@@ -105,9 +105,11 @@ class MREnsemble(RewardModel):
         return EnsembleOutput(rewards=rewards, score=rewards.sum(dim=1), aux_loss=rewards.new_zeros(()),
                               member_rewards=member_rewards, member_scores=member_scores, blocks=True)
 
-    def preference_loss(self, output: RewardOutput, labels: torch.Tensor) -> torch.Tensor:
+    def preference_loss(self, output: RewardOutput, labels: torch.Tensor, annotators: torch.Tensor | None = None
+                        ) -> torch.Tensor:
         """Sum over members of each member's mean Bradley-Terry loss (soft targets, ties 0.5/0.5) on its batch:
-        the shared batch after `forward`, its own block after `forward_blocks` (labels (M*b,), block-major)."""
+        the shared batch after `forward`, its own block after `forward_blocks` (labels (M*b,), block-major);
+        `annotators` is not read (every member is one Bradley-Terry reward)."""
         scores = output.member_scores if isinstance(output, EnsembleOutput) else None
         if scores is None:
             raise TypeError("MREnsemble.preference_loss needs the EnsembleOutput of MREnsemble.forward")

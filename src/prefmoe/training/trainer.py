@@ -1,10 +1,11 @@
 """The one trainer for every reward model: Bradley-Terry on pair batches, AdamW + cosine, best-on-validation, resume.
 
-Model-specific behaviour enters through the model, never through its name: the RewardOutput's `aux_loss` (PrefMoE's
-load balance) is added to the loss, the model's `pair_logits(output, annotators)` is the label likelihood the loss
-and the accuracies read (a mixture over the labeling annotator's experts for prefmoe-annotator), its
-`optimizer_groups` may scale some parameters' learning rate, and a model may define
-`preference_loss(output, labels) -> ()` to replace the objective (an ensemble summing its members' losses).
+Model-specific behaviour enters through the hooks of prefmoe.models.base.RewardModel, never through the model's
+name: its `preference_loss(output, labels, annotators)` is the objective (by default the cross-entropy of
+`pair_logits` plus the RewardOutput's `aux_loss`, PrefMoE's load balance; an ensemble sums its members' losses),
+its `pair_logits(output, annotators)` is the label likelihood the accuracies read (a mixture over the labeling
+annotator's experts for prefmoe-annotator), its `optimizer_groups` may scale some parameters' learning rate, and
+its `shuffles` / `forward_blocks` give each ensemble member its own shuffle of the pairs.
 Per-epoch behaviour (a label set filtered each epoch, as in
 RIME) enters through `TrainerHook`s.
 """
@@ -27,7 +28,7 @@ from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel, RewardOutput
 from prefmoe.training.batches import SegmentBank, SegmentBatch
 from prefmoe.training.config import TrainConfig
-from prefmoe.training.loss import pair_logits, preference_loss
+from prefmoe.training.loss import pair_logits
 from prefmoe.training.router_diagnostics import gradient_norms, router_diagnostics, with_ratio
 from prefmoe.training.routing import routing_mutual_information
 from prefmoe.training.run_dir import RunDir
@@ -183,7 +184,6 @@ class Trainer:
         self.epochs_since_best = 0
         self.stopped_early = False
         self.wall_s = 0.0  # training time over all sessions of the run
-        self.model_loss = getattr(model, "preference_loss", None)
 
     # ----------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -235,11 +235,8 @@ class Trainer:
     # ----------------------------------------------------------------- training
     def objective(self, output: RewardOutput, labels: torch.Tensor, annotators: torch.Tensor | None = None
                   ) -> torch.Tensor:
-        """The loss of one batch: the model's own `preference_loss` where it defines one, else the soft-target
-        cross-entropy of its pair_logits (each label with its annotator) plus its auxiliary term."""
-        if self.model_loss is not None:
-            return self.model_loss(output, labels)
-        return preference_loss(output, labels, self.model.pair_logits(output, annotators))
+        """The loss of one batch: the model's `preference_loss` (each label with its annotator)."""
+        return self.model.preference_loss(output, labels, annotators)
 
     def train_epoch(self, rows: torch.Tensor, labels: torch.Tensor) -> dict[str, float]:
         """One pass over `rows` of the training bank with `labels`; returns train metrics."""
@@ -247,7 +244,7 @@ class Trainer:
         n = rows.shape[0]
         # An ensemble whose members each draw their own shuffle asks for `shuffles` permutations; its
         # forward_blocks then scores the S mini-batches of a step in one pass, member m on block m.
-        shuffles = int(getattr(self.model, "shuffles", 1))
+        shuffles = self.model.shuffles
         perms = torch.stack([torch.randperm(n, generator=self.shuffle_rng) for _ in range(shuffles)])  # (S, n)
         forward = self.model.forward_blocks if shuffles > 1 else self.model
         total_loss = total_aux = 0.0
