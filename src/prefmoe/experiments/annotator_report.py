@@ -13,13 +13,14 @@ model over its seeds:
 
 from __future__ import annotations
 
+import functools
 from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from prefmoe.experiments.report_tables import markdown_section
+from prefmoe.experiments.report_tables import markdown_section, number
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -72,9 +73,7 @@ def annotator_rows(data: SweepData) -> list[AnnotatorRow]:
 
 
 def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
-    def pct(v: float | None) -> str:
-        return "-" if v is None else f"{100 * v:.1f}"
-
+    pct = functools.partial(number, digits=1, scale=100)  # a fraction as percent
     body = []
     for r in rows:
         gap = "-" if r.gap_closed is None else f"{100 * r.gap_closed:.0f}%"

@@ -19,6 +19,7 @@ from scipy import stats
 
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
+from prefmoe.experiments.report_tables import markdown_section, number
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -124,23 +125,20 @@ def headroom_markdown(rows: list[HeadroomRow]) -> list[str]:
     def cell(e: Estimate | None) -> str:
         return "-" if e is None else f"{e.mean:.1f} [{e.lo:.1f}, {e.hi:.1f}] ({e.seeds} s.)"
 
-    lines = ["## Headroom", "",
-             f"Headroom = oracle - max(zero, BC), in points of the task's metric (success % on MetaWorld, normalized "
-             f"score elsewhere); a task needs {HEADROOM_THRESHOLD:g} points before its policy scores can rank reward "
-             f"models. Each method: final score, 95% interval (one seed: over its evaluation episodes; several: a t "
-             f"interval over seeds), seeds. 'separated': the oracle's interval lies above the better no-reward "
-             f"method's.", "",
-             "| task | behaviour data | oracle | zero | BC | headroom | separated | verdict |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        behaviour = "-" if r.behaviour is None else f"{r.behaviour:.1f}"
-        head = "-" if r.headroom is None else f"**{r.headroom:+.1f}**"
-        sep = "-" if r.separated is None else ("yes" if r.separated else "no")
-        lines.append(f"| {r.task} | {behaviour} | {cell(r.estimates.get(ORACLE))} | {cell(r.estimates.get(ZERO))} | "
-                     f"{cell(r.estimates.get(BC))} | {head} | {sep} | {r.verdict} |")
+    lines = markdown_section(
+        "Headroom",
+        f"Headroom = oracle - max(zero, BC), in points of the task's metric (success % on MetaWorld, normalized "
+        f"score elsewhere); a task needs {HEADROOM_THRESHOLD:g} points before its policy scores can rank reward "
+        f"models. Each method: final score, 95% interval (one seed: over its evaluation episodes; several: a t "
+        f"interval over seeds), seeds. 'separated': the oracle's interval lies above the better no-reward "
+        f"method's.",
+        ["task", "behaviour data", "oracle", "zero", "BC", "headroom", "separated", "verdict"],
+        [[r.task, number(r.behaviour), *(cell(r.estimates.get(m)) for m in METHODS),
+          "-" if r.headroom is None else f"**{r.headroom:+.1f}**",
+          "-" if r.separated is None else ("yes" if r.separated else "no"), r.verdict] for r in rows])
     more = [r.task for r in rows if r.verdict.endswith("add seeds 1-2")]
     ranked = [r.task for r in rows if r.verdict.startswith("ranks")]
-    lines += ["", f"Tasks that rank reward models: {len(ranked)} ({', '.join(ranked) or 'none yet'})."]
+    lines += [f"Tasks that rank reward models: {len(ranked)} ({', '.join(ranked) or 'none yet'})."]
     if more:
         lines += ["", "Seeds 1-2 for the tasks near the threshold: `prefmoe bench headroom --seeds 1 2 --tasks "
                   f"{' '.join(more)} --out FOLDER`."]

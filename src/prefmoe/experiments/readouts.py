@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from prefmoe.experiments.headroom import Estimate, estimate
-from prefmoe.experiments.report_tables import markdown_section
+from prefmoe.experiments.report_tables import markdown_section, number
 from prefmoe.experiments.statistics import bootstrap_ci
 
 if TYPE_CHECKING:
@@ -66,17 +66,14 @@ def readout_rows(data: SweepData) -> list[ReadoutRow]:
 
 
 def readout_markdown(rows: list[ReadoutRow]) -> list[str]:
-    def num(v: float | None, digits: int = 2) -> str:
-        return "-" if v is None else f"{v:.{digits}f}"
-
     body = []
     for r in rows:
         score = "-" if r.score is None else f"{r.score.mean:.1f} [{r.score.lo:.1f}, {r.score.hi:.1f}]"
         diff = "-" if r.diff is None else f"{r.diff:+.1f} ({r.matched})"
         ci = "-" if r.diff_ci is None else f"{r.diff_ci[0]:+.1f} to {r.diff_ci[1]:+.1f}"
         seeds = "-" if r.score is None else str(r.score.seeds)
-        body.append([r.task, r.model, r.readout, seeds, score, num(r.fidelity["spearman_step"]),
-                     num(r.fidelity["spearman_segment"]), num(r.fidelity["spearman_return"]), diff, ci])
+        body.append([r.task, r.model, r.readout, seeds, score, *(number(r.fidelity[k], 2) for k in FIDELITY_KEYS),
+                     diff, ci])
     return markdown_section(
         "Readouts",
         "Policy score per task, model and readout (mean over seeds, 95% interval), the relabeled rewards' "

@@ -5,9 +5,11 @@ routing numbers; and the cells.csv and paired.csv files."""
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,6 +19,15 @@ from prefmoe.envs.tasks import get_task
 from prefmoe.experiments.published import published
 from prefmoe.experiments.statistics import mean_std
 from prefmoe.experiments.sweep_data import DOMAIN_METRICS, DOMAIN_NAMES, DOMAINS, PREFMOE, Row, SweepData, is_reference
+
+
+def number(v: float | None, digits: int = 1, scale: float = 1.0, missing: str = "-") -> str:
+    """A table cell: `scale * v` with `digits` decimals, or `missing` where there is no number."""
+    return missing if v is None else f"{scale * float(v):.{digits}f}"
+
+
+csv_number = functools.partial(number, digits=4, missing="")
+"""A CSV cell: four decimals, empty where there is no number."""
 
 
 @dataclass
@@ -191,15 +202,11 @@ def table_csv(table: MainTable) -> str:
         for column in table.columns:
             c = table.cells.get((task, column))
             if c is not None:
-                w.writerow([get_task(task).domain, task, column, _csv_num(c.mean), _csv_num(c.std), c.n, int(c.best),
-                            c.note])
+                w.writerow([get_task(task).domain, task, column, csv_number(c.mean), csv_number(c.std), c.n,
+                            int(c.best), c.note])
     for (domain, column), c in table.averages.items():
-        w.writerow([domain, f"{domain}-average", column, _csv_num(c.mean), _csv_num(c.std), c.n, int(c.best), ""])
+        w.writerow([domain, f"{domain}-average", column, csv_number(c.mean), csv_number(c.std), c.n, int(c.best), ""])
     return buf.getvalue()
-
-
-def _csv_num(v: float | None) -> str:
-    return "" if v is None else f"{v:.4f}"
 
 
 def _in_table_order(data: SweepData, groups: dict[tuple[str, str], list[Any]]) -> list[tuple[str, str, list[Any]]]:
@@ -266,7 +273,7 @@ def cells_csv(data: SweepData) -> str:
     for r in data.rows:
         routing = routing_summary(r.reward.get("routing") or {})
         w.writerow([r.cell_id, r.status, r.task, r.column, r.model, r.seed, *(r.config.get(k) for k in data.varying),
-                    _csv_num(r.score), *(r.reward.get(k, "") if r.reward.get(k) is not None else "" for k in
+                    csv_number(r.score), *(r.reward.get(k, "") if r.reward.get(k) is not None else "" for k in
                                          ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman")),
                     *("" if routing[k] is None else routing[k] for k in ROUTING_KEYS),
                     r.reason_line])
@@ -283,7 +290,10 @@ def paired_csv(paired: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def markdown_section(title: str, caption: str, header: list[str], rows: list[list[str]]) -> list[str]:
-    """Markdown lines of a `## title` section of a report: its caption, then a table of `header` and `rows`."""
-    return [f"## {title}", "", caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+def markdown_section(title: str, caption: str, header: list[str], rows: list[list[str]], notes: Sequence[str] = ()
+                     ) -> list[str]:
+    """Markdown lines of a `## title` section of a report: its caption, the `notes` as a list, then a table of
+    `header` and `rows`."""
+    listed = [*(f"- {n}" for n in notes), ""] if notes else []
+    return [f"## {title}", "", caption, "", *listed, "| " + " | ".join(header) + " |", "|" + "---|" * len(header),
             *("| " + " | ".join(row) + " |" for row in rows), ""]

@@ -13,9 +13,11 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from prefmoe.experiments.report_tables import markdown_section, number
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -95,37 +97,29 @@ def router_findings(rows: list[RouterRow]) -> list[str]:
                                f"{', '.join(routing)}" if routing else f"no model routes by MI >= {ROUTES_MI} with "
                                "AMI(type) above the null in every seed")
         if paper is not None:
-            text += (f"; the paper router: MI {_num(paper.means.get('mutual_information'), 4)}, expert correlation "
-                     f"{_num(paper.means.get('expert_correlation'), 3)}, router / experts gradient "
-                     f"{_num(paper.means.get('router_to_experts'), 3)}")
+            text += (f"; the paper router: MI {number(paper.means.get('mutual_information'), 4)}, expert correlation "
+                     f"{number(paper.means.get('expert_correlation'), 3)}, router / experts gradient "
+                     f"{number(paper.means.get('router_to_experts'), 3)}")
         lines.append(text)
     return lines
 
 
-def _num(v: Any, digits: int = 3, scale: float = 1.0) -> str:
-    return "-" if v is None else f"{scale * float(v):.{digits}f}"
-
-
 def router_markdown(rows: list[RouterRow]) -> list[str]:
-    lines = ["## Router", "",
-             "Per crowd (preset / assignment) and model, means over seeds: validation accuracy and the pool's Bayes "
-             "ceiling (%), task-reward accuracy (%), routing mutual information (nats; log K at most), the AMI of "
-             "each pair's argmax expert with the latent type and with the annotator (seeds above the permutation "
-             "null's 95th percentile in brackets), and the router diagnostics: context spread (across-segment std "
-             "of c over its mean norm), mean per-segment gate entropy and entropy of the mean gate (nats), mean "
-             "pairwise correlation of the experts' scores, gate-weighted expert spread over the mixture's spread, "
-             "and the router's gradient norm over the experts' (final model, evaluated labels).", ""]
-    lines += [f"- {t}" for t in router_findings(rows)] + [""]
-    header = ["task", "crowd", "model", "seeds", "val acc", "ceiling", "task acc", "MI", "AMI type", "AMI ann",
-              "ctx spread", "H(g)", "H(mean g)", "expert corr", "expert spread", "grad router/experts", "routes"]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for r in rows:
-        m = r.means
-        lines.append("| " + " | ".join([
-            r.task, r.crowd, r.model, str(r.seeds), _num(m["val_accuracy"], 1, 100), _num(m["bayes_ceiling"], 1, 100),
-            _num(m["gt_accuracy"], 1, 100), _num(m["mutual_information"], 4),
-            f"{_num(m['ami_type'])} ({r.above_null['type']})", f"{_num(m['ami_annotator'])} "
-            f"({r.above_null['annotator']})", _num(m["context_spread"]), _num(m["gate_entropy"]),
-            _num(m["mean_gate_entropy"]), _num(m["expert_correlation"]), _num(m["expert_spread"]),
-            _num(m["router_to_experts"]), "yes" if r.routes else "no"]) + " |")
-    return lines + [""]
+    return markdown_section(
+        "Router",
+        "Per crowd (preset / assignment) and model, means over seeds: validation accuracy and the pool's Bayes "
+        "ceiling (%), task-reward accuracy (%), routing mutual information (nats; log K at most), the AMI of "
+        "each pair's argmax expert with the latent type and with the annotator (seeds above the permutation "
+        "null's 95th percentile in brackets), and the router diagnostics: context spread (across-segment std "
+        "of c over its mean norm), mean per-segment gate entropy and entropy of the mean gate (nats), mean "
+        "pairwise correlation of the experts' scores, gate-weighted expert spread over the mixture's spread, "
+        "and the router's gradient norm over the experts' (final model, evaluated labels).",
+        ["task", "crowd", "model", "seeds", "val acc", "ceiling", "task acc", "MI", "AMI type", "AMI ann",
+         "ctx spread", "H(g)", "H(mean g)", "expert corr", "expert spread", "grad router/experts", "routes"],
+        [[r.task, r.crowd, r.model, str(r.seeds), number(r.means["val_accuracy"], 1, 100),
+          number(r.means["bayes_ceiling"], 1, 100), number(r.means["gt_accuracy"], 1, 100),
+          number(r.means["mutual_information"], 4), f"{number(r.means['ami_type'], 3)} ({r.above_null['type']})",
+          f"{number(r.means['ami_annotator'], 3)} ({r.above_null['annotator']})",
+          *(number(r.means[k], 3) for k in (*DIAGNOSTICS, "router_to_experts")),
+          "yes" if r.routes else "no"] for r in rows],
+        notes=router_findings(rows))
