@@ -14,7 +14,6 @@ that says what the folder is and which command reads it.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from typing import Any, Literal
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import POLICY_DIR, REFERENCE_METHODS, REWARD_DIR
 from prefmoe.experiments.sweep import RESULTS
-from prefmoe.run_folder import CONFIG
+from prefmoe.run_folder import RunFolder
 
 Want = Literal["reward", "policy"]
 NAMES: dict[str, str] = {"reward": "a reward-model run", "policy": "a policy run"}
@@ -107,8 +106,8 @@ def _pipeline_run(path: Path, config: dict[str, Any], want: Want) -> Path:
 
 
 def _config(path: Path) -> dict[str, Any] | None:
+    """The folder's config.json, or None where it has none it can read (a missing, garbled or non-object one)."""
     try:
-        doc = json.loads((path / CONFIG).read_text())
-    except (OSError, ValueError):
+        return RunFolder(path).read_config()
+    except PrefMoEError:
         return None
-    return doc if isinstance(doc, dict) else None
