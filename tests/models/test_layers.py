@@ -2,6 +2,8 @@ import torch
 
 from prefmoe.models.attention import CrossAttentionBlock, attention_mask
 from prefmoe.models.layers import StackedLayerNorm, StackedLinear, mlp
+from prefmoe.models.registry import build_model
+from tests.models.model_fixtures import ACT_DIM, OBS_DIM, TINY
 
 
 def test_attention_mask_is_causal_ignores_padded_keys_and_keeps_the_diagonal() -> None:
@@ -87,3 +89,18 @@ def test_cross_attention_query_reads_only_earlier_context_steps() -> None:
     a, b = block(x, y, mask), block(x, y2, mask)
     assert torch.allclose(a[:, :4], b[:, :4], atol=1e-6)
     assert not torch.allclose(a[:, 4:], b[:, 4:])
+
+
+def test_the_stacked_and_mlp_parameters_keep_the_names_and_shapes_that_earlier_checkpoints_hold() -> None:
+    def shapes(name: str) -> dict[str, tuple[int, ...]]:
+        return {k: tuple(v.shape) for k, v in build_model(name, TINY, OBS_DIM, ACT_DIM).state_dict().items()}
+
+    moe = shapes("prefmoe")  # K = 3 experts of width 16: nn.Linear's layout per expert
+    assert moe["experts.head.0.weight"] == (3, 16, 32) and moe["experts.head.0.bias"] == (3, 16)
+    assert moe["experts.head.2.weight"] == (3, 1, 16) and moe["router.mlp.2.weight"] == (3, 8)
+    assert moe["experts.layers.0.state_from_action.mlp.fc.weight"] == (3, 64, 16)
+    rime = shapes("rime")  # M = 3 members: weight (M, in, out), bias (M, 1, out)
+    assert rime["hidden.0.weight"] == (3, OBS_DIM + ACT_DIM, 16) and rime["hidden.0.bias"] == (3, 1, 16)
+    assert rime["head.weight"] == (3, 16, 1) and rime["head.bias"] == (3, 1, 1)
+    mr = sorted(k for k in shapes("mr") if k.startswith("mlp."))  # Linear, LeakyReLU, Linear, LeakyReLU, Linear, tanh
+    assert mr == ["mlp.0.bias", "mlp.0.weight", "mlp.2.bias", "mlp.2.weight", "mlp.4.bias", "mlp.4.weight"]

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from prefmoe.errors import PrefMoEError
-from prefmoe.rl.networks import GaussianActor
+from prefmoe.rl.networks import GaussianActor, TwinQ
 
 
 @pytest.fixture
@@ -38,3 +38,12 @@ def test_predict_refuses_observations_of_the_wrong_size(actor) -> None:
 def test_predict_offers_only_the_deterministic_action(actor) -> None:
     with pytest.raises(PrefMoEError, match="only deterministic=True"):
         actor.predict(np.zeros(5), deterministic=False)
+
+
+def test_the_twin_q_keeps_the_parameter_layout_that_policy_checkpoints_hold() -> None:
+    q = TwinQ(5, 2, 8, 2, torch.Generator().manual_seed(0))  # weight (E, in, out), bias (E, 1, out)
+    assert {k: tuple(v.shape) for k, v in q.state_dict().items()} == {
+        "layers.0.weight": (2, 7, 8), "layers.0.bias": (2, 1, 8), "layers.1.weight": (2, 8, 8),
+        "layers.1.bias": (2, 1, 8), "layers.2.weight": (2, 8, 1), "layers.2.bias": (2, 1, 1)}
+    again = TwinQ(5, 2, 8, 2, torch.Generator().manual_seed(0))
+    assert all(torch.equal(a, b) for a, b in zip(q.state_dict().values(), again.state_dict().values(), strict=True))
