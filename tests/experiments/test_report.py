@@ -83,7 +83,7 @@ def test_report_writes_markdown_latex_csv_and_png_plots_with_the_published_cavea
     md = written["report.md"].read_text()
     assert "D4RL v2" in md and "What the numbers show" in md and "prefmoe minus mr: +10.0" in md
     assert "| button-press | 66.4 ± 0.9 | 63.8 ± 4.2 | 78.6 ± 1.5 | 81.4 ± 2.3 |" in md  # published reference
-    rows = list(csv.DictReader(written["table.csv"].open()))
+    rows = list(csv.DictReader(written["table.csv"].read_text().splitlines()))
     assert {"hopper-medium-replay", "button-press", "locomotion-average"} <= {r["task"] for r in rows}
     assert written["plots/routing.png"].read_bytes()[:4] == b"\x89PNG"
     assert "plots/reward_metrics.png" in written

@@ -209,7 +209,7 @@ def plot_reward_metrics(data: SweepData) -> Any:
         ax.set_ylabel(title)
         ax.grid(alpha=0.3)
     if keep:
-        axes[2].boxplot([s for _, s in keep], vert=False)
+        axes[2].boxplot([s for _, s in keep], orientation="horizontal")
         axes[2].set_yticks(range(1, len(keep) + 1), [c for c, _ in keep], fontsize=7)
         axes[2].invert_yaxis()
     axes[2].set_xlabel("Spearman(predicted, true segment return)")
