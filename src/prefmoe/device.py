@@ -10,6 +10,9 @@ import torch
 
 from prefmoe.errors import PrefMoEError
 
+DEVICES = ("auto", "cpu", "cuda")
+"""The names --device takes everywhere (resolve_device also accepts `cuda:N`)."""
+
 
 def resolve_device(device: str) -> torch.device:
     """`auto` is cuda when available, else cpu; `cuda` without a GPU is a user error."""

@@ -33,13 +33,14 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import SAC
 
+from prefmoe.config_base import ConfigDict
 from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun, chunk_seed, evaluate, make_sac, train_sac
 from prefmoe.envs.antmaze import GOAL_RADIUS, Maze
 from prefmoe.errors import PrefMoEError
@@ -73,7 +74,7 @@ def controller_obs(obs: np.ndarray, target: np.ndarray, frame: str = "body") -> 
 
 
 @dataclass(frozen=True)
-class ControllerTask:
+class ControllerTask(ConfigDict):
     """The controller's training environment and reward (part of the dataset recipe)."""
 
     target_radius: float = 10.0
@@ -93,15 +94,13 @@ class ControllerTask:
     its back as healthy (the torso rests at about 0.25 m), so without this a flip costs only the progress it
     forgoes; the 320k-step cpu run flipped in most 1000-step maze episodes."""
 
-    def __post_init__(self) -> None:
-        if self.target_radius <= GOAL_RADIUS:
-            raise PrefMoEError(f"target_radius must exceed the goal radius {GOAL_RADIUS}, got {self.target_radius}")
-        if self.episode_steps < 1:
-            raise PrefMoEError(f"episode_steps must be at least 1, got {self.episode_steps}")
-        if min(self.progress_weight, self.healthy_reward, self.ctrl_cost_weight) < 0:
-            raise PrefMoEError("the controller's reward weights must be >= 0")
-        if self.target_frame not in TARGET_FRAMES:
-            raise PrefMoEError(f"target_frame must be one of {', '.join(TARGET_FRAMES)}, got {self.target_frame!r}")
+    choices: ClassVar[dict[str, Any]] = {"target_frame": TARGET_FRAMES}
+
+    def validate(self) -> None:
+        self.require(self.target_radius > GOAL_RADIUS, "target_radius", f"above the goal radius {GOAL_RADIUS}")
+        self.require(self.episode_steps >= 1, "episode_steps", "at least 1")
+        for name in ("progress_weight", "healthy_reward", "ctrl_cost_weight"):
+            self.require(getattr(self, name) >= 0, name, "at least 0")
 
     def make_env(self) -> gym.Env:
         return TimeLimit(TargetReachAnt(self), max_episode_steps=self.episode_steps)

@@ -37,7 +37,7 @@ import json
 import os
 import shutil
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,7 @@ from tqdm.auto import tqdm
 
 from prefmoe import __version__
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
+from prefmoe.config_base import ConfigDict
 from prefmoe.data.antmaze_controller import (
     ControllerTask,
     WaypointController,
@@ -71,7 +72,7 @@ def _default_train() -> SACTrainConfig:
 
 
 @dataclass(frozen=True)
-class AntMazeBuildConfig:
+class AntMazeBuildConfig(ConfigDict):
     """How an AntMaze play dataset is built (the seed is separate: it is not part of the recipe)."""
 
     controller: ControllerTask = field(default_factory=ControllerTask)
@@ -104,20 +105,16 @@ class AntMazeBuildConfig:
     """Deterministic episodes of the controller's task on which every snapshot is evaluated to pick the one that
     drives the data (0: the training run's own evaluations, `train.eval_episodes` each)."""
 
-    def __post_init__(self) -> None:
-        if self.episode_steps < 1 or self.transitions < 1:
-            raise PrefMoEError(f"transitions and episode_steps must be at least 1, got {self.transitions} and "
-                               f"{self.episode_steps}")
-        if self.transitions % self.episode_steps:
-            raise PrefMoEError(f"transitions ({self.transitions}) must be a multiple of episode_steps "
-                               f"({self.episode_steps})")
-        if self.restart_after_flip is not None and self.restart_after_flip < 1:
-            raise PrefMoEError(f"restart_after_flip must be at least 1 (or None), got {self.restart_after_flip}")
-        if self.selection_episodes < 0:
-            raise PrefMoEError(f"selection_episodes must be >= 0, got {self.selection_episodes}")
-        if self.action_noise < 0 or not 0 <= self.goal_noise < 2.0:
-            raise PrefMoEError(f"need action_noise >= 0 and 0 <= goal_noise < 2 (half a cell), got "
-                               f"{self.action_noise} and {self.goal_noise}")
+    def validate(self) -> None:
+        self.require(self.episode_steps >= 1, "episode_steps", "at least 1")
+        self.require(self.transitions >= 1, "transitions", "at least 1")
+        self.require(self.transitions % self.episode_steps == 0, "transitions",
+                     f"a multiple of episode_steps ({self.episode_steps})")
+        self.require(self.restart_after_flip is None or self.restart_after_flip >= 1, "restart_after_flip",
+                     "at least 1 (or None)")
+        self.require(self.selection_episodes >= 0, "selection_episodes", "at least 0")
+        self.require(self.action_noise >= 0, "action_noise", "at least 0")
+        self.require(0 <= self.goal_noise < 2.0, "goal_noise", "in [0, 2) m (half a cell)")
 
     @property
     def episodes(self) -> int:
@@ -162,23 +159,13 @@ PRESETS: dict[str, AntMazeBuildConfig] = {
 }
 
 
-def preset_config(preset: str = "cpu", **overrides: Any) -> AntMazeBuildConfig:
-    """A preset with overrides (None values ignored): top-level fields, or `controller_steps` and `net_arch`."""
-    if preset not in PRESETS:
-        raise PrefMoEError(f"unknown AntMaze build preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    config = PRESETS[preset]
-    overrides = {k: v for k, v in overrides.items() if v is not None}
-    train: dict[str, Any] = {}
-    if "controller_steps" in overrides:
-        train["total_steps"] = overrides.pop("controller_steps")
-    if "net_arch" in overrides:
-        train["net_arch"] = tuple(overrides.pop("net_arch"))
-    if train:
-        overrides["train"] = replace(config.train, **train)
-    try:
-        return replace(config, **overrides)
-    except TypeError as exc:
-        raise PrefMoEError(f"AntMaze build config: {exc}") from None
+def preset_config(preset: str = "cpu", controller_steps: int | None = None, net_arch: tuple[int, ...] | None = None,
+                  **overrides: Any) -> AntMazeBuildConfig:
+    """PRESETS[preset] with overrides (AntMazeBuildConfig.from_preset: None keeps the preset's value): top-level
+    fields, and the controller run's `controller_steps` (train.total_steps) and `net_arch`."""
+    config = AntMazeBuildConfig.from_preset(PRESETS, preset, "AntMaze build preset", **overrides)
+    return config.replace(train=config.train.replace(total_steps=controller_steps,
+                                                     net_arch=None if net_arch is None else tuple(net_arch)))
 
 
 def default_work_root(out: Path) -> Path:

@@ -29,6 +29,7 @@ import torch
 from tqdm.auto import tqdm
 
 from prefmoe import __version__
+from prefmoe.config_base import ConfigDict
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.sac_snapshots import INFO_KEYS, SACTrainConfig, TrainingRun, chunk_seed, make_sac, train_sac
@@ -47,7 +48,7 @@ _ROLLOUT_STREAMS = {"medium": 2, "expert": 3, "random": 4}
 
 
 @dataclass(frozen=True)
-class LocomotionBuildConfig:
+class LocomotionBuildConfig(ConfigDict):
     """How a locomotion dataset is built; `train` names the shared SAC run."""
 
     train: SACTrainConfig = field(default_factory=SACTrainConfig)
@@ -57,9 +58,8 @@ class LocomotionBuildConfig:
     rollout_steps: int = 100_000
     """Transitions of policy rollouts: the medium, expert and random datasets, and each half of medium-expert."""
 
-    def __post_init__(self) -> None:
-        if self.rollout_steps < 1:
-            raise PrefMoEError(f"rollout_steps must be at least 1, got {self.rollout_steps}")
+    def validate(self) -> None:
+        self.require(self.rollout_steps >= 1, "rollout_steps", "at least 1")
 
     def threshold(self, robot: str) -> float:
         return float(self.medium_threshold if self.medium_threshold is not None else MEDIUM_THRESHOLDS[robot])

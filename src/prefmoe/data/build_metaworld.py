@@ -19,7 +19,7 @@ import importlib.metadata
 import json
 import os
 import warnings
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from prefmoe import __version__
+from prefmoe.config_base import ConfigDict
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.envs.factory import make_env
@@ -39,7 +40,7 @@ _STEP_INFOS = ("success", "near_object", "grasp_success", "grasp_reward", "in_pl
 
 
 @dataclass(frozen=True)
-class MetaWorldBuildConfig:
+class MetaWorldBuildConfig(ConfigDict):
     """How a MetaWorld dataset is collected (the seed is separate: it is not part of the recipe)."""
 
     episodes: int = 100
@@ -55,15 +56,12 @@ class MetaWorldBuildConfig:
     action_noise_std: float = 0.1
     """Std of the Gaussian noise added to every action before clipping to [-1, 1]."""
 
-    def __post_init__(self) -> None:
-        if self.episodes < 1:
-            raise PrefMoEError(f"episodes must be at least 1, got {self.episodes}")
-        if not 0.0 <= self.eps_min <= self.eps_max <= 1.0:
-            raise PrefMoEError(f"need 0 <= eps_min <= eps_max <= 1, got {self.eps_min} and {self.eps_max}")
-        if not 0.0 <= self.random_fraction <= 1.0:
-            raise PrefMoEError(f"random_fraction must be in [0, 1], got {self.random_fraction}")
-        if self.action_noise_std < 0:
-            raise PrefMoEError(f"action_noise_std must be >= 0, got {self.action_noise_std}")
+    def validate(self) -> None:
+        self.require(self.episodes >= 1, "episodes", "at least 1")
+        self.require(0.0 <= self.eps_min <= self.eps_max <= 1.0, "eps_min", f"in [0, eps_max = {self.eps_max}]")
+        self.require(self.eps_max <= 1.0, "eps_max", "at most 1")
+        self.require(0.0 <= self.random_fraction <= 1.0, "random_fraction", "in [0, 1]")
+        self.require(self.action_noise_std >= 0, "action_noise_std", "at least 0")
 
     def recipe_id(self) -> str:
         """Short hash of the recipe, for cache keys: a changed recipe never reuses a stale file."""
@@ -87,16 +85,15 @@ class MetaWorldBuildConfig:
 
 
 # Presets are data: drawer-close is closed by random flailing, so it needs fully random episodes to fail.
-TASK_PRESETS: dict[str, dict[str, Any]] = {
-    "drawer-close": {"eps_max": 0.98, "random_fraction": 0.3},
+TASK_PRESETS: dict[str, MetaWorldBuildConfig] = {
+    "drawer-close": MetaWorldBuildConfig(eps_max=0.98, random_fraction=0.3),
 }
 
 
 def default_config(task: str, **overrides: Any) -> MetaWorldBuildConfig:
     """The task's preset with `overrides` (None values ignored) applied."""
     spec = _metaworld_task(task)
-    fields = {**TASK_PRESETS.get(spec.name, {}), **{k: v for k, v in overrides.items() if v is not None}}
-    return replace(MetaWorldBuildConfig(), **fields)
+    return TASK_PRESETS.get(spec.name, MetaWorldBuildConfig()).replace(**overrides)
 
 
 def collect_metaworld(task: str, config: MetaWorldBuildConfig, seed: int = 0, progress: bool = True

@@ -32,6 +32,7 @@ from stable_baselines3.common.logger import Logger
 from tqdm.auto import tqdm
 
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
+from prefmoe.config_base import ConfigDict
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import TaskSpec
 from prefmoe.errors import PrefMoEError
@@ -43,7 +44,7 @@ _BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "do
 
 
 @dataclass(frozen=True)
-class SACTrainConfig:
+class SACTrainConfig(ConfigDict):
     """The behaviour-policy training run; one work folder per (environment, this config, seed)."""
 
     total_steps: int = 400_000
@@ -57,14 +58,13 @@ class SACTrainConfig:
     net_arch: tuple[int, ...] = ()
     """Hidden sizes of actor and critics; empty = SB3's default (256, 256)."""
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
         for name in ("total_steps", "eval_every", "eval_episodes"):
-            if getattr(self, name) < 1:
-                raise PrefMoEError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.random_steps < 0:
-            raise PrefMoEError(f"random_steps must be >= 0, got {self.random_steps}")
-        if self.total_steps % self.eval_every:
-            raise PrefMoEError(f"total_steps ({self.total_steps}) must be a multiple of eval_every ({self.eval_every})")
+            self.require(getattr(self, name) >= 1, name, "at least 1")
+        self.require(self.random_steps >= 0, "random_steps", "at least 0")
+        self.require(self.total_steps % self.eval_every == 0, "total_steps",
+                     f"a multiple of eval_every ({self.eval_every})")
+        self.require(all(size >= 1 for size in self.net_arch), "net_arch", "positive sizes")
 
     @property
     def n_chunks(self) -> int:

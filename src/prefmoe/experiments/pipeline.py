@@ -30,11 +30,12 @@ from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.locate import DataLocator, cache_path, load_dataset
 from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
-from prefmoe.errors import PrefMoEError, unknown_name
+from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import held_lock
 from prefmoe.models.registry import model_names
 from prefmoe.prefs.corruption import flip_labels
-from prefmoe.prefs.crowd import crowd_config, simulate_pool, subsample
+from prefmoe.prefs.crowd import ASSIGNMENTS, crowd_config, simulate_pool, subsample
+from prefmoe.prefs.crowd import PRESETS as CROWD_PRESETS
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
@@ -119,22 +120,25 @@ class PipelineConfig(ConfigDict):
     post_reward_fields: ClassVar[tuple[str, ...]] = ("stage", "readout", "relabel_stride", "policy_steps")
     """Fields that act after the reward model's metrics: cells differing only in them share one reward model."""
 
-    def validate(self) -> TaskSpec:
-        task = get_task(self.task)
-        known = set(model_names()) | set(REFERENCE_METHODS)
-        if self.model not in known:
-            raise unknown_name("model", self.model, sorted(known))
-        if self.preset not in SEGMENT_LEN_PRESETS:
-            raise unknown_name("preset", self.preset, SEGMENT_LEN_PRESETS)
-        if self.stage not in ("all", "reward"):
-            raise unknown_name("stage", self.stage, ("all", "reward"))
-        if self.relabel_stride < 1:
-            raise PrefMoEError(f"relabel_stride must be at least 1, got {self.relabel_stride}")
-        if self.readout not in READOUTS:
-            raise unknown_name("readout", self.readout, READOUTS)
-        if self.relabel_stride > 1 and self.readout != "last":
-            raise PrefMoEError(f"relabel_stride {self.relabel_stride} applies to the `last` readout only")
-        return task
+    choices: ClassVar[dict[str, Any]] = {"model": lambda: [*model_names(), *REFERENCE_METHODS],
+                                         "preset": SEGMENT_LEN_PRESETS, "crowd": CROWD_PRESETS,
+                                         "assignment": ASSIGNMENTS, "stage": ("all", "reward"), "readout": READOUTS}
+
+    def validate(self) -> None:
+        get_task(self.task)
+        for name in ("pairs", "relabel_stride"):
+            self.require(getattr(self, name) >= 1, name, "at least 1")
+        for name in ("annotators", "segment_len", "subsample", "experts", "reward_epochs", "policy_steps", "threads"):
+            value = getattr(self, name)
+            self.require(value is None or value >= 1, name, "at least 1 (or None)")
+        self.require(self.balance_coef is None or self.balance_coef >= 0, "balance_coef", "at least 0 (or None)")
+        self.require(0.0 <= self.flip_rate <= 1.0, "flip_rate", "in [0, 1]")
+        self.require(self.relabel_stride == 1 or self.readout == "last", "relabel_stride",
+                     "1 with this readout: a stride applies to the `last` readout only")
+
+    def task_spec(self) -> TaskSpec:
+        """The registry's entry for `task`."""
+        return get_task(self.task)
 
     def reward_config(self) -> dict[str, Any]:
         """The fields that decide the pool and the reward model (everything but `post_reward_fields`)."""
@@ -263,7 +267,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     readout, say) can share one: it is held by one runner at a time (a `.lock`), the others wait, then reuse its
     finished stages.
     """
-    task = config.validate()
+    task = config.task_spec()
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     threads = config.threads or torch.get_num_threads()

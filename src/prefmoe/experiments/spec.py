@@ -167,7 +167,7 @@ def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
         config = PipelineConfig.from_dict(values)
     except TypeError as exc:
         raise PrefMoEError(f"{source}: {exc}") from None
-    task = config.validate()
+    task = config.task_spec()
     config = dataclasses.replace(config, task=task.name)  # aliases resolve to one id
     return Cell(cell_id=cell_id(config), config=config)
 

@@ -100,7 +100,7 @@ class SweepSummary:
 
 def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
     """Why the cell's task has no dataset here (None: a file is found, or the pipeline builds it on demand)."""
-    task = config.validate()
+    task = config.task_spec()
     if config.dataset is not None:  # an explicit file: a wrong path is the cell's failure, not a gap
         return None
     try:

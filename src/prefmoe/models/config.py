@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from prefmoe.config_base import ConfigDict
-from prefmoe.errors import PrefMoEError
 from prefmoe.models.router import BALANCE_LOSSES
 
 ACTIVATIONS = ("relu", "gelu", "leaky_relu")
@@ -88,36 +87,22 @@ class ModelConfig(ConfigDict):
     """Added with prefmoe-annotator and the router variants: left out of `to_dict` at their defaults, so earlier
     run configs stay valid."""
 
-    def __post_init__(self) -> None:
-        checks = {
-            "width": self.width >= 1,
-            "heads": self.heads >= 1 and self.width % max(self.heads, 1) == 0,
-            "intra_layers": self.intra_layers >= 0,
-            "inter_layers": self.inter_layers >= 1,
-            "pt_layers": self.pt_layers >= 1,
-            "mlp_ratio": self.mlp_ratio >= 1,
-            "inter_ffn_hidden": self.inter_ffn_hidden >= 0,
-            "dropout": 0 <= self.dropout < 1,
-            "attn_dropout": self.attn_dropout is None or 0 <= self.attn_dropout < 1,
-            "activation": self.activation in ACTIVATIONS,
-            "experts": self.experts >= 1,
-            "router_dim": self.router_dim >= 1,
-            "balance_coef": self.balance_coef >= 0,
-            "max_timestep": self.max_timestep >= 1,
-            "mr_hidden": self.mr_hidden >= 1,
-            "mr_layers": self.mr_layers >= 1,
-            "annotators": self.annotators >= 0,
-            "membership_lr_scale": self.membership_lr_scale > 0,
-            "membership_init": self.membership_init >= 0,
-            "membership_entropy": self.membership_entropy >= 0,
-            "router_input": self.router_input in ROUTER_INPUTS,
-            "router_temperature": self.router_temperature > 0,
-            "router_lr_scale": self.router_lr_scale > 0,
-            "gate_noise": self.gate_noise >= 0,
-            "balance_form": self.balance_form in BALANCE_FORMS,
-            "gate_entropy_coef": self.gate_entropy_coef >= 0,
-        }
-        self.check_fields(checks)
+    choices: ClassVar[dict[str, Any]] = {"activation": ACTIVATIONS, "router_input": ROUTER_INPUTS,
+                                         "balance_form": BALANCE_FORMS}
+
+    def validate(self) -> None:
+        for name in ("width", "inter_layers", "pt_layers", "mlp_ratio", "experts", "router_dim", "max_timestep",
+                     "mr_hidden", "mr_layers"):
+            self.require(getattr(self, name) >= 1, name, "at least 1")
+        self.require(self.heads >= 1 and self.width % max(self.heads, 1) == 0, "heads", "at least 1, dividing width")
+        for name in ("intra_layers", "inter_ffn_hidden", "balance_coef", "annotators", "membership_init",
+                     "membership_entropy", "gate_noise", "gate_entropy_coef"):
+            self.require(getattr(self, name) >= 0, name, "at least 0")
+        for name in ("dropout", "attn_dropout"):
+            value = getattr(self, name)
+            self.require(value is None or 0 <= value < 1, name, "in [0, 1)")
+        for name in ("membership_lr_scale", "router_temperature", "router_lr_scale"):
+            self.require(getattr(self, name) > 0, name, "above 0")
 
     @property
     def inter_hidden(self) -> int:
@@ -138,6 +123,5 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
 
 
 def model_preset(name: str) -> ModelConfig:
-    if name not in MODEL_PRESETS:
-        raise PrefMoEError(f"unknown model preset {name!r} (choose from {', '.join(MODEL_PRESETS)})")
-    return MODEL_PRESETS[name]
+    """MODEL_PRESETS[name] (ModelConfig.from_preset)."""
+    return ModelConfig.from_preset(MODEL_PRESETS, name, "model preset")

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from prefmoe.config_base import ConfigDict
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.envs.tasks import ANTMAZE
-from prefmoe.errors import PrefMoEError, unknown_name
+from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.annotator import ADVERSARIAL, CARELESS, NORMAL, Annotator
 from prefmoe.prefs.criteria import dataset_domain, segment_criteria, teacher_labels
 from prefmoe.prefs.pool import TIE, PreferencePool, dataset_metadata
@@ -38,7 +39,7 @@ _PAIRS, _ANNOTATORS, _LABELS, _ASSIGN = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
-class CrowdConfig:
+class CrowdConfig(ConfigDict):
     """A simulated crowd. The defaults are the `mixed` preset, calibrated to Uni-RLHF's real crowds."""
 
     n_annotators: int = 100
@@ -82,32 +83,21 @@ class CrowdConfig:
     seed: int = 0
     """Crowd seed: pairs, annotators, assignment and labels all derive from it."""
 
-    def validate(self) -> None:
-        def fail(name: str, rule: str) -> None:
-            raise PrefMoEError(f"crowd setting {name}={getattr(self, name)!r}: must be {rule}")
+    unknown_field_noun: ClassVar[str] = "crowd setting"
+    choices: ClassVar[dict[str, Any]] = {"assignment": ASSIGNMENTS}
 
-        if self.n_annotators < 1:
-            fail("n_annotators", "at least 1")
-        if self.n_types < 1:
-            fail("n_types", "at least 1")
+    def validate(self) -> None:
+        self.require(self.n_annotators >= 1, "n_annotators", "at least 1")
+        self.require(self.n_types >= 1, "n_types", "at least 1")
         for name in ("mistake", "skip", "careless", "adversarial"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                fail(name, "in [0, 1]")
-        if self.careless + self.adversarial > 1.0:
-            fail("careless", "at most 1 - adversarial")
-        if not 0.0 < self.myopia <= 1.0:
-            fail("myopia", "in (0, 1]")
+            self.require(0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
+        self.require(self.careless + self.adversarial <= 1.0, "careless", "at most 1 - adversarial")
+        self.require(0.0 < self.myopia <= 1.0, "myopia", "in (0, 1]")
         for name in ("type_zipf", "style_strength", "type_spread", "rationality_spread", "tie", "jitter", "drift",
                      "teacher_tie_per_step"):
-            if getattr(self, name) < 0:
-                fail(name, "non-negative")
-        if self.assignment not in ASSIGNMENTS:
-            fail("assignment", f"one of {', '.join(ASSIGNMENTS)}")
-        if not 1 <= self.redundancy <= self.n_annotators:
-            fail("redundancy", f"between 1 and n_annotators ({self.n_annotators})")
-
-    def to_json(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+            self.require(getattr(self, name) >= 0, name, "non-negative")
+        self.require(1 <= self.redundancy <= self.n_annotators, "redundancy",
+                     f"between 1 and n_annotators ({self.n_annotators})")
 
 
 _NO_NOISE = {"rationality": 0.0, "rationality_spread": 0.0, "mistake": 0.0, "jitter": 0.0, "drift": 0.0,
@@ -115,20 +105,21 @@ _NO_NOISE = {"rationality": 0.0, "rationality_spread": 0.0, "mistake": 0.0, "jit
 # Presets as overrides of the defaults (`mixed`). `flip`, `types`, `types-drift` and `mixed` are matched to about
 # the same agreement with the teacher (~0.7 on non-tie pairs of hopper-medium-replay) through different causes;
 # the B-Pref teachers are one-type, otherwise noiseless crowds with one imperfection each.
-PRESETS: dict[str, dict[str, Any]] = {
-    "mixed": {},
-    "flip": {**_NO_NOISE, "mistake": 0.29, "tie": 0.08},
-    "types": {**_NO_NOISE, "n_types": 6, "type_zipf": 0.5, "style_strength": 3.0, "type_spread": 0.1,
-              "rationality": 8.0, "tie": 0.08},
-    "types-drift": {**_NO_NOISE, "n_types": 6, "style_strength": 1.2, "type_spread": 0.1, "rationality": 8.0,
-                    "jitter": 0.5, "drift": 1.0, "tie": 0.08},
-    "oracle": dict(_NO_NOISE),
-    "mistake": {**_NO_NOISE, "mistake": 0.1},
-    "stoc": {**_NO_NOISE, "rationality": 1.0},
-    "myopic": {**_NO_NOISE, "myopia": 0.9},
-    "skip": {**_NO_NOISE, "skip": 0.1},
-    "equal": {**_NO_NOISE, "tie": 0.1},
-    "switch": {**_NO_NOISE, "n_types": 2, "type_zipf": 0.0, "style_strength": 3.0, "rationality": 8.0, "tie": 0.08},
+PRESETS: dict[str, CrowdConfig] = {
+    "mixed": CrowdConfig(),
+    "flip": CrowdConfig(**{**_NO_NOISE, "mistake": 0.29, "tie": 0.08}),
+    "types": CrowdConfig(**{**_NO_NOISE, "n_types": 6, "type_zipf": 0.5, "style_strength": 3.0, "type_spread": 0.1,
+                            "rationality": 8.0, "tie": 0.08}),
+    "types-drift": CrowdConfig(**{**_NO_NOISE, "n_types": 6, "style_strength": 1.2, "type_spread": 0.1,
+                                  "rationality": 8.0, "jitter": 0.5, "drift": 1.0, "tie": 0.08}),
+    "oracle": CrowdConfig(**_NO_NOISE),
+    "mistake": CrowdConfig(**{**_NO_NOISE, "mistake": 0.1}),
+    "stoc": CrowdConfig(**{**_NO_NOISE, "rationality": 1.0}),
+    "myopic": CrowdConfig(**{**_NO_NOISE, "myopia": 0.9}),
+    "skip": CrowdConfig(**{**_NO_NOISE, "skip": 0.1}),
+    "equal": CrowdConfig(**{**_NO_NOISE, "tie": 0.1}),
+    "switch": CrowdConfig(**{**_NO_NOISE, "n_types": 2, "type_zipf": 0.0, "style_strength": 3.0, "rationality": 8.0,
+                             "tie": 0.08}),
 }
 
 
@@ -149,17 +140,8 @@ PRESET_NOTES: dict[str, str] = {
 
 
 def crowd_config(preset: str = "mixed", **overrides: Any) -> CrowdConfig:
-    """The preset's configuration with `overrides` (None values ignored), validated."""
-    if preset not in PRESETS:
-        raise unknown_name("crowd preset", preset, PRESETS)
-    fields = {f.name for f in dataclasses.fields(CrowdConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise PrefMoEError(f"unknown crowd setting(s) {', '.join(unknown)}")
-    values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
-    config = CrowdConfig(**values)
-    config.validate()
-    return config
+    """PRESETS[preset] with `overrides` (CrowdConfig.from_preset: None keeps the preset's value)."""
+    return CrowdConfig.from_preset(PRESETS, preset, "crowd preset", **overrides)
 
 
 # ----------------------------------------------------------------------------- annotators
@@ -266,7 +248,6 @@ def label_pairs(dataset: OfflineDataset, start0: np.ndarray, start1: np.ndarray,
     score differences by their spread over these pairs, so the same pair can be judged differently inside a pool
     of other pairs (as a person judges relative to what they have seen).
     """
-    config.validate()
     start0 = np.asarray(start0, dtype=np.int64)
     start1 = np.asarray(start1, dtype=np.int64)
     dataset.check_segments(start0, segment_len, "pair segment 0")
@@ -324,7 +305,7 @@ def label_pairs(dataset: OfflineDataset, start0: np.ndarray, start1: np.ndarray,
     meta = dataset_metadata(dataset)
     meta.update({
         "domain": domain,
-        "crowd": {**config.to_json(), "preset": preset},
+        "crowd": {**config.to_dict(), "preset": preset},
         "criteria": list(crit.names),
         "criteria_scale": scale.tolist(),
         "crowd_truth": {

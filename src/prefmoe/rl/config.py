@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from prefmoe.config_base import ConfigDict
+from prefmoe.device import DEVICES
 from prefmoe.envs.tasks import TaskSpec
-from prefmoe.errors import PrefMoEError, unknown_name
+from prefmoe.rl.reward_scaling import SCALINGS
 
 
 @dataclass(frozen=True)
@@ -23,6 +24,7 @@ class IQLConfig(ConfigDict):
     steps: int = 100_000
     """Gradient updates."""
     batch_size: int = 256
+    """Transitions per gradient update."""
     hidden_dim: int = 256
     """Width of every hidden layer of the Q, V and actor MLPs."""
     n_hidden: int = 2
@@ -30,6 +32,7 @@ class IQLConfig(ConfigDict):
     lr: float = 3e-4
     """Adam learning rate of Q, V and actor (the actor's decays to 0 on a cosine schedule over `steps`)."""
     discount: float = 0.99
+    """Discount gamma of the Q targets."""
     polyak: float = 0.005
     """Target-Q update rate: target <- (1 - polyak) target + polyak Q."""
     expectile: float | None = None
@@ -39,7 +42,9 @@ class IQLConfig(ConfigDict):
     max_weight: float = 100.0
     """Advantage weights are clipped at this value."""
     log_std_min: float = -20.0
+    """Lower clamp of the Gaussian actor's log standard deviation."""
     log_std_max: float = 2.0
+    """Upper clamp of the Gaussian actor's log standard deviation."""
     normalize_states: bool = True
     """Standardize observations with the dataset's mean and std (stored with the policy)."""
     reward_scaling: str = "corl"
@@ -55,6 +60,7 @@ class IQLConfig(ConfigDict):
     log_every: int = 1_000
     """Updates between rows of metrics.csv (losses are averaged over them; no per-step host sync)."""
     seed: int = 0
+    """Seed of the networks' initialization, the batches and the evaluation episodes."""
     device: str = "auto"
     """`auto` (cuda if available), `cpu` or `cuda`."""
     compile: bool = False
@@ -64,31 +70,49 @@ class IQLConfig(ConfigDict):
     uncompiled, with a warning, where compiling fails."""
 
 
-PRESETS: dict[str, dict[str, Any]] = {
-    "smoke": {"steps": 500, "eval_every": 250, "eval_episodes": 2, "final_eval_episodes": 2,
-              "checkpoint_every": 250, "log_every": 50},
+    choices: ClassVar[dict[str, Any]] = {"algo": lambda: _algorithm_names(), "reward_scaling": SCALINGS,
+                                         "device": DEVICES}
+
+    def validate(self) -> None:
+        for name in ("steps", "batch_size", "hidden_dim", "n_hidden", "checkpoint_every", "log_every"):
+            self.require(getattr(self, name) >= 1, name, "positive")
+        for name in ("eval_every", "eval_episodes", "final_eval_episodes", "max_weight"):
+            value = getattr(self, name)
+            self.require(value is None or value >= 0, name, "at least 0")
+        self.require(self.lr > 0, "lr", "positive")
+        self.require(0 <= self.discount <= 1, "discount", "in [0, 1]")
+        self.require(0 < self.polyak <= 1, "polyak", "in (0, 1]")
+        self.require(self.expectile is None or 0 < self.expectile < 1, "expectile", "in (0, 1)")
+        self.require(self.log_std_min < self.log_std_max, "log_std_min", "below log_std_max")
+
+
+def _algorithm_names() -> tuple[str, ...]:
+    from prefmoe.rl.algorithm import ALGORITHMS  # the registry imports this module, so it is read at check time
+
+    return tuple(ALGORITHMS)
+
+
+PRESETS: dict[str, IQLConfig] = {
+    "smoke": IQLConfig(steps=500, eval_every=250, eval_episodes=2, final_eval_episodes=2, checkpoint_every=250,
+                       log_every=50),
     # cpu and paper compile the update: its one-time compilation (10-60 s) is repaid within a few thousand updates.
-    "cpu": {"steps": 100_000, "eval_every": 10_000, "eval_episodes": 10, "final_eval_episodes": 50,
-            "checkpoint_every": 10_000, "log_every": 1_000, "compile": True},
+    "cpu": IQLConfig(steps=100_000, eval_every=10_000, eval_episodes=10, final_eval_episodes=50,
+                     checkpoint_every=10_000, log_every=1_000, compile=True),
     # The paper protocol: evaluation cadence and episodes from the task (10 every 5k; AntMaze 100 every 100k).
-    "paper": {"steps": 1_000_000, "eval_every": None, "eval_episodes": None, "final_eval_episodes": None,
-              "checkpoint_every": 50_000, "log_every": 5_000, "compile": True},
+    "paper": IQLConfig(steps=1_000_000, eval_every=None, eval_episodes=None, final_eval_episodes=None,
+                       checkpoint_every=50_000, log_every=5_000, compile=True),
 }
 
 
 def preset_config(preset: str = "cpu", **overrides: Any) -> IQLConfig:
-    """The preset's config with `overrides` (None values are ignored, so CLI defaults pass through)."""
-    if preset not in PRESETS:
-        raise unknown_name("preset", preset, PRESETS)
-    values = dict(PRESETS[preset])
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    return IQLConfig(**values)
+    """PRESETS[preset] with `overrides` (IQLConfig.from_preset: None keeps the preset's value)."""
+    return IQLConfig.from_preset(PRESETS, preset, "preset", **overrides)
 
 
 def resolve_config(config: IQLConfig, task: TaskSpec) -> IQLConfig:
-    """Fill the task-dependent fields left None and check the values."""
+    """Fill the task-dependent fields left None (the values are checked on construction)."""
     iql = task.iql
-    resolved = replace(
+    return replace(
         config,
         expectile=iql.expectile if config.expectile is None else config.expectile,
         beta=iql.beta if config.beta is None else config.beta,
@@ -97,25 +121,3 @@ def resolve_config(config: IQLConfig, task: TaskSpec) -> IQLConfig:
         final_eval_episodes=(iql.eval_episodes if config.final_eval_episodes is None
                              else config.final_eval_episodes),
     )
-    _check(resolved)
-    return resolved
-
-
-def _check(c: IQLConfig) -> None:
-    def fail(msg: str) -> None:
-        raise PrefMoEError(f"IQL config: {msg}")
-
-    if c.steps < 1:
-        fail(f"steps must be positive, got {c.steps}")
-    if c.batch_size < 1:
-        fail(f"batch_size must be positive, got {c.batch_size}")
-    if not 0.0 < float(c.expectile) < 1.0:  # type: ignore[arg-type]
-        fail(f"expectile must lie in (0, 1), got {c.expectile}")
-    for name in ("eval_every", "eval_episodes", "final_eval_episodes"):
-        if getattr(c, name) < 0:
-            fail(f"{name} must be >= 0, got {getattr(c, name)}")
-    for name in ("checkpoint_every", "log_every"):
-        if getattr(c, name) < 1:
-            fail(f"{name} must be positive, got {getattr(c, name)}")
-    if c.device not in ("auto", "cpu", "cuda"):
-        fail(f"device must be auto, cpu or cuda, got {c.device!r}")

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from prefmoe.config_base import ConfigDict
-from prefmoe.errors import unknown_name
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -38,22 +38,16 @@ class TrainConfig(ConfigDict):
     """fp32, or bf16: forward and loss under CPU/CUDA autocast to bfloat16 (AMX matmuls), fp32 master weights,
     gradients and optimizer state; validation always scores in fp32."""
 
-    def __post_init__(self) -> None:
-        checks = {
-            "epochs": self.epochs >= 1,
-            "batch_size": self.batch_size >= 1,
-            "lr": self.lr > 0,
-            "weight_decay": self.weight_decay >= 0,
-            "warmup_epochs": self.warmup_epochs >= 0,
-            "min_lr_ratio": 0 <= self.min_lr_ratio <= 1,
-            "grad_clip": self.grad_clip >= 0,
-            "val_fraction": 0 < self.val_fraction < 1,
-            "early_stopping": self.early_stopping >= 0,
-            "checkpoint_every": self.checkpoint_every >= 1,
-            "eval_batch_size": self.eval_batch_size >= 1,
-            "precision": self.precision in PRECISIONS,
-        }
-        self.check_fields(checks)
+    choices: ClassVar[dict[str, Any]] = {"precision": PRECISIONS}
+
+    def validate(self) -> None:
+        for name in ("epochs", "batch_size", "checkpoint_every", "eval_batch_size"):
+            self.require(getattr(self, name) >= 1, name, "at least 1")
+        for name in ("weight_decay", "warmup_epochs", "grad_clip", "early_stopping"):
+            self.require(getattr(self, name) >= 0, name, "at least 0")
+        self.require(self.lr > 0, "lr", "above 0")
+        self.require(0 <= self.min_lr_ratio <= 1, "min_lr_ratio", "in [0, 1]")
+        self.require(0 < self.val_fraction < 1, "val_fraction", "in (0, 1)")
 
 
 # The cpu preset departs from the paper's optimizer on purpose: ~60 epochs of 2,000 pairs are only ~480 steps, too
@@ -68,6 +62,5 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 
 
 def train_preset(name: str) -> TrainConfig:
-    if name not in TRAIN_PRESETS:
-        raise unknown_name("training preset", name, TRAIN_PRESETS)
-    return TRAIN_PRESETS[name]
+    """TRAIN_PRESETS[name] (TrainConfig.from_preset)."""
+    return TrainConfig.from_preset(TRAIN_PRESETS, name, "training preset")

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -74,20 +74,15 @@ class RimeConfig(ConfigDict):
     """Epochs without flipping at the start (flipping begins with the first epoch that starts after them); None uses
     the warm-up span, e.g. 3,000 epochs at the paper preset and 30% of the epochs at cpu and smoke."""
 
-    def __post_init__(self) -> None:
-        checks = {
-            "alpha": self.alpha >= 0,
-            "beta_start": self.beta_start >= 0,
-            "beta_end": self.beta_end >= 0,
-            "rho_rate": 0 < self.rho_rate <= 1,
-            "uncertainty": self.uncertainty in UNCERTAINTIES,
-            "uncertainty_cap": self.uncertainty_cap >= 0,
-            "flip_threshold": self.flip_threshold > 0,
-            "reference_len": self.reference_len >= 1,
-            "warmup_span": self.warmup_span is None or self.warmup_span >= 0,
-            "no_flip_epochs": self.no_flip_epochs is None or self.no_flip_epochs >= 0,
-        }
-        self.check_fields(checks)
+    choices: ClassVar[dict[str, Any]] = {"uncertainty": UNCERTAINTIES}
+
+    def validate(self) -> None:
+        for name in ("alpha", "beta_start", "beta_end", "uncertainty_cap", "warmup_span", "no_flip_epochs"):
+            value = getattr(self, name)
+            self.require(value is None or value >= 0, name, "at least 0")
+        self.require(0 < self.rho_rate <= 1, "rho_rate", "in (0, 1]")
+        self.require(self.flip_threshold > 0, "flip_threshold", "above 0")
+        self.require(self.reference_len >= 1, "reference_len", "at least 1")
 
 
 # ----------------------------------------------------------------------------- the discriminator's math
