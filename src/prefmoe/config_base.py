@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
-from prefmoe.errors import PrefMoEError, did_you_mean, unknown_name
+from prefmoe.errors import InvalidField, PrefMoEError, did_you_mean, unknown_name
 
 SCALAR_TYPES: tuple[type, ...] = (int, float, str, bool)
 """The field types a config file or a generated flag may set."""
@@ -117,8 +117,7 @@ class ConfigDict:
     def require(self, ok: bool, name: str, rule: str) -> None:
         """Raise PrefMoEError "Config: invalid name = value (name must be rule)" unless `ok`."""
         if not ok:
-            raise PrefMoEError(f"{type(self).__name__}: invalid {name} = {getattr(self, name)!r} ({name} must be "
-                               f"{rule})")
+            raise InvalidField(type(self).__name__, name, getattr(self, name), rule)
 
     @classmethod
     def field_choices(cls) -> dict[str, list[str]]:

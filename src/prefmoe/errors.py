@@ -14,6 +14,19 @@ class PrefMoEError(Exception):
     """
 
 
+class InvalidField(PrefMoEError):
+    """A config field holds a value its config refuses: "Config: invalid field = value (field must be rule)".
+
+    The CLI names the flag that set the field instead (`with_flag`)."""
+
+    def __init__(self, config: str, field: str, value: object, rule: str) -> None:
+        self.config, self.field, self.value, self.rule = config, field, value, rule
+        super().__init__(f"{config}: invalid {field} = {value!r} ({field} must be {rule})")
+
+    def with_flag(self, flag: str) -> str:
+        return f"{self.config}: invalid {self.field} = {self.value!r} ({flag} must be {self.rule})"
+
+
 def close_matches(name: str, choices: Iterable[str], n: int = 3, cutoff: float = 0.6) -> list[str]:
     """The choices closest to `name` (difflib's ratio, best first; none below `cutoff`)."""
     return difflib.get_close_matches(name, list(choices), n=n, cutoff=cutoff)

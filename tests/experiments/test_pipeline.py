@@ -94,9 +94,7 @@ def test_cli_run_with_an_unknown_model_exits_2_with_one_line(capsys):
 def test_every_run_flag_has_its_own_help_from_the_field_docstring():
     import dataclasses
 
-    from prefmoe.cli.run import _doc
-
-    helps = {f.name: _doc(f.name) for f in dataclasses.fields(PipelineConfig) if f.name != "task"}
+    helps = {f.name: PipelineConfig.field_doc(f.name) for f in dataclasses.fields(PipelineConfig) if f.name != "task"}
     assert all(helps.values()), [name for name, text in helps.items() if not text]
     assert len(set(helps.values())) == len(helps)
     assert "cuda" in helps["device"] and "threads" in helps["threads"]

@@ -10,10 +10,12 @@ from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
 WHATS = ("reward", "relabel", "iql", "all")
-PRESETS = ("smoke", "cpu", "paper")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from prefmoe.models.config import MODEL_PRESETS
+    from prefmoe.training.config import PRECISIONS
+
     p = sub.add_parser("bench", help="benchmarks: speed of training, relabeling and IQL against the machine's peak")
     bench_sub = p.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
     from prefmoe.cli.sweep import register_spec_runner
@@ -23,12 +25,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     sp = bench_sub.add_parser("speed", help="pairs/s, transitions/s, updates/s, GFLOP/s, fraction of peak, peak RSS")
     sp.add_argument("--what", default="reward", choices=WHATS, help="which workloads (default reward)")
-    sp.add_argument("--preset", default="cpu", choices=PRESETS, help="model preset the models are built at")
+    sp.add_argument("--preset", default="cpu", choices=tuple(MODEL_PRESETS),
+                    help="model preset the models are built at")
     sp.add_argument("--models", nargs="+", metavar="MODEL", help="reward models (default mr pt prefmmt prefmoe)")
     sp.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
     sp.add_argument("--repeats", type=int, default=5, metavar="R",
                     help="timed rounds per workload; medians are reported (default 5)")
-    sp.add_argument("--precision", nargs="+", default=["fp32"], choices=("fp32", "bf16"),
+    sp.add_argument("--precision", nargs="+", default=["fp32"], choices=PRECISIONS,
                     help="reward-training precisions; non-fp32 rows are keyed MODEL@bf16 (default fp32)")
     sp.add_argument("--json", action="store_true", help="print the report as JSON")
     sp.set_defaults(func=run_speed)
@@ -36,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_speed(args: argparse.Namespace) -> int:
     from prefmoe.bench.speed import REWARD_MODELS, bench_speed
-    from prefmoe.training.run import check_model
+    from prefmoe.models.registry import check_model
 
     set_threads(args.threads)
     if args.repeats < 1:

@@ -7,24 +7,30 @@ import os
 from pathlib import Path
 from typing import Any
 
+from prefmoe.cli.config_flags import add_config_flags, flag_values
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
 
-_METAWORLD_OPTIONS = ("episodes", "eps_max", "eps_min", "random_fraction", "action_noise_std")
-_LOCOMOTION_OPTIONS = ("total_steps", "random_steps", "eval_every", "eval_episodes", "hidden", "rollout_steps",
-                       "medium_threshold", "work_dir")
-_ANTMAZE_OPTIONS = ("preset", "controller_steps", "transitions", "action_noise", "hidden", "work_dir")
-_OPTIONS = {METAWORLD: _METAWORLD_OPTIONS, LOCOMOTION: _LOCOMOTION_OPTIONS, ANTMAZE: _ANTMAZE_OPTIONS}
-
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add this command to its group's subparsers."""
+    """Add this command to its group's subparsers (its flags come from the builders' configs, added when used)."""
     p = sub.add_parser(
         "build", help="build a task's dataset (MetaWorld scripted policies, or the D4RL recipe with SAC)",
         description="Build a task's offline dataset in D4RL's HDF5 layout. The same command and seed give the same "
                     "arrays. Locomotion and AntMaze builds train SAC in checkpointed chunks: rerun a killed build to "
-                    "resume.",
+                    "resume. Each size option sets that field of the domain's build config; unset, the preset's "
+                    "value is kept.",
+        populate=_add_arguments,
     )
+    p.set_defaults(func=run)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    from prefmoe.data.build_antmaze import PRESETS, AntMazeBuildConfig
+    from prefmoe.data.build_locomotion import LocomotionBuildConfig
+    from prefmoe.data.build_metaworld import MetaWorldBuildConfig
+    from prefmoe.data.sac_snapshots import SACTrainConfig
+
     p.add_argument("task", help="task name (`prefmoe tasks` lists them)")
     p.add_argument("--out", type=Path, help="output .hdf5 (default: the user cache, $PREFMOE_CACHE or "
                                             "~/.cache/prefmoe, keyed by task, recipe and seed)")
@@ -32,53 +38,53 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="rebuild even if the cached file exists")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when stderr is "
                                                               "not a terminal)")
-    mw = p.add_argument_group("MetaWorld size options")
-    mw.add_argument("--episodes", type=int, help="episodes of 500 steps (default 100)")
-    mw.add_argument("--eps-max", type=float, help="random-action probability of the noisiest episode (0.95)")
-    mw.add_argument("--eps-min", type=float, help="random-action probability of the cleanest episode (0)")
-    mw.add_argument("--random-fraction", type=float, help="share of fully random episodes (0; drawer-close 0.3)")
-    mw.add_argument("--action-noise-std", type=float, help="Gaussian action noise std (0.1)")
-    lo = p.add_argument_group("locomotion size options")
-    lo.add_argument("--total-steps", type=int, help="SAC environment steps of the whole run (400000)")
-    lo.add_argument("--random-steps", type=int, help="uniform random steps before learning (5000)")
-    lo.add_argument("--eval-every", type=int, help="steps per chunk: evaluation, snapshot, checkpoint (10000)")
-    lo.add_argument("--eval-episodes", type=int, help="episodes per evaluation (3)")
-    lo.add_argument("--hidden", help="hidden sizes of SAC's networks, e.g. 64,64 (default SB3's 256,256)")
-    lo.add_argument("--rollout-steps", type=int, help="transitions per policy rollout dataset (100000)")
-    lo.add_argument("--medium-threshold", type=float, help="evaluated return of the medium snapshot "
-                                                           "(hopper 1400, halfcheetah 4500, walker2d 1850)")
+    add_config_flags(p.add_argument_group("MetaWorld size options (MetaWorldBuildConfig)"), MetaWorldBuildConfig)
+    lo = p.add_argument_group("locomotion size options (SACTrainConfig, LocomotionBuildConfig)")
+    add_config_flags(lo, SACTrainConfig, rename={"net_arch": "hidden"}, metavar={"net_arch": "N,N"})
+    add_config_flags(lo, LocomotionBuildConfig)
     lo.add_argument("--work-dir", type=Path, help="training work folder (default: next to the output, shared by "
                                                   "the robot's variants; AntMaze: the folder of its work folders)")
     lo.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
                     help="continue the training run found in the work folder (default) or start it afresh")
     lo.add_argument("--threads", type=int, default=1, help="torch threads during the build (default 1)")
-    am = p.add_argument_group("AntMaze options (also --hidden, --work-dir, --resume, --threads)")
-    am.add_argument("--preset", choices=("smoke", "cpu", "paper"),
+    am = p.add_argument_group("AntMaze options (AntMazeBuildConfig; also --hidden, --work-dir, --resume, --threads)")
+    am.add_argument("--preset", choices=tuple(PRESETS),
                     help="budget: smoke (minutes), cpu (460k controller steps, 200k transitions; default), paper "
                          "(1M, 1M)")
-    am.add_argument("--controller-steps", type=int,
-                    help="SAC steps of the goal-reaching controller (more than a finished run extends it)")
-    am.add_argument("--transitions", type=int, help="transitions of play data (a multiple of 1000)")
-    am.add_argument("--action-noise", type=float, help="Gaussian noise std on the controller's actions (0.2)")
-    p.set_defaults(func=run)
+    am.add_argument("--controller-steps", type=int, metavar="N",
+                    help="SAC steps of the goal-reaching controller, its run's total_steps (more than a finished run "
+                         "extends it)")
+    add_config_flags(am, AntMazeBuildConfig)
+
+
+def _domain_options(args: argparse.Namespace) -> dict[str, set[str]]:
+    """The flags (dests) that apply to each domain's build."""
+    by_config: dict[str, set[str]] = {}
+    for flag in args.config_flags.values():
+        by_config.setdefault(flag.config.__name__, set()).add(flag.dest)
+    return {METAWORLD: by_config["MetaWorldBuildConfig"],
+            LOCOMOTION: by_config["SACTrainConfig"] | by_config["LocomotionBuildConfig"] | {"work_dir"},
+            ANTMAZE: by_config["AntMazeBuildConfig"] | {"preset", "controller_steps", "net_arch", "work_dir"}}
 
 
 def run(args: argparse.Namespace) -> int:
     spec = get_task(args.task)
     if spec.builder is None:
         raise PrefMoEError(f"task {spec.name}: {spec.builder_note or 'no dataset builder'}")
-    given = {k for names in _OPTIONS.values() for k in names if getattr(args, k) is not None}
-    foreign = given - set(_OPTIONS.get(spec.domain, ()))
+    options = _domain_options(args)
+    flags = {flag.dest: flag.flag for flag in args.config_flags.values()}
+    given = {k for names in options.values() for k in names if getattr(args, k) is not None}
+    foreign = given - options.get(spec.domain, set())
     if foreign:
-        names = ", ".join(sorted("--" + k.replace("_", "-") for k in foreign))
+        names = ", ".join(sorted(flags.get(k, "--" + k.replace("_", "-")) for k in foreign))
         raise PrefMoEError(f"task {spec.name}: {names} do not apply to {spec.domain} builds")
     if args.threads < 1:
         raise PrefMoEError(f"--threads must be at least 1, got {args.threads}")
     progress = not args.no_progress
     if spec.domain == METAWORLD:
-        from prefmoe.data.build_metaworld import build_metaworld, default_config
+        from prefmoe.data.build_metaworld import MetaWorldBuildConfig, build_metaworld, default_config
 
-        config: Any = default_config(spec.name, **{k: getattr(args, k) for k in _METAWORLD_OPTIONS})
+        config: Any = default_config(spec.name, **flag_values(args, MetaWorldBuildConfig))
         out = _output(args, spec.name, config.recipe_id())
         if out is None:
             return 0
@@ -87,23 +93,20 @@ def run(args: argparse.Namespace) -> int:
         from prefmoe.data.build_locomotion import LocomotionBuildConfig, build_locomotion
         from prefmoe.data.sac_snapshots import SACTrainConfig
 
-        train = {k: getattr(args, k) for k in ("total_steps", "random_steps", "eval_every", "eval_episodes")
-                 if getattr(args, k) is not None}
-        if args.hidden is not None:
-            train["net_arch"] = _hidden(args.hidden)
-        build = {k: getattr(args, k) for k in ("rollout_steps", "medium_threshold") if getattr(args, k) is not None}
-        config = LocomotionBuildConfig(train=SACTrainConfig(**train), **build)
+        config = LocomotionBuildConfig(train=SACTrainConfig(**flag_values(args, SACTrainConfig)),
+                                       **flag_values(args, LocomotionBuildConfig))
         out = _output(args, spec.name, config.recipe_id())
         if out is None:
             return 0
         build_locomotion(spec.name, out, config, seed=args.seed, work_dir=args.work_dir, resume=args.resume,
                          threads=args.threads, progress=progress)
     elif spec.domain == ANTMAZE:
-        from prefmoe.data.build_antmaze import build_antmaze, preset_config
+        from prefmoe.data.build_antmaze import AntMazeBuildConfig, build_antmaze, preset_config
+        from prefmoe.data.sac_snapshots import SACTrainConfig
 
         config = preset_config(args.preset or "cpu", controller_steps=args.controller_steps,
-                               transitions=args.transitions, action_noise=args.action_noise,
-                               net_arch=_hidden(args.hidden) if args.hidden is not None else None)
+                               net_arch=flag_values(args, SACTrainConfig).get("net_arch"),
+                               **flag_values(args, AntMazeBuildConfig))
         out = _output(args, spec.name, config.recipe_id())
         if out is None:
             return 0
@@ -128,16 +131,6 @@ def _output(args: argparse.Namespace, task: str, recipe_id: str) -> Path | None:
         print(f"{out}: already built (use --force to rebuild)")
         return None
     return out
-
-
-def _hidden(text: str) -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(s) for s in text.split(",") if s.strip())
-    except ValueError:
-        sizes = ()
-    if not sizes or min(sizes) < 1:
-        raise PrefMoEError(f"--hidden {text!r}: expected comma-separated positive sizes such as 64,64")
-    return sizes
 
 
 # Below this mean speed (m/s) towards the waypoints an AntMaze build says its controller failed.

@@ -6,15 +6,16 @@ import argparse
 
 import numpy as np
 
+from prefmoe.cli.config_flags import add_config_flags, flag_values
 from prefmoe.cli.dataset_arg import DATASET_HELP, open_dataset
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.aggregate import METHODS, aggregate
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import (
-    ASSIGNMENTS,
     PRESET_NOTES,
     PRESETS,
+    CrowdConfig,
     crowd_config,
     disagreement_sources,
     simulate_pool,
@@ -35,16 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="pool file to write")
     p.add_argument("--pairs", type=int, default=DEFAULT_N_PAIRS, help=f"pairs to sample (default {DEFAULT_N_PAIRS})")
     p.add_argument("--segment-len", type=int, default=50, help="segment length (default 50; the paper uses 200)")
-    p.add_argument("--annotators", type=int, default=None,
-                   help="crowd size (default 100); crowds nest: N annotators are the first N of any larger crowd, "
-                        "and label the same pairs")
-    p.add_argument("--seed", type=int, default=0, help="crowd seed: pairs, annotators, assignment, labels (default 0)")
     notes = "; ".join(f"{k}: {v}" for k, v in PRESET_NOTES.items()).replace("%", "%%")  # argparse formats %
     p.add_argument("--preset", choices=tuple(PRESETS), default="mixed", help=f"crowd preset (default mixed): {notes}")
-    p.add_argument("--assignment", choices=ASSIGNMENTS, default=None,
-                   help="random (default), by-content (annotators of one type see one return region) or "
-                        "by-feature (one region of the pair's mean first observation coordinate)")
-    p.add_argument("--redundancy", type=int, default=None, help="labels per pair by distinct annotators (default 1)")
+    add_config_flags(p.add_argument_group("crowd (CrowdConfig; unset: the preset's value)"), CrowdConfig,
+                     rename={"n_annotators": "annotators"})
     p.add_argument("--aggregate", choices=METHODS, default=None,
                    help="with --redundancy > 1: keep one aggregated label per pair")
     p.add_argument("--flip-rate", type=float, default=0.0,
@@ -70,8 +65,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise PrefMoEError(f"--pairs must be at least 1, got {args.pairs}")
     if not 0.0 <= args.flip_rate <= 1.0:
         raise PrefMoEError(f"--flip-rate must be in [0, 1], got {args.flip_rate}")
-    config = crowd_config(args.preset, n_annotators=args.annotators, seed=args.seed, assignment=args.assignment,
-                          redundancy=args.redundancy)
+    config = crowd_config(args.preset, **flag_values(args, CrowdConfig))
     if args.aggregate and config.redundancy < 2:
         raise PrefMoEError("--aggregate needs --redundancy of at least 2 (one label per pair has nothing to merge)")
     dataset = open_dataset(args.dataset)
@@ -80,7 +74,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.aggregate:
         pool = aggregate(pool, args.aggregate)
     if args.flip_rate > 0:
-        pool = flip_labels(pool, args.flip_rate, args.seed)
+        pool = flip_labels(pool, args.flip_rate, config.seed)
     pool.save(args.out)
     _report(args.out, pool, config.n_annotators)
     return 0

@@ -9,9 +9,10 @@ import sys
 from collections.abc import Sequence
 
 from prefmoe import __version__
+from prefmoe.cli.config_flags import flag_message
 from prefmoe.cli.parser import CLIParser
 from prefmoe.cli.threads import default_thread_environment
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import InvalidField, PrefMoEError
 
 # Command-group modules under prefmoe.cli, in the order `--help` lists them; each registers the command of its name.
 GROUPS = ("tasks", "data", "labels", "reward", "relabel", "policy", "run", "report", "bench")
@@ -40,6 +41,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
+    except InvalidField as exc:
+        print(f"prefmoe: error: {flag_message(args, exc)}", file=sys.stderr)
+        return 2
     except PrefMoEError as exc:
         print(f"prefmoe: error: {exc}", file=sys.stderr)
         return 2

@@ -9,15 +9,37 @@ parsers of the parent's type), so building the top-level parser with it is enoug
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from prefmoe.errors import did_you_mean
 
 
 class CLIParser(argparse.ArgumentParser):
+    """`populate`, when given, adds the parser's arguments the first time it parses or prints help: a command whose
+    flags come from configs in heavy modules (torch, the simulators) costs nothing to the commands beside it."""
+
+    def __init__(self, *args: Any, populate: Callable[[argparse.ArgumentParser], None] | None = None,
+                 **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._populate = populate
+
+    def _ready(self) -> None:
+        if self._populate is not None:
+            populate, self._populate = self._populate, None
+            populate(self)
+
+    def format_usage(self) -> str:
+        self._ready()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self._ready()
+        return super().format_help()
+
     def parse_known_args(self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
                          ) -> tuple[argparse.Namespace, list[str]]:
+        self._ready()
         if self._subparsers is None and args is not None:  # a leaf command: its unknown flags come first
             unknown = [a for a in self._long_options(args) if not self._known(a)]
             if unknown:

@@ -6,15 +6,14 @@ import argparse
 import json
 from pathlib import Path
 
+from prefmoe.cli.config_flags import add_config_flags, flag_values
 from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import EpisodeProgress, resume_hint, say, show_bars
 from prefmoe.cli.run_arg import policy_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
-from prefmoe.rl.algorithm import ALGORITHMS
-from prefmoe.rl.config import PRESETS, preset_config
+from prefmoe.rl.config import PRESETS, IQLConfig, preset_config
 from prefmoe.rl.policy_run import dataset_task, evaluate_run, resume_point, run_status, seed_run_dirs, train_policies
-from prefmoe.rl.reward_scaling import SCALINGS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,23 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the run directory (created; an interrupted run resumes); with --seeds, their parent")
     t.add_argument("--preset", choices=list(PRESETS), default="cpu",
                    help="smoke: 500 updates; cpu: 100k, 10 episodes every 10k, 50 at the end; paper: 1M (default cpu)")
-    t.add_argument("--steps", type=int, help="gradient updates (default: the preset's)")
-    t.add_argument("--algo", choices=list(ALGORITHMS), default="iql", help="iql (default) or bc")
+    t.add_argument("--task", help="the task, where the dataset's metadata does not name it")
     seeds = t.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
     seeds.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                        help="several seeds trained together as one batched model, into OUT/seed0, OUT/seed1, ... "
                             "(each a normal run directory)")
-    t.add_argument("--task", help="the task, where the dataset's metadata does not name it")
-    t.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    t.add_argument("--reward-scaling", choices=SCALINGS, default="corl",
-                   help="corl (default): r * horizon / return range, AntMaze r - 1; pt: plus 0.5 on locomotion")
-    t.add_argument("--no-normalize-states", action="store_true", help="train on raw observations")
-    t.add_argument("--eval-episodes", type=int, help="episodes per periodic evaluation (default: the preset's)")
-    t.add_argument("--final-episodes", type=int, help="episodes of the final evaluation (default: the preset's)")
-    t.add_argument("--compile", action="store_true",
-                   help="torch.compile the IQL update (the cpu and paper presets already do): 9-15%% more "
-                        "updates/s measured here, after a 10-60 s compilation")
+    # every IQLConfig field; unset, the preset's value is kept
+    add_config_flags(t.add_argument_group("IQL / BC (IQLConfig; unset: the preset's value)"), IQLConfig,
+                     rename={"final_eval_episodes": "final-episodes"}, into={"seed": seeds})
     t.add_argument("--threads", type=int, metavar="N", help=THREADS_HELP)
     add_logging_arguments(t, "also log the metrics.csv rows to OUT/tensorboard")
     t.add_argument("--quiet", action="store_true", help="no progress bar and no progress lines")
@@ -61,14 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     set_threads(args.threads)
+    given = flag_values(args, IQLConfig)  # checked before the dataset loads
+    configs = [preset_config(args.preset, **given)] if args.seeds is None else [
+        preset_config(args.preset, **{**given, "seed": seed}) for seed in args.seeds]
     dataset = open_dataset(args.dataset)
     task = dataset_task(dataset, args.task)
-    seeds = [args.seed] if args.seeds is None else args.seeds
-    configs = [preset_config(
-        args.preset, steps=args.steps, algo=args.algo, seed=seed, device=args.device,
-        reward_scaling=args.reward_scaling, normalize_states=False if args.no_normalize_states else None,
-        eval_episodes=args.eval_episodes, final_eval_episodes=args.final_episodes, compile=args.compile or None,
-    ) for seed in seeds]
+    seeds = [c.seed for c in configs]
     run_dirs = [Path(args.out)] if args.seeds is None else seed_run_dirs(args.out, seeds)
     before = [run_status(d) for d in run_dirs]
     for run_dir, status in zip(run_dirs, before, strict=True):

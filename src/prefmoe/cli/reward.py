@@ -7,6 +7,7 @@ import json
 import os
 from typing import Any
 
+from prefmoe.cli.config_flags import FLAGS_KEY, add_config_flags, flag_values
 from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import resume_hint, show_bars
@@ -14,41 +15,37 @@ from prefmoe.cli.run_arg import reward_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
-PRESETS = ("smoke", "cpu", "paper")
-MEMBERSHIP_FLAGS = ("membership_lr_scale", "membership_init", "membership_entropy")  # ModelConfig fields
-
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from prefmoe.models.config import ModelConfig
+    from prefmoe.models.config import MODEL_PRESETS, ModelConfig
+    from prefmoe.models.registry import model_names
+    from prefmoe.training.config import TrainConfig
+    from prefmoe.training.rime import RimeConfig
 
     p = sub.add_parser("reward", help="reward models: train on a preference pool, evaluate a run")
     reward_sub = p.add_subparsers(dest="reward_command", metavar="SUBCOMMAND")
     p.set_defaults(func=lambda args: p.print_help() or 0)
 
     tr = reward_sub.add_parser(
-        "train", help="train a reward model (rerunning on an existing RUN resumes it or reports it finished)")
+        "train", help="train a reward model (rerunning on an existing RUN resumes it or reports it finished)",
+        description="Train a reward model on a preference pool. The model and training flags override the "
+                    "preset's value of their config field (ModelConfig, TrainConfig, RimeConfig); unset, the preset's "
+                    "value (or the model's own default) is kept.")
     tr.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the offline dataset the pool indexes")
     tr.add_argument("--labels", required=True, metavar="POOL", help="preference pool file")
-    tr.add_argument("--model", required=True,
-                    help="registered reward model: mr, pt, prefmmt, prefmoe, prefmoe-uniform, prefmmt-wide, "
-                         "prefmoe-annotator, rime or mr-ensemble")
+    tr.add_argument("--model", required=True, help=f"registered reward model: {', '.join(model_names())}")
     tr.add_argument("--out", required=True, metavar="RUN", help="run directory (created; an existing one resumes)")
-    tr.add_argument("--preset", default="cpu", choices=PRESETS, help="model and training preset (default cpu)")
-    tr.add_argument("--experts", type=int, metavar="K", help="number of experts K (PrefMoE and prefmoe-uniform)")
-    tr.add_argument("--balance-coef", type=float, metavar="L", help="load-balance weight lambda (PrefMoE)")
-    for name in MEMBERSHIP_FLAGS:
-        tr.add_argument("--" + name.replace("_", "-"), type=float, metavar="X", help=ModelConfig.field_doc(name))
-    tr.add_argument("--rime-uncertainty", choices=("variance", "std"),
-                    help="RIME's uncertainty term U: the variance (default) or the std of the trusted divergences")
-    tr.add_argument("--epochs", type=int, metavar="N", help="override the preset's epochs")
-    tr.add_argument("--batch-size", type=int, metavar="B", help="override the preset's pairs per step")
-    tr.add_argument("--lr", type=float, help="override the preset's peak learning rate")
-    tr.add_argument("--early-stopping", type=int, metavar="N", help="stop after N epochs without a better val loss")
-    tr.add_argument("--precision", choices=("fp32", "bf16"),
-                    help="fp32 (default), or bf16 autocast for forward and loss with fp32 master weights")
+    tr.add_argument("--preset", default="cpu", choices=tuple(MODEL_PRESETS),
+                    help="model and training preset (default cpu)")
     tr.add_argument("--seed", type=int, default=0, help="seed of initialization, split and shuffling (default 0)")
     tr.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")
     tr.add_argument("--threads", type=int, metavar="N", help=f"{THREADS_HELP}; recorded in config.json")
+    # the membership table's size comes from the pool's annotators
+    add_config_flags(tr.add_argument_group("model (ModelConfig)"), ModelConfig, skip=SET_BY_THE_RUN,
+                     metavar={"experts": "K", "balance_coef": "L"})
+    add_config_flags(tr.add_argument_group("training (TrainConfig)"), TrainConfig)
+    add_config_flags(tr.add_argument_group("RIME's label filter (RimeConfig; the rime model only)"), RimeConfig,
+                     prefix="rime_")
     add_logging_arguments(tr, "also log every epoch's metrics to RUN/tensorboard")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -72,29 +69,31 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 
+SET_BY_THE_RUN = ("annotators",)
+"""ModelConfig fields without a flag: `train_reward_model` sets them from the pool."""
+
+
 def run_train(args: argparse.Namespace) -> int:
-    from prefmoe.training.run import check_model, train_reward_model
+    from prefmoe.models.config import ModelConfig
+    from prefmoe.training.config import TrainConfig
+    from prefmoe.training.rime import RimeConfig
+    from prefmoe.training.run import train_reward_model
     from prefmoe.training.run_dir import RunDir
 
-    check_model(args.model)
-    for flag in ("experts", "epochs", "batch_size"):
-        value = getattr(args, flag)
-        if value is not None and value < 1:
-            raise PrefMoEError(f"--{flag.replace('_', '-')} must be at least 1, got {value}")
+    # the configs are built (and checked) before anything is written; an invalid value names its flag
+    model_overrides, train_overrides = flag_values(args, ModelConfig), flag_values(args, TrainConfig)
+    filter_overrides = flag_values(args, RimeConfig)
     set_threads(args.threads)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise PrefMoEError(f"{args.out}: exists and is not a run directory")
     dataset = open_dataset(args.dataset)
-    wandb_config = {k: v for k, v in vars(args).items() if k not in ("func", "json", "quiet")}
+    wandb_config = {k: v for k, v in vars(args).items() if k not in ("func", "json", "quiet", FLAGS_KEY)}
     with resume_hint(lambda: RunDir(args.out).resume_point()), wandb_run(args, args.out, wandb_config) as wandb:
         result = train_reward_model(
             dataset, args.labels, model=args.model, preset=args.preset, out=args.out, seed=args.seed,
-            model_overrides={"experts": args.experts, "balance_coef": args.balance_coef,
-                             **{name: getattr(args, name) for name in MEMBERSHIP_FLAGS}},
-            train_overrides={"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
-                             "early_stopping": args.early_stopping, "precision": args.precision},
-            device=args.device, progress=show_bars(args.quiet), tensorboard=args.tensorboard,
-            filter_overrides={"uncertainty": args.rime_uncertainty}, wandb=wandb,
+            model_overrides=model_overrides, train_overrides=train_overrides, device=args.device,
+            progress=show_bars(args.quiet), tensorboard=args.tensorboard, filter_overrides=filter_overrides,
+            wandb=wandb,
         )
     s = result.summary
     if args.json:
@@ -113,15 +112,14 @@ def run_eval(args: argparse.Namespace) -> int:
     from prefmoe.prefs.pool import PreferencePool
     from prefmoe.training.metrics import evaluate_reward_model
     from prefmoe.training.run import load_reward_model
+    from prefmoe.training.run_dir import RunDir
 
     if args.shuffles < 0:
         raise PrefMoEError(f"--shuffles must be non-negative, got {args.shuffles}")
     args.run = reward_run(args.run)
-    model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
-    dataset = open_dataset(args.dataset if args.dataset is not None else config["dataset"])
-    if dataset.fingerprint() != config.get("dataset_fingerprint") or dataset.obs_dim != config.get("obs_dim"):
-        raise PrefMoEError(f"{dataset.source}: not the dataset run {args.run} trained on "
-                           f"(fingerprint {dataset.fingerprint()}, the run's {config.get('dataset_fingerprint')})")
+    trained_on = RunDir(args.run).read_config().get("dataset")
+    dataset = open_dataset(args.dataset if args.dataset is not None else str(trained_on))
+    model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device, dataset=dataset)
     pool = PreferencePool.load(args.labels, dataset)
     metrics = evaluate_reward_model(model, config, dataset, pool, n_shuffles=args.shuffles)
     metrics["run"] = str(args.run)

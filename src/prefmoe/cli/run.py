@@ -9,12 +9,12 @@ import os
 import sys
 from typing import Any
 
+from prefmoe.cli.config_flags import add_config_flags
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import resume_hint, say, show_bars
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from prefmoe.config_base import field_type
     from prefmoe.experiments.pipeline import PipelineConfig
 
     p = sub.add_parser(
@@ -26,14 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     defaults = PipelineConfig()
     # Every setting defaults to "not given" (SUPPRESS), so a flag overrides --config only where it was typed.
     p.add_argument("task", nargs="?", default=argparse.SUPPRESS, help=f"task name (default {defaults.task})")
-    for field in dataclasses.fields(PipelineConfig):
-        if field.name == "task":
-            continue
-        flag = "--" + field.name.replace("_", "-")
-        kind, _ = field_type(field)
-        default = getattr(defaults, field.name)
-        shown = "" if default is None else f" (default {default})"  # a None's meaning is in the docstring
-        p.add_argument(flag, type=kind, default=argparse.SUPPRESS, help=f"{_doc(field.name)}{shown}".replace("%", "%%"))
+    add_config_flags(p, PipelineConfig, skip=("task",), unset=argparse.SUPPRESS, shown=defaults)
     p.add_argument("--config", metavar="FILE",
                    help="settings from a JSON or YAML file (keys: the flags' names with underscores, e.g. "
                         "reward_epochs); flags given on the command line override it")
@@ -43,13 +36,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print result.json instead of the summary")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
-
-
-def _doc(name: str) -> str:
-    """The attribute docstring right below field `name` of PipelineConfig ("" where the field has none)."""
-    from prefmoe.experiments.pipeline import PipelineConfig
-
-    return PipelineConfig.field_doc(name)
 
 
 def run(args: argparse.Namespace) -> int:

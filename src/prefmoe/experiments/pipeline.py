@@ -41,6 +41,7 @@ from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, relabel_dataset
 from prefmoe.result_dict import ResultDict
+from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import preset_config
 from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
@@ -121,7 +122,7 @@ class PipelineConfig(ConfigDict):
     """Fields that act after the reward model's metrics: cells differing only in them share one reward model."""
 
     choices: ClassVar[dict[str, Any]] = {"model": lambda: [*model_names(), *REFERENCE_METHODS],
-                                         "preset": SEGMENT_LEN_PRESETS, "crowd": CROWD_PRESETS,
+                                         "preset": IQL_PRESETS, "crowd": CROWD_PRESETS,
                                          "assignment": ASSIGNMENTS, "stage": ("all", "reward"), "readout": READOUTS}
 
     def validate(self) -> None:

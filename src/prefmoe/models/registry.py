@@ -6,7 +6,7 @@ import importlib
 import pkgutil
 
 import prefmoe.models as _package
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import unknown_name
 from prefmoe.models.base import MODELS, RewardModel
 from prefmoe.models.config import ModelConfig
 
@@ -22,9 +22,14 @@ def model_names() -> list[str]:
     return sorted(MODELS)
 
 
+def check_model(name: str) -> None:
+    """Raise PrefMoEError, naming the closest registered reward model, unless `name` is one."""
+    names = model_names()
+    if name not in names:
+        raise unknown_name("reward model", name, names)
+
+
 def build_model(name: str, config: ModelConfig, obs_dim: int, act_dim: int) -> RewardModel:
     """The registered model `name` for observations of obs_dim and actions of act_dim; unknown names raise."""
-    _import_model_modules()
-    if name not in MODELS:
-        raise PrefMoEError(f"unknown reward model {name!r} (choose from {', '.join(sorted(MODELS))})")
+    check_model(name)
     return MODELS[name](config, obs_dim, act_dim)

@@ -8,7 +8,7 @@ import torch
 
 from prefmoe.errors import PrefMoEError
 from prefmoe.rl.bc import BehaviourCloning
-from prefmoe.rl.config import IQLConfig
+from prefmoe.rl.config import ALGOS, IQLConfig
 from prefmoe.rl.iql import IQL
 from prefmoe.rl.networks import GaussianActor
 from prefmoe.rl.replay import Batch
@@ -27,7 +27,7 @@ class OfflineAlgorithm(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
-ALGORITHMS: dict[str, type] = {"iql": IQL, "bc": BehaviourCloning}
+ALGORITHMS: dict[str, type] = dict(zip(ALGOS, (IQL, BehaviourCloning), strict=True))
 
 
 def make_algorithm(config: IQLConfig, obs_dim: int, act_dim: int, generator: torch.Generator,

@@ -10,6 +10,9 @@ from prefmoe.device import DEVICES
 from prefmoe.envs.tasks import TaskSpec
 from prefmoe.rl.reward_scaling import SCALINGS
 
+ALGOS = ("iql", "bc")
+"""The names of the offline algorithms (prefmoe.rl.algorithm.ALGORITHMS holds their classes under them)."""
+
 
 @dataclass(frozen=True)
 class IQLConfig(ConfigDict):
@@ -70,8 +73,7 @@ class IQLConfig(ConfigDict):
     uncompiled, with a warning, where compiling fails."""
 
 
-    choices: ClassVar[dict[str, Any]] = {"algo": lambda: _algorithm_names(), "reward_scaling": SCALINGS,
-                                         "device": DEVICES}
+    choices: ClassVar[dict[str, Any]] = {"algo": ALGOS, "reward_scaling": SCALINGS, "device": DEVICES}
 
     def validate(self) -> None:
         for name in ("steps", "batch_size", "hidden_dim", "n_hidden", "checkpoint_every", "log_every"):
@@ -84,12 +86,6 @@ class IQLConfig(ConfigDict):
         self.require(0 < self.polyak <= 1, "polyak", "in (0, 1]")
         self.require(self.expectile is None or 0 < self.expectile < 1, "expectile", "in (0, 1)")
         self.require(self.log_std_min < self.log_std_max, "log_std_min", "below log_std_max")
-
-
-def _algorithm_names() -> tuple[str, ...]:
-    from prefmoe.rl.algorithm import ALGORITHMS  # the registry imports this module, so it is read at check time
-
-    return tuple(ALGORITHMS)
 
 
 PRESETS: dict[str, IQLConfig] = {

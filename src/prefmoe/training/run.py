@@ -15,10 +15,10 @@ from prefmoe import __version__
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.device import resolve_device
-from prefmoe.errors import PrefMoEError, unknown_name
+from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import MODELS, RewardModel
 from prefmoe.models.config import ModelConfig, model_preset
-from prefmoe.models.registry import build_model, model_names
+from prefmoe.models.registry import build_model, check_model
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.config import TrainConfig, train_preset
@@ -68,13 +68,6 @@ def open_inputs(dataset: OfflineDataset | str | os.PathLike[str], pool: Preferen
         pool.validate(ds)
         return ds, pool
     return ds, PreferencePool.load(pool, ds)
-
-
-def check_model(model: str) -> None:
-    """Raise PrefMoEError, naming the closest registered reward model, unless `model` is one."""
-    names = model_names()
-    if model not in names:
-        raise unknown_name("reward model", model, names)
 
 
 def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrides: dict[str, Any] | None,
@@ -177,14 +170,21 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     return RunResult(run.path, config, summary, best, resumed, False)
 
 
-def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best", device: str = "cpu"
-                      ) -> tuple[RewardModel, dict[str, Any]]:
-    """(model in eval mode, resolved config) from a run directory's `best` (or `last`) checkpoint; no pickle."""
+def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best", device: str = "cpu",
+                      dataset: OfflineDataset | None = None) -> tuple[RewardModel, dict[str, Any]]:
+    """(model in eval mode, resolved config) from a run directory's `best` (or `last`) checkpoint; no pickle.
+
+    Given `dataset`, the run must have trained on it (same fingerprint and observation size): its metrics on
+    another dataset's pool would say nothing about the run."""
     run = RunDir(run_dir)
     config = run.read_config()
     if "model_config" not in config:
         raise PrefMoEError(f"{run.path}: not a reward-model run ({run.config_path.name} names no reward model; a "
                            "policy run is evaluated with `prefmoe policy eval`)")
+    if dataset is not None and (dataset.fingerprint() != config.get("dataset_fingerprint")
+                                or dataset.obs_dim != config.get("obs_dim")):
+        raise PrefMoEError(f"{dataset.source}: not the dataset run {run.path} trained on (fingerprint "
+                           f"{dataset.fingerprint()}, the run's {config.get('dataset_fingerprint')})")
     if checkpoint not in ("best", "last"):
         raise PrefMoEError(f"unknown checkpoint {checkpoint!r} (best or last)")
     if not (run.has_best() if checkpoint == "best" else run.has_last()):
