@@ -45,7 +45,10 @@ def register_spec_runner(bench_sub: argparse._SubParsersAction) -> None:
 
 def add_spec_arguments(p: argparse.ArgumentParser) -> None:
     """The sweep options, on a standalone parser or on a `bench` subcommand."""
-    p.add_argument("--preset", default="cpu", help="budget of every cell: smoke, cpu or paper (default cpu)")
+    from prefmoe.experiments.pipeline import PipelineConfig
+
+    choices = PipelineConfig.field_choices()
+    p.add_argument("--preset", default="cpu", choices=choices["preset"], help="budget of every cell (default cpu)")
     p.add_argument("--out", required=True, help="sweep folder (rerunning with the same folder resumes)")
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="run cells here one at a time, "
                    "or as Ray tasks (default local)")
@@ -53,7 +56,7 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tasks", nargs="+", default=None, help="keep only these tasks of the spec")
     p.add_argument("--seeds", nargs="+", type=int, default=None, help="run these seeds instead of the spec's")
     p.add_argument("--models", nargs="+", default=None, help="keep only these models of the spec")
-    p.add_argument("--stage", default=None, choices=("all", "reward"), help="`reward`: stop every cell after the "
+    p.add_argument("--stage", default=None, choices=choices["stage"], help="`reward`: stop every cell after the "
                    "reward model's metrics (default: the spec's, else all)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per cell, part of every cell's config "
                    "(and its Ray CPU request; default 1)")

@@ -137,7 +137,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     }
     filter_config = None
     if getattr(MODELS.get(model), "label_filter", None) is not None:
-        filter_config = RimeConfig(**{k: v for k, v in (filter_overrides or {}).items() if v is not None})
+        filter_config = RimeConfig().replace(**(filter_overrides or {}))
         config["label_filter_config"] = filter_config.to_dict()
     run = RunDir(out)
     if run.config_path.exists():
