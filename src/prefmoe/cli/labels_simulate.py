@@ -8,10 +8,10 @@ import numpy as np
 
 from prefmoe.cli.config_flags import add_config_flags, flag_values
 from prefmoe.cli.dataset_arg import DATASET_HELP, open_dataset
-from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.aggregate import METHODS, aggregate
 from prefmoe.prefs.corruption import flip_labels
+from prefmoe.prefs.criteria import CRITERIA
 from prefmoe.prefs.crowd import (
     PRESET_NOTES,
     PRESETS,
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--flip-rate", type=float, default=0.0,
                    help="then flip this fraction of the non-tie labels (seeded by --seed, flagged as corrupted)")
     p.add_argument("--sampling", choices=MODES, default="uniform", help="pair sampling (default uniform)")
-    p.add_argument("--domain", choices=(LOCOMOTION, METAWORLD, ANTMAZE), default=None,
+    p.add_argument("--domain", choices=tuple(CRITERIA), default=None,
                    help="criteria domain, when the dataset's env id does not tell")
     p.set_defaults(func=run_simulate)
 
