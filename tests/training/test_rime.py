@@ -33,8 +33,9 @@ from prefmoe.training.rime import (
 )
 from prefmoe.training.run import train_reward_model
 from prefmoe.training.run_dir import RunDir
-from prefmoe.training.trainer import Trainer, TrainerHook
+from prefmoe.training.trainer import TrainerHook
 from tests.conftest import make_dataset
+from tests.training.interrupt import Interrupt
 from tests.training.planted import action_sum_pool
 
 LN1000 = math.log(1000.0)
@@ -260,15 +261,6 @@ def test_an_invalid_rime_config_names_the_field() -> None:
 
 
 # ----------------------------------------------------------------------------- end to end
-class Interrupt(TrainerHook):
-    def __init__(self, after_epoch: int) -> None:
-        self.after_epoch = after_epoch
-
-    def on_epoch_end(self, trainer: Trainer, epoch: int, metrics: dict[str, float]) -> None:
-        if epoch == self.after_epoch:
-            raise KeyboardInterrupt
-
-
 @pytest.fixture
 def noisy():
     ds = make_dataset(n_episodes=8, length=40)

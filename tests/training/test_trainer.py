@@ -18,6 +18,7 @@ from prefmoe.training.run import load_reward_model, train_reward_model
 from prefmoe.training.run_dir import RunDir
 from prefmoe.training.trainer import Trainer, TrainerHook, evaluate_pairs, lr_at
 from tests.conftest import make_dataset
+from tests.training.interrupt import Interrupt
 from tests.training.planted import action_sum_pool
 
 EPOCHS = 4
@@ -42,15 +43,6 @@ def _train(data, out: Path, model: str = "pt", seed: int = 0, hooks=(), **train)
 
 def _learning_metrics(run_dir: Path) -> list[dict[str, float]]:
     return [{k: v for k, v in row.items() if not k.startswith("charts/")} for row in RunDir(run_dir).read_metrics()]
-
-
-class Interrupt(TrainerHook):
-    def __init__(self, after_epoch: int) -> None:
-        self.after_epoch = after_epoch
-
-    def on_epoch_end(self, trainer: Trainer, epoch: int, metrics: dict[str, float]) -> None:
-        if epoch == self.after_epoch:
-            raise KeyboardInterrupt
 
 
 def test_an_interrupted_run_resumes_to_the_same_metrics_and_weights_as_an_uninterrupted_one(data, tmp_path) -> None:
