@@ -136,3 +136,19 @@ def test_router_spec_crosses_the_router_variants_and_references_with_three_crowd
     shared = {c.cell_id for c in cells if c.config.crowd == "types" and c.config.model in ("prefmmt", "prefmoe",
                                                                                           "prefmoe-uniform")}
     assert len(shared) == 18 and shared <= models_ids
+
+
+def test_the_readout_and_stride_leave_the_ids_of_cells_that_read_no_window_unchanged():
+    def ids(model: str, **fields) -> str:
+        return resolve_cells(parse_spec({"defaults": {"task": "button-press", "model": model}, "grids": [{}]}),
+                             {"threads": 1, "device": "cpu", **fields})[0].cell_id
+
+    for model in ("mr", "rime", "oracle", "zero", "bc"):  # Markovian or no reward model: nothing to read out
+        assert ids(model) == ids(model, readout="window") == ids(model, relabel_stride=50)
+    for model in ("pt", "prefmoe"):
+        assert len({ids(model), ids(model, readout="window"), ids(model, relabel_stride=50)}) == 3
+    table1 = resolve_cells(load_spec("table1"), {"preset": "cpu", "threads": 1, "device": "cpu",
+                                                  "readout": "window"}, tasks=["button-press"], seeds=[0])
+    readout = {c.cell_id for c in resolve_cells(load_spec("readout"), {"preset": "cpu", "threads": 1,
+                                                                       "device": "cpu"}, tasks=["button-press"])}
+    assert {c.config.model for c in table1 if c.cell_id in readout} == {"mr", "oracle", "pt", "prefmmt", "prefmoe"}

@@ -21,6 +21,7 @@ from typing import Any
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
+from prefmoe.models.registry import is_markovian
 
 SPEC_KEYS = ("name", "description", "defaults", "grids", "seeds", "vary", "notes")
 REQUIRED_FIELDS = ("task", "model")  # every cell names them: a spec without them is not a default run
@@ -169,6 +170,10 @@ def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
         raise PrefMoEError(f"{source}: {exc}") from None
     task = config.task_spec()
     config = dataclasses.replace(config, task=task.name)  # aliases resolve to one id
+    if config.model in REFERENCE_METHODS or is_markovian(config.model):
+        # no window readout: the readout and stride settings are left at their defaults, so a sweep run with
+        # `--set readout=window` shares MR's and the references' cells with sweeps that never set it
+        config = dataclasses.replace(config, **PipelineConfig.later_fields)
     return Cell(cell_id=cell_id(config), config=config)
 
 
