@@ -26,7 +26,7 @@ def _write(root, ami_by_seed=(0.6, 0.3, 0.55)):
                               reward=_reward(val, 0.76))
                 write_json(root / "results" / f"{rec['cell_id']}.json", rec)
             block = {"population_accuracy": 0.63, "confident_share": 0.1 * (seed + 1), "ami_type": ami_by_seed[seed],
-                     "ami_type_null": {"null_p95": 0.4, "null_mean": 0.0, "p_value": 0.01},
+                     "ami_type_null": {"null_p95": 0.4, "null_mean": 0.0, "p_value": 0.01}, "ami_type_ceiling": 0.52,
                      "rewards": {"population": {"gt_accuracy": 0.95}, "expert-0": {"gt_accuracy": 0.4 + 0.1 * seed}}}
             rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, {"annotators": n},
                           reward=_reward(0.83, 0.95, block))
@@ -51,7 +51,9 @@ def test_ami_counts_only_the_seeds_above_the_permutation_null(tmp_path):
     assert abs(row.confident_share - 0.2) < 1e-9
     assert row.reward_gt_accuracy == pytest.approx({"population": 0.95, "expert-0": 0.5})
     md = "\n".join(annotator_markdown([row]))
-    assert "| 83.0 | 94.0 | 66% | 63.0 | 0.60, 0.30, 0.55 | 2 of 3 | 20.0 | population 95.0; expert-0 50.0 |" in md
+    assert row.ami_ceiling == pytest.approx(0.52)
+    assert ("| 83.0 | 94.0 | 66% | 63.0 | 0.60, 0.30, 0.55 | 0.52 | 2 of 3 | 20.0 | population 95.0; expert-0 50.0 |"
+            in md)
 
 
 def test_a_sweep_without_annotator_aware_cells_has_no_such_section(tmp_path):

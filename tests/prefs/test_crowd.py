@@ -14,9 +14,11 @@ from prefmoe.prefs.crowd import (
     build_annotators,
     crowd_config,
     disagreement_sources,
+    identifiable_groups,
     label_pairs,
     simulate_pool,
     subsample,
+    type_agreement,
     type_frequencies,
 )
 from prefmoe.prefs.pool import PreferencePool
@@ -240,3 +242,24 @@ def test_antmaze_crowd_ties_more_and_the_oracle_ties_exactly_with_the_teacher() 
     assert _agreement(oracle) == 1.0
     mixed = pool_stats(simulate_pool(maze, crowd_config("mixed", seed=18), 2000, 50))
     assert 0.13 <= mixed["tie_rate"] <= 0.25
+
+
+def test_type_agreement_tells_which_latent_types_the_labels_can_separate(toy) -> None:
+    pool = simulate_pool(toy, crowd_config("types", seed=2, redundancy=3), 400, 40)
+    agreement = type_agreement(pool, toy)
+    assert agreement.shape == (6, 6) and np.allclose(agreement, agreement.T) and np.allclose(np.diag(agreement), 1)
+    assert agreement.min() < 0.9  # strong styles: some types disagree on many pairs
+    no_style = simulate_pool(toy, crowd_config("types", seed=2, style_strength=0.0), 400, 40)
+    assert np.allclose(type_agreement(no_style, toy), 1.0)  # every type values the task alone: one group
+    assert identifiable_groups(type_agreement(no_style, toy)).tolist() == [0] * 6
+    with pytest.raises(PrefMoEError, match="not a simulated pool"):
+        type_agreement(dataclasses.replace(pool, metadata={}), toy)
+
+
+def test_identifiable_groups_join_types_that_agree_transitively() -> None:
+    a = np.eye(5)
+    a[0, 3] = a[3, 0] = 0.99
+    a[3, 4] = a[4, 3] = 0.985  # 0 ~ 3 ~ 4 (0 and 4 alone agree less: still one group)
+    a[1, 2] = a[2, 1] = 0.9
+    assert identifiable_groups(a).tolist() == [0, 1, 2, 0, 0]
+    assert identifiable_groups(a, threshold=0.9).tolist() == [0, 1, 1, 0, 0]

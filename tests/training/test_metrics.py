@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from prefmoe.prefs.crowd import crowd_config, identifiable_groups, simulate_pool, type_agreement
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.training.metrics import evaluate_reward_model, gt_accuracy
 from prefmoe.training.run import train_reward_model
 from tests.conftest import make_dataset
+from tests.prefs.toy_locomotion import make_locomotion_dataset
 from tests.training.planted import action_sum_pool
 
 
@@ -82,3 +84,14 @@ def test_accuracy_by_type_scores_each_types_non_tie_labels_against_their_ceiling
     assert out["0"] == {"n": 2, "accuracy": 0.5, "bayes_ceiling": pytest.approx(0.8)}
     assert out["1"] == {"n": 1, "accuracy": 1.0, "bayes_ceiling": pytest.approx(0.6)}
     assert set(out) == {"0", "1"}
+
+
+def test_an_annotator_models_eval_on_a_simulated_crowd_names_the_type_groups_and_the_ami_ceiling(tmp_path) -> None:
+    ds = make_locomotion_dataset(n_episodes=12, length=60, seed=0)
+    pool = simulate_pool(ds, crowd_config("types", n_annotators=8, seed=0), 150, 15)
+    run = train_reward_model(ds, pool, model="prefmoe-annotator", preset="smoke", out=tmp_path / "run",
+                             device="cpu", train_overrides={"epochs": 1})
+    a = evaluate_reward_model(run.model, run.config, ds, pool, n_shuffles=10)["annotators"]
+    groups = identifiable_groups(type_agreement(pool, ds))
+    assert a["type_groups"] == groups.tolist() and len(groups) == 6
+    assert 0.0 < a["ami_type_ceiling"] <= 1.0 and a["ami_group_null"] is not None

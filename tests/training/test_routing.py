@@ -72,6 +72,20 @@ def test_membership_report_reads_each_annotators_argmax_expert_against_its_type(
     assert report["annotators"][3] == {"id": 103, "type": 1, "expert": 1, "weight": pytest.approx(0.95)}
 
 
+def test_membership_report_measures_the_grouping_against_the_types_the_labels_can_tell_apart():
+    from prefmoe.training.routing import membership_report
+
+    types = np.arange(30) % 3  # types 0 and 2 label alike: groups [0, 1, 0]
+    expert = np.where(types == 1, 1, 0)  # a model that recovers the two groups exactly
+    q = np.eye(2)[expert] * 0.9 + 0.05
+    report = membership_report(np.arange(30), q, q.mean(0), types, n_shuffles=20, groups=np.array([0, 1, 0]))
+    assert report["ami_group"] == pytest.approx(1.0) and report["type_groups"] == [0, 1, 0]
+    assert report["ami_type"] == pytest.approx(report["ami_type_ceiling"])  # the most it can reach on this pool
+    assert 0.5 < report["ami_type_ceiling"] < 0.9  # two groups for three types: less than 1 whatever the model
+    plain = membership_report(np.arange(30), q, q.mean(0), types, n_shuffles=20)
+    assert "ami_type_ceiling" not in plain and plain["ami_type"] == report["ami_type"]
+
+
 def test_membership_report_leaves_annotators_of_unknown_type_out_of_the_ami_and_counts_unsure_ones():
     from prefmoe.training.routing import membership_report
 

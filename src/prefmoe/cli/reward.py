@@ -175,6 +175,9 @@ def format_metrics(m: dict[str, Any]) -> str:
         lines.append(f"  annotators: {a['n_annotators']} in the membership table; AMI(argmax membership, type) "
                      f"{f(a['ami_type'])}{extra}; confident {f(a['confident_share'])}; annotators per expert "
                      f"{a['expert_annotators']}")
+        if a.get("ami_type_ceiling") is not None:
+            lines.append(f"  the labels tell apart the type groups {a['type_groups']}: AMI ceiling "
+                         f"{f(a['ami_type_ceiling'])}, AMI(argmax membership, group) {f(a.get('ami_group'))}")
         lines.append(f"  accuracy with each label's annotator {f(m['val_accuracy'])}, with the population mixture "
                      f"{f(a['population_accuracy'])}")
         for name, r in a["rewards"].items():

@@ -44,6 +44,8 @@ class AnnotatorRow:
     ami_type: list[float] = field(default_factory=list)
     """Per seed: AMI between argmax membership and latent type (annotator level)."""
     ami_above_null: int = 0
+    ami_ceiling: float | None = None
+    """The AMI with the type of a model that recovers exactly the types the pool's labels can tell apart."""
     """Seeds whose AMI exceeds its permutation null's 95th percentile."""
     confident_share: float | None = None
     reward_gt_accuracy: dict[str, float] = field(default_factory=dict)
@@ -79,19 +81,22 @@ def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
         gap = "-" if r.gap_closed is None else f"{100 * r.gap_closed:.0f}%"
         ami = ", ".join(f"{a:.2f}" for a in r.ami_type) or "-"
         above = f"{r.ami_above_null} of {len(r.ami_type)}" if r.ami_type else "-"
+        ceiling = "-" if r.ami_ceiling is None else f"{r.ami_ceiling:.2f}"
         rewards = "; ".join(f"{k} {pct(v)}" for k, v in r.reward_gt_accuracy.items()) or pct(r.gt_accuracy)
         body.append([r.task, r.setting or "-", r.model, str(r.seeds), pct(r.val_accuracy), pct(r.bayes_ceiling),
-                     gap, pct(r.population_accuracy), ami, above, pct(r.confident_share), rewards])
+                     gap, pct(r.population_accuracy), ami, ceiling, above, pct(r.confident_share), rewards])
     return markdown_section(
         "Annotator-aware models",
         "Validation accuracy (an annotator-aware model predicts each label with its annotator's membership) "
         "against the Bayes ceiling of the same labels, the share of the gap between the best content-only "
         "model of the setting and the ceiling closed, the same model predicting every label with its "
         "population mixture, the AMI of each annotator's argmax membership with its latent type (per seed; "
-        "seeds above the permutation null's 95th percentile), the share of annotators with a membership of "
+        "seeds above the permutation null's 95th percentile) and the most it can reach on the pool (the AMI of "
+        "a model that recovers exactly the groups of types whose noiseless criteria prefer alike on 98% of the "
+        "pairs or more: types the labels cannot tell apart), the share of annotators with a membership of "
         "0.9 or more, and the task-reward accuracy of each relabeling reward. Means over seeds, in %.",
         ["task", "setting", "model", "seeds", "val accuracy", "Bayes ceiling", "gap closed", "population mixture",
-         "AMI with type", "above null", "confident", "task-reward accuracy"], body)
+         "AMI with type", "AMI ceiling", "above null", "confident", "task-reward accuracy"], body)
 
 
 def _entry(task: str, setting: str, model: str, rows: list[Row]) -> AnnotatorRow:
@@ -103,6 +108,7 @@ def _entry(task: str, setting: str, model: str, rows: list[Row]) -> AnnotatorRow
         return entry
     entry.population_accuracy = _mean(b.get("population_accuracy") for b in blocks)
     entry.confident_share = _mean(b.get("confident_share") for b in blocks)
+    entry.ami_ceiling = _mean(b.get("ami_type_ceiling") for b in blocks)
     for b in blocks:
         if b.get("ami_type") is None:
             continue

@@ -235,6 +235,13 @@ def pair_values(dataset: OfflineDataset, start0: np.ndarray, start1: np.ndarray,
 
 
 # ----------------------------------------------------------------------------- labeling
+def criteria_scale(totals: np.ndarray) -> np.ndarray:
+    """(K,) each criterion's std over the segments `totals` (N, K), 0 where it is constant: labels weigh every
+    criterion in units of its own spread, so weights are comparable (a constant one weighs nothing)."""
+    scale = totals.std(axis=0)
+    return np.where(scale < 1e-12, 0.0, scale)
+
+
 def _safe_std(x: np.ndarray) -> np.ndarray:
     s = x.std(axis=0)
     return np.where(s < 1e-12, 1.0, s)
@@ -256,11 +263,10 @@ def label_pairs(dataset: OfflineDataset, start0: np.ndarray, start1: np.ndarray,
     n_pairs = start0.shape[0]
     crit = segment_criteria(dataset, np.concatenate([start0, start1]), segment_len, domain)
     # each criterion in units of its std over the pool's segments, so weights are comparable; constant ones -> 0
-    totals = crit.totals  # (2P, K)
-    scale = totals.std(axis=0)
-    const = scale < 1e-12
+    scale = criteria_scale(crit.totals)
+    const = scale == 0.0
     scale = np.where(const, 1.0, scale)
-    z_undisc = np.where(const, 0.0, totals / scale)
+    z_undisc = np.where(const, 0.0, crit.totals / scale)
     z_disc = z_undisc if config.myopia == 1.0 else np.where(const, 0.0, crit.discounted(config.myopia) / scale)
     d_undisc = z_undisc[n_pairs:] - z_undisc[:n_pairs]  # (P, K) second minus first
     d_disc = z_disc[n_pairs:] - z_disc[:n_pairs]
@@ -393,18 +399,55 @@ def subsample(pool: PreferencePool, dataset: OfflineDataset, n_annotators: int) 
     The paper's 10 / 25 / 50 / 100 annotator ablation: the crowds are nested, so a smaller crowd holds fewer
     types, and each of its annotators labels more of the same pairs.
     """
-    crowd = dict(pool.metadata.get("crowd") or {})
-    if not crowd:
-        raise PrefMoEError(f"{pool.source}: not a simulated pool (no crowd configuration in its metadata)")
-    preset = crowd.pop("preset", None)
-    fields = {f.name for f in dataclasses.fields(CrowdConfig)}
-    config = CrowdConfig(**{k: v for k, v in crowd.items() if k in fields})
+    config, preset = pool_crowd(pool)
     config = dataclasses.replace(config, n_annotators=n_annotators, redundancy=min(config.redundancy, n_annotators))
     ids = pool.pair_ids()
     _, first = np.unique(ids, return_index=True)  # one row per pair, in pair-id order
     out = label_pairs(dataset, pool.start0[first], pool.start1[first], pool.segment_len, config,
                       domain=pool.metadata.get("domain"), preset=preset)
-    out.metadata["subsampled_from"] = {"source": pool.source, "n_annotators": crowd.get("n_annotators")}
+    out.metadata["subsampled_from"] = {"source": pool.source,
+                                       "n_annotators": (pool.metadata.get("crowd") or {}).get("n_annotators")}
     if "sampling" in pool.metadata:
         out.metadata["sampling"] = pool.metadata["sampling"]
     return out
+
+
+def pool_crowd(pool: PreferencePool) -> tuple[CrowdConfig, str | None]:
+    """The crowd configuration (and preset name) a simulated pool records; a pool that was not simulated raises."""
+    crowd = dict(pool.metadata.get("crowd") or {})
+    if not crowd:
+        raise PrefMoEError(f"{pool.source}: not a simulated pool (no crowd configuration in its metadata)")
+    preset = crowd.pop("preset", None)
+    fields = {f.name for f in dataclasses.fields(CrowdConfig)}
+    return CrowdConfig(**{k: v for k, v in crowd.items() if k in fields}), preset
+
+
+def type_agreement(pool: PreferencePool, dataset: OfflineDataset) -> np.ndarray:
+    """(T, T) share of the pool's pairs on which latent types i and j, judged by their noiseless criteria weights
+    (the type centroids, no spread, noise, myopia or ties), prefer the same segment; equal scores count as a third
+    answer. Types that agree on (nearly) every pair cannot be told apart from labels on this pool, whatever the
+    model (`identifiable_groups`). A pool that was not simulated raises."""
+    config, _ = pool_crowd(pool)
+    domain = pool.metadata.get("domain") or dataset_domain(dataset)
+    _, first = np.unique(pool.pair_ids(), return_index=True)
+    n = first.size
+    crit = segment_criteria(dataset, np.concatenate([pool.start0[first], pool.start1[first]]), pool.segment_len,
+                            domain)
+    recorded = pool.metadata.get("criteria_scale")  # the scale the labels were made with (const criteria as 1)
+    scale = np.asarray(recorded, dtype=np.float64) if recorded is not None else criteria_scale(crit.totals)
+    z = crit.totals / np.where(scale == 0.0, 1.0, scale)
+    utility = (z[n:] - z[:n]) @ type_centroids(config, len(crit.names)).T  # (P, T) second minus first
+    choice = np.where(np.abs(utility) < 1e-9, 0, np.sign(utility))
+    return (choice[:, :, None] == choice[:, None, :]).mean(axis=0)
+
+
+def identifiable_groups(agreement: np.ndarray, threshold: float = 0.98) -> np.ndarray:
+    """(T,) a group id per latent type: types joined (transitively) where they agree on at least `threshold` of the
+    pairs. The grouping a perfect annotator model could recover from the labels at best."""
+    t = agreement.shape[0]
+    group = np.arange(t)
+    for i in range(t):
+        for j in range(i + 1, t):
+            if agreement[i, j] >= threshold:
+                group[group == group[j]] = group[i]
+    return np.unique(group, return_inverse=True)[1].astype(np.int64)

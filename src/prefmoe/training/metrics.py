@@ -31,6 +31,7 @@ from scipy.stats import spearmanr
 
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.models.base import RewardModel
+from prefmoe.prefs.crowd import identifiable_groups, type_agreement
 from prefmoe.prefs.pool import TIE, PreferencePool
 from prefmoe.prefs.stats import pool_stats
 from prefmoe.training.batches import SegmentBank
@@ -103,7 +104,10 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
     if held is not None:
         ids, q, pi = held
         types = annotator_types(ids, whole.annotator, whole.annotator_type)
-        report = membership_report(ids, q, pi, types, n_shuffles, seed)
+        groups = None
+        if whole.metadata.get("crowd"):  # a simulated pool: which of its types the labels can tell apart
+            groups = identifiable_groups(type_agreement(whole, dataset))
+        report = membership_report(ids, q, pi, types, n_shuffles, seed, groups=groups)
         report["population_accuracy"] = _num(evaluate_pairs(model, bank.without_annotators(), labels,
                                                             batch_size).accuracy)
         report["by_type"] = accuracy_by_type(pe.logits, pool)

@@ -95,7 +95,8 @@ def annotator_types(ids: np.ndarray, annotator: np.ndarray | None, annotator_typ
 
 
 def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.ndarray, types: np.ndarray,
-                      n_shuffles: int = 200, seed: int = 0, confident: float = CONFIDENT) -> dict[str, Any]:
+                      n_shuffles: int = 200, seed: int = 0, confident: float = CONFIDENT,
+                      groups: np.ndarray | None = None) -> dict[str, Any]:
     """How an annotator-aware model spreads the annotators over its experts, and whether that follows their types.
 
     `memberships` (A, K) is q_a of each annotator id of `ids` (A,), `population` (K,) pi, `types` (A,) each
@@ -104,6 +105,11 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
     `confident_share` the share of annotators whose largest membership is at least `confident`;
     `expert_annotators` the annotators per argmax expert (an expert no annotator holds is unused);
     `annotators` each one's id, type, argmax expert and its weight.
+
+    With `groups` (a group id per latent type: the types the pool's labels can tell apart, `prefs.crowd.
+    identifiable_groups`), also `ami_type_ceiling`, the AMI with the types of a model that recovers every group
+    exactly (the most `ami_type` can reach on this pool), and `ami_group`, the AMI between the argmax experts and
+    the groups, with its null.
     """
     q = np.asarray(memberships, dtype=np.float64).reshape(-1, np.shape(population)[0])
     t = np.asarray(types)
@@ -112,6 +118,15 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
     stats = None
     if known.sum() >= 2 and np.unique(t[known]).size >= 2:
         stats = ami_with_null(choice[known], t[known], n_shuffles, seed)
+    grouped: dict[str, Any] = {}
+    if groups is not None and stats is not None:
+        g = np.asarray(groups)[t[known]]
+        grouped["type_groups"] = np.asarray(groups).tolist()
+        grouped["ami_type_ceiling"] = float(adjusted_mutual_info_score(t[known], g))
+        group_stats = ami_with_null(choice[known], g, n_shuffles, seed) if np.unique(g).size >= 2 else None
+        grouped["ami_group"] = None if group_stats is None else group_stats["ami"]
+        grouped["ami_group_null"] = (None if group_stats is None else
+                                     {k: v for k, v in group_stats.items() if k != "ami"})
     return {
         "n_annotators": int(q.shape[0]),
         "n_typed": int(known.sum()),
@@ -121,6 +136,7 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
         "confident_share": float(np.mean(q.max(axis=1) >= confident)) if q.size else None,
         "ami_type": None if stats is None else stats["ami"],
         "ami_type_null": None if stats is None else {k: v for k, v in stats.items() if k != "ami"},
+        **grouped,
         "annotators": [{"id": int(a), "type": int(t[i]), "expert": int(choice[i]), "weight": float(q[i].max())}
                        for i, a in enumerate(np.asarray(ids).tolist())],
     }
