@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -17,7 +18,11 @@ def make_env(task: TaskSpec, seed: int | None = None, **kwargs: Any) -> gym.Env:
     if task.domain == METAWORLD:
         import metaworld  # noqa: F401  (registers Meta-World/*)
 
-        return gym.make("Meta-World/MT1", env_name=task.env_id, seed=seed, **kwargs)
+        with warnings.catch_warnings():  # MetaWorld's observation space has dimensions with equal bounds, and
+            # gymnasium's passive checker says so at every creation: a property of the env, nothing to act on
+            warnings.filterwarnings("ignore", message=".*A Box observation space maximum and minimum values are "
+                                    "equal", category=UserWarning)
+            return gym.make("Meta-World/MT1", env_name=task.env_id, seed=seed, **kwargs)
     if task.domain == ANTMAZE:
         from gymnasium.wrappers import TimeLimit
 
