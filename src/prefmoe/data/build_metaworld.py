@@ -103,10 +103,8 @@ def collect_metaworld(task: str, config: MetaWorldBuildConfig, seed: int = 0, pr
 
     spec = _metaworld_task(task)
     with warnings.catch_warnings():
-        # Two third-party messages, neither about the data: MetaWorld's observations leave its declared observation
-        # space at reset (gymnasium's passive checker says so), and its scripted policies warn that their gains
-        # exceed the action clip at every step where they do (the env clips actions to [-1, 1], as intended)
-        warnings.filterwarnings("ignore", message=".*is not within the observation space", category=UserWarning)
+        # MetaWorld's scripted policies warn that their gains exceed the action clip at every step where they do
+        # (the env clips actions to [-1, 1], as intended): a third-party message, not about the data
         warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
         env = make_env(spec, seed=seed)
         env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)

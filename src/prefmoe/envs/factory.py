@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -18,11 +17,10 @@ def make_env(task: TaskSpec, seed: int | None = None, **kwargs: Any) -> gym.Env:
     if task.domain == METAWORLD:
         import metaworld  # noqa: F401  (registers Meta-World/*)
 
-        with warnings.catch_warnings():  # MetaWorld's observation space has dimensions with equal bounds, and
-            # gymnasium's passive checker says so at every creation: a property of the env, nothing to act on
-            warnings.filterwarnings("ignore", message=".*A Box observation space maximum and minimum values are "
-                                    "equal", category=UserWarning)
-            return gym.make("Meta-World/MT1", env_name=task.env_id, seed=seed, **kwargs)
+        # without gymnasium's passive checker: it only warns, at every creation and first reset, that MetaWorld's
+        # declared observation space has dimensions with equal bounds and that observations leave it (a property
+        # of the third-party env, nothing to act on; the checker changes no step)
+        return gym.make("Meta-World/MT1", env_name=task.env_id, seed=seed, disable_env_checker=True, **kwargs)
     if task.domain == ANTMAZE:
         from gymnasium.wrappers import TimeLimit
 
