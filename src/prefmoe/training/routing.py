@@ -46,6 +46,13 @@ def ami_with_null(assign: np.ndarray, truth: np.ndarray, n_shuffles: int = 200, 
     }
 
 
+def ami_fields(name: str, stats: dict[str, float] | None) -> dict[str, Any]:
+    """`ami_<name>` and `ami_<name>_null` (the null's mean, 95th percentile and p-value) of an `ami_with_null`
+    result, both None when there is none (too few labeled items or classes)."""
+    return {f"ami_{name}": None if stats is None else stats["ami"],
+            f"ami_{name}_null": None if stats is None else {k: v for k, v in stats.items() if k != "ami"}}
+
+
 def routing_report(pair_gates: np.ndarray, truths: dict[str, np.ndarray | None], n_shuffles: int = 200,
                    seed: int = 0) -> dict[str, Any]:
     """Utilization, entropy, mutual information and, per truth (e.g. `type`), the AMI of the pair's expert with it.
@@ -71,8 +78,7 @@ def routing_report(pair_gates: np.ndarray, truths: dict[str, np.ndarray | None],
             known = t >= 0 if np.issubdtype(t.dtype, np.integer) else np.isfinite(t.astype(np.float64))
             if known.sum() >= 2 and np.unique(t[known]).size >= 2:
                 stats = ami_with_null(experts[known], t[known].astype(np.int64), n_shuffles, seed)
-        out[f"ami_{name}"] = None if stats is None else stats["ami"]
-        out[f"ami_{name}_null"] = None if stats is None else {k: v for k, v in stats.items() if k != "ami"}
+        out.update(ami_fields(name, stats))
     types = truths.get("type")
     if types is not None:
         t = np.asarray(types)
@@ -123,10 +129,8 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
         g = np.asarray(groups)[t[known]]
         grouped["type_groups"] = np.asarray(groups).tolist()
         grouped["ami_type_ceiling"] = float(adjusted_mutual_info_score(t[known], g))
-        group_stats = ami_with_null(choice[known], g, n_shuffles, seed) if np.unique(g).size >= 2 else None
-        grouped["ami_group"] = None if group_stats is None else group_stats["ami"]
-        grouped["ami_group_null"] = (None if group_stats is None else
-                                     {k: v for k, v in group_stats.items() if k != "ami"})
+        grouped.update(ami_fields("group", ami_with_null(choice[known], g, n_shuffles, seed)
+                                  if np.unique(g).size >= 2 else None))
     return {
         "n_annotators": int(q.shape[0]),
         "n_typed": int(known.sum()),
@@ -134,8 +138,7 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
         "expert_annotators": np.bincount(choice, minlength=q.shape[1]).tolist(),
         "membership_entropy": float(entropy(q).mean()) if q.size else None,
         "confident_share": float(np.mean(q.max(axis=1) >= confident)) if q.size else None,
-        "ami_type": None if stats is None else stats["ami"],
-        "ami_type_null": None if stats is None else {k: v for k, v in stats.items() if k != "ami"},
+        **ami_fields("type", stats),
         **grouped,
         "annotators": [{"id": int(a), "type": int(t[i]), "expert": int(choice[i]), "weight": float(q[i].max())}
                        for i, a in enumerate(np.asarray(ids).tolist())],
