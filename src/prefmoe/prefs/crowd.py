@@ -399,14 +399,14 @@ def subsample(pool: PreferencePool, dataset: OfflineDataset, n_annotators: int) 
     The paper's 10 / 25 / 50 / 100 annotator ablation: the crowds are nested, so a smaller crowd holds fewer
     types, and each of its annotators labels more of the same pairs.
     """
-    config, preset = pool_crowd(pool)
-    config = dataclasses.replace(config, n_annotators=n_annotators, redundancy=min(config.redundancy, n_annotators))
+    original, preset = pool_crowd(pool)
+    config = dataclasses.replace(original, n_annotators=n_annotators,
+                                 redundancy=min(original.redundancy, n_annotators))
     ids = pool.pair_ids()
     _, first = np.unique(ids, return_index=True)  # one row per pair, in pair-id order
     out = label_pairs(dataset, pool.start0[first], pool.start1[first], pool.segment_len, config,
                       domain=pool.metadata.get("domain"), preset=preset)
-    out.metadata["subsampled_from"] = {"source": pool.source,
-                                       "n_annotators": (pool.metadata.get("crowd") or {}).get("n_annotators")}
+    out.metadata["subsampled_from"] = {"source": pool.source, "n_annotators": original.n_annotators}
     if "sampling" in pool.metadata:
         out.metadata["sampling"] = pool.metadata["sampling"]
     return out
