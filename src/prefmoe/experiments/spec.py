@@ -24,6 +24,8 @@ from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
 from prefmoe.models.registry import is_markovian
 
 SPEC_KEYS = ("name", "description", "defaults", "grids", "seeds", "vary", "notes")
+READOUT_FIELDS = ("readout", "relabel_stride")
+"""How a sequence model's window scores become per-step rewards: meaningless for a model that reads no window."""
 REQUIRED_FIELDS = ("task", "model")  # every cell names them: a spec without them is not a default run
 _FIELDS = {f.name: f for f in dataclasses.fields(PipelineConfig)}
 
@@ -173,7 +175,7 @@ def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
     if config.model in REFERENCE_METHODS or is_markovian(config.model):
         # no window readout: the readout and stride settings are left at their defaults, so a sweep run with
         # `--set readout=window` shares MR's and the references' cells with sweeps that never set it
-        config = dataclasses.replace(config, **PipelineConfig.later_fields)
+        config = dataclasses.replace(config, **{k: PipelineConfig.later_fields[k] for k in READOUT_FIELDS})
     return Cell(cell_id=cell_id(config), config=config)
 
 
