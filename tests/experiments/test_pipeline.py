@@ -73,6 +73,9 @@ def test_oracle_zero_and_bc_skip_the_reward_stages(button_press, tmp_path):
                               log=lambda _m: None, progress=False)
         assert set(result["stages"]) == {"policy"}
         assert result["eval"]["algo"] == ("bc" if model == "bc" else "iql")
+        trained = json.loads((tmp_path / model / "policy" / "config.json").read_text())["config"]
+        assert result["policy_config"] == trained  # the record says what the policy trained with
+        assert trained["steps"] == 20 and trained["algo"] == result["eval"]["algo"]
     policy = json.loads((tmp_path / "zero" / "policy" / "config.json").read_text())
     assert policy["reward_scaling"]["scale"] == 1.0  # IQL saw the constant reward, not the task's
     oracle = json.loads((tmp_path / "oracle" / "policy" / "config.json").read_text())

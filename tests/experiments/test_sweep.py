@@ -17,7 +17,7 @@ from prefmoe.data.locate import DataLocator, cache_path
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import sweep as sweep_module
-from prefmoe.experiments.pipeline import data_recipe
+from prefmoe.experiments.pipeline import data_recipe, policy_config
 from prefmoe.experiments.spec import load_spec, parse_spec, resolve_cells
 from prefmoe.experiments.sweep import load_records, run_sweep
 
@@ -296,6 +296,51 @@ def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_run
     assert json.loads((kept / "cells" / "config.json").read_text()) == {"made": "0ld0recipe"}
     assert any("set aside" in m and old.cell_id in m for m in messages)
     assert json.loads(layout.result(old.cell_id).read_text()) == _record(old)  # the rerun's record
+
+
+def _trained_with(cell, **changes) -> dict:
+    record = _record(cell)
+    now = policy_config(cell.config, get_task(cell.config.task)).to_dict()
+    record["result"]["policy_config"] = {**now, **changes}
+    return record
+
+
+def test_a_record_whose_policy_trained_with_other_preset_settings_is_set_aside_and_runs_again(tmp_path,
+                                                                                          monkeypatch):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "antmaze-medium-play", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"},
+                       "grids": [{"model": ["oracle", "zero", "bc", "mr"]}]})
+    changed, same, intervals, unjudged = resolve_cells(spec)
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    records = {changed: _trained_with(changed, steps=123, beta=1.5),  # a preset changed since it ran
+               same: _trained_with(same),
+               intervals: _trained_with(intervals, log_every=7, checkpoint_every=9),  # change no number
+               unjudged: _record(unjudged)}  # made before records carried the config: cannot be judged
+    for cell, record in records.items():
+        write_json(layout.result(cell.cell_id), record)
+        write_json(layout.cell_dir(cell.cell_id) / "config.json", {"cell": cell.cell_id})
+    problem = sweep_module.record_problem(records[changed], "results", changed)
+    assert problem is not None and "steps=123" in problem and "beta=1.5" in problem
+    assert [sweep_module.is_finished(layout, c) for c in (changed, same, intervals, unjudged)] == [False, True,
+                                                                                                   True, True]
+    assert [sweep_module.cell_state(layout, c) for c in (changed, same)] == ["stale", "done"]  # what --list says
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    monkeypatch.setattr(sweep_module, "missing_reason", lambda config, locator: None)
+    messages: list[str] = []
+    summary = run_sweep(spec, [changed, same, intervals, unjudged], tmp_path / "sw", _locator(tmp_path),
+                        progress=False, write=messages.append)
+    assert ran == [changed.cell_id] and summary.skipped == 3
+    [kept] = (tmp_path / "sw" / "stale").iterdir()
+    assert kept.name.startswith(f"{changed.cell_id}--policy-")
+    assert json.loads((kept / f"{changed.cell_id}.json").read_text()) == records[changed]
+    assert json.loads((kept / "cells" / "config.json").read_text()) == {"cell": changed.cell_id}
+    assert any("set aside" in m and "steps=123" in m for m in messages)
+    # a copy from another sweep is judged the same way: the stale record is not reused
+    other = sweep_module.SweepLayout(tmp_path / "other")
+    write_json(other.result(changed.cell_id), records[changed])
+    assert sweep_module.reuse_record(sweep_module.SweepLayout(tmp_path / "third"), changed, [other.root]) is None
 
 
 def test_table1_takes_its_reference_columns_from_the_headroom_sweep_without_running_them(tmp_path, monkeypatch):

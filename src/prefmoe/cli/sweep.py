@@ -83,7 +83,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     from prefmoe.data.locate import DataLocator
     from prefmoe.errors import PrefMoEError
     from prefmoe.experiments.spec import cell_labels, load_spec, parse_assignment, resolve_cells
-    from prefmoe.experiments.sweep import SweepLayout, is_finished, run_sweep
+    from prefmoe.experiments.sweep import SweepLayout, cell_state, run_sweep
 
     spec = load_spec(target)
     from prefmoe.device import resolve_device
@@ -100,9 +100,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
         layout = SweepLayout(Path(args.out))
         labels = cell_labels(cells)
         for cell in cells:
-            state = ("done" if is_finished(layout, cell) else
-                     "failed" if layout.failure(cell.cell_id).exists() else "todo")
-            print(f"{state:6s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip())
+            print(f"{cell_state(layout, cell):6s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip())
         return 0
     show = not args.quiet and sys.stderr.isatty()
     summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,

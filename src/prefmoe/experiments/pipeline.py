@@ -42,7 +42,7 @@ from prefmoe.prefs.stats import pool_stats
 from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, relabel_dataset
 from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import PRESETS as IQL_PRESETS
-from prefmoe.rl.config import preset_config
+from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
 from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
 from prefmoe.run_folder import RunFolder
@@ -182,6 +182,17 @@ def data_recipe(task: TaskSpec) -> str | None:
     """The recipe id of the dataset the pipeline builds for `task` on demand (MetaWorld: its preset in
     `build_metaworld.TASK_PRESETS`), or None for a task whose dataset must be found."""
     return metaworld_config(task.name).recipe_id() if task.builder == "metaworld" else None
+
+
+def policy_config(config: PipelineConfig, task: TaskSpec) -> IQLConfig:
+    """The IQL (BC for `bc`) config the cell's policy stage trains with under the current presets: the preset's
+    values, the cell's steps, seed and device, and the task's fields (`rl.config.resolve_config`).
+
+    The cell id hashes `config` only, so a preset changed later keeps the id; the sweep compares this with the
+    config a record was made with (`experiments.sweep.stale_settings`)."""
+    iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
+                        seed=config.seed, device=config.device)
+    return resolve_config(iql, task)
 
 
 def make_pool(config: PipelineConfig, task: TaskSpec, dataset: OfflineDataset) -> PreferencePool:
@@ -347,8 +358,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         policy_data = stages.run("relabel", relabeled, relabel_stage, load=lambda: load_dataset(relabeled))
         result["relabel"] = policy_data.metadata.get("relabel", {}).get("fidelity")
 
-    iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
-                        seed=config.seed, device=config.device)
+    iql = policy_config(config, task)
+    result["policy_config"] = iql.to_dict()  # what the policy trained with: a later preset change makes it stale
     policy_dir = root / POLICY_DIR
 
     def policy_outputs() -> dict[str, Any]:

@@ -181,16 +181,17 @@ def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
 
 def cell_id(config: PipelineConfig) -> str:
     """Readable prefix plus a hash of every field (thread count included): equal ids mean equal runs."""
-    return f"{config.task}--{config.model}--s{config.seed}--{_digest(config.to_dict())}"
+    return f"{config.task}--{config.model}--s{config.seed}--{digest(config.to_dict())}"
 
 
 def reward_id(config: PipelineConfig) -> str:
     """The id of the cell's pool and reward model: a hash of every field but the post-reward ones (readout, relabel
     stride, policy steps, stage), so cells that differ only in those share one reward model."""
-    return f"{config.task}--{config.model}--s{config.seed}--{_digest(config.reward_config())}"
+    return f"{config.task}--{config.model}--s{config.seed}--{digest(config.reward_config())}"
 
 
-def _digest(values: dict[str, Any]) -> str:
+def digest(values: dict[str, Any]) -> str:
+    """A 10-hex-digit hash of JSON-able `values` (key order does not matter): cell ids, reward ids, stale tags."""
     blob = json.dumps(values, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:10]
 

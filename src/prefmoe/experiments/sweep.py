@@ -13,8 +13,9 @@ Layout of a sweep folder:
                               sweep folder it was copied from (`--reuse`) instead of being run here
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
-    stale/<cell_id>--<recipe>/  a finished cell set aside because its task's dataset recipe changed since: its
-                              record and folder, kept (the cell runs again on the new data)
+    stale/<cell_id>--<tag>/   a finished cell set aside because its task's dataset recipe (tag: the old recipe)
+                              or its policy settings (tag: policy-<hash>) changed since: its record and folder,
+                              kept (the cell runs again under the current presets)
     .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
                               and locks stay out, the records and the cells' JSON, CSV and log files go in
 
@@ -30,8 +31,10 @@ Results that outlive a machine: commit the sweep folder (its .gitignore leaves o
 machine, `prefmoe bench SPEC --out FOLDER` with the same options reads `results/` and runs only the cells without a
 record; `prefmoe report FOLDER` needs nothing but the records. The cell ids include the thread count and the device,
 so a rerun with other `--threads` or on a GPU makes new cells instead of reusing these. They do not include the
-recipe of a dataset the pipeline builds on demand (MetaWorld's `TASK_PRESETS`), so a record names the file it used
-and a record made from another recipe than the task's preset now gives is stale: set aside, and the cell runs again.
+recipe of a dataset the pipeline builds on demand (MetaWorld's `TASK_PRESETS`) nor the preset values a cell leaves
+unset (IQL's steps, a task's beta), so a record names the file it used and the policy config it trained with, and
+a record made from another recipe, or with other policy settings, than the presets now give is stale: set aside, and
+the cell runs again. (The reward model's resolved config is checked when its run resumes, not for finished records.)
 """
 
 from __future__ import annotations
@@ -50,11 +53,13 @@ from prefmoe.device import machine_name
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock
-from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, data_recipe, run_pipeline
-from prefmoe.experiments.spec import Cell, Spec, reward_id
+from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, data_recipe, policy_config, run_pipeline
+from prefmoe.experiments.spec import Cell, Spec, digest, reward_id
 
 BACKENDS = ("local", "ray")
 RESULTS, FAILURES, MISSING, CELLS, REWARDS, STALE = "results", "failures", "missing", "cells", "rewards", "stale"
+UNCOMPARED_SETTINGS = ("log_every", "checkpoint_every")
+"""Policy config fields that change no number of a run (resumes after kill -9 give identical results)."""
 GITIGNORE = """# Written by prefmoe's sweep runner: records and the cells' small files stay, large files stay out.
 **/checkpoints/
 *.safetensors
@@ -85,8 +90,8 @@ class SweepLayout:
     def reward_dir(self, reward_id: str) -> Path:
         return self.root / REWARDS / reward_id
 
-    def stale_dir(self, cell_id: str, recipe: str) -> Path:
-        return self.root / STALE / f"{cell_id}--{recipe}"
+    def stale_dir(self, cell_id: str, tag: str) -> Path:
+        return self.root / STALE / f"{cell_id}--{tag}"
 
 
 @dataclass
@@ -144,11 +149,41 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -
         if not isinstance(result, dict) or not isinstance(result.get(needed), dict):
             return f"its result holds no {needed}"
         if cell is not None:
-            stale = stale_recipe(record, cell)
+            stale = stale_reason(record, cell)
             if stale is not None:
-                return (f"made from dataset recipe {stale}, but {cell.config.task}'s preset now builds "
-                        f"{data_recipe(get_task(cell.config.task))}")
+                return stale[1]
     return None
+
+
+def stale_reason(record: dict[str, Any], cell: Cell) -> tuple[str, str] | None:
+    """Why a finished record of `cell` no longer is the run the cell's config now makes, as (tag, words): its
+    dataset recipe (`stale_recipe`) or its policy settings (`stale_settings`) differ from what the current presets
+    give; None when neither does. The tag names the folder it is set aside in (`stale/<cell_id>--<tag>/`)."""
+    old = stale_recipe(record, cell)
+    if old is not None:
+        return old, (f"made from dataset recipe {old}, but {cell.config.task}'s preset now builds "
+                     f"{data_recipe(get_task(cell.config.task))}")
+    changed = stale_settings(record, cell)
+    if changed is not None:
+        was = ", ".join(f"{k}={a!r}" for k, (a, _) in changed.items())
+        now = ", ".join(f"{k}={b!r}" for k, (_, b) in changed.items())
+        tag = f"policy-{digest(record['result']['policy_config'])}"
+        return tag, f"its policy trained with {was}, but the presets now give {now}"
+    return None
+
+
+def stale_settings(record: dict[str, Any], cell: Cell) -> dict[str, tuple[Any, Any]] | None:
+    """The policy settings (field: (the record's, the current)) in which the IQL or BC config a finished record
+    trained with (`result.policy_config`) differs from what the presets now give the cell
+    (`pipeline.policy_config`); None when none differs, for a reward-stage cell, or for a record made before
+    records carried the config (it cannot be judged). Logging and checkpoint intervals change no number and are
+    not compared."""
+    used = record["result"].get("policy_config")
+    if not isinstance(used, dict) or (cell.config.stage or "all") == "reward":
+        return None
+    now = policy_config(cell.config, get_task(cell.config.task)).to_dict()
+    changed = {k: (used.get(k), v) for k, v in now.items() if k not in UNCOMPARED_SETTINGS and used.get(k) != v}
+    return changed or None
 
 
 def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
@@ -168,8 +203,8 @@ def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
 
 
 def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None]) -> None:
-    """Move a stale record of `cell` and its folder to `stale/<cell_id>--<old recipe>/`, so the cell runs again
-    on its task's current dataset in a fresh folder (nothing is deleted)."""
+    """Move a stale record of `cell` and its folder to `stale/<cell_id>--<tag>/` (`stale_reason`), so the cell
+    runs again, on its task's current dataset and settings, in a fresh folder (nothing is deleted)."""
     path = layout.result(cell.cell_id)
     try:
         record = read_json(path)
@@ -177,20 +212,20 @@ def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None
         return
     if record_problem(record, RESULTS) is not None:
         return
-    old = stale_recipe(record, cell)
-    if old is None:
+    stale = stale_reason(record, cell)
+    if stale is None:
         return
-    target = layout.stale_dir(cell.cell_id, old)
+    tag, why = stale
+    target = layout.stale_dir(cell.cell_id, tag)
     n = 1
-    while target.exists():  # set aside before with the same recipe: keep both
+    while target.exists():  # set aside before for the same reason: keep both
         n += 1
-        target = layout.stale_dir(cell.cell_id, f"{old}-{n}")
+        target = layout.stale_dir(cell.cell_id, f"{tag}-{n}")
     target.mkdir(parents=True)
     path.replace(target / path.name)
     if layout.cell_dir(cell.cell_id).is_dir():
         layout.cell_dir(cell.cell_id).replace(target / CELLS)
-    write(f"[sweep] {cell.cell_id}: its record was made from dataset recipe {old}; set aside in {target}, the "
-          "cell runs again on the task's current dataset")
+    write(f"[sweep] {cell.cell_id}: {why}; set aside in {target}, the cell runs again")
 
 
 def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | None = None) -> bool:
@@ -206,6 +241,19 @@ def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | 
     if problem is not None and write is not None:
         write(f"[sweep] {path}: {problem}; running the cell again")
     return problem is None
+
+
+def cell_state(layout: SweepLayout, cell: Cell) -> str:
+    """`done`, `stale` (a finished record the next run sets aside: `stale_reason`), `failed` or `todo`."""
+    if is_finished(layout, cell):
+        return "done"
+    try:
+        record = read_json(layout.result(cell.cell_id))
+    except PrefMoEError:
+        record = None
+    if record is not None and record_problem(record) is None and stale_reason(record, cell) is not None:
+        return "stale"
+    return "failed" if layout.failure(cell.cell_id).exists() else "todo"
 
 
 def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[str, Any]:
