@@ -101,6 +101,16 @@ def test_rime_uncertainty_choice_is_recorded_and_a_resume_with_another_is_refuse
     assert "label_filter_config" in capsys.readouterr().err
 
 
+def test_rime_flags_for_a_model_without_the_label_filter_exit_2_before_anything_is_written(files, tmp_path,
+                                                                                          capsys) -> None:
+    data, pool = files
+    run = tmp_path / "mr"
+    assert main(_train_args(data, pool, run, "--model", "mr", "--epochs", "1", "--rime-alpha", "0.3")) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "rime_alpha" in err and "mr has none" in err
+    assert not run.exists()
+
+
 def test_the_eval_text_names_the_ceiling_an_expectation_on_the_evaluated_labels_with_its_range() -> None:
     from prefmoe.cli.reward import ceiling_text
 

@@ -109,6 +109,11 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     {"experts": 2} or {"epochs": 10}. `tensorboard` also logs every epoch's metrics to `out/tensorboard`, `wandb`
     to that W&B run (prefmoe.training.scalar_log).
     """
+    check_model(model)
+    label_filter = getattr(MODELS[model], "label_filter", None)
+    if filter_overrides and label_filter is None:  # settings that would be silently ignored
+        raise PrefMoEError(f"RIME label-filter settings ({', '.join(f'rime_{k}' for k in sorted(filter_overrides))}) "
+                           f"apply only to a model with a label filter (rime); {model} has none")
     ds, pl = open_inputs(dataset, pool)
     _, tcfg = resolve_configs(model, preset, pl, model_overrides, train_overrides)
     train_pool, val_pool = pl.split(tcfg.val_fraction, seed)
@@ -136,7 +141,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
         "prefmoe_version": __version__,
     }
     filter_config = None
-    if getattr(MODELS.get(model), "label_filter", None) is not None:
+    if label_filter is not None:
         filter_config = RimeConfig().replace(**(filter_overrides or {}))
         config["label_filter_config"] = filter_config.to_dict()
     run = RunDir(out)
