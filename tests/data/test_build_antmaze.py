@@ -28,7 +28,7 @@ from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import load_hdf5
 from prefmoe.data.sac_snapshots import SACTrainConfig, TrainingRun
 from prefmoe.data.summary import summarize
-from prefmoe.envs.antmaze import GOAL_RADIUS, MAZES, get_maze
+from prefmoe.envs.antmaze import GOAL_RADIUS, get_maze
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.criteria import CRITERIA, dataset_domain, segment_criteria
 
@@ -137,7 +137,7 @@ def test_a_flip_restarts_the_play_after_the_ant_has_lain_on_its_back(lie: int | 
 
 def test_rewards_are_d4rls_evaluation_goal_indicator_of_the_next_state(built: Path) -> None:
     ds = load_hdf5(built)
-    maze = MAZES["medium"]
+    maze = get_maze("medium")
     near = np.linalg.norm(ds.next_observations[:, :2] - maze.cell_xy(maze.goal_cell), axis=1) <= GOAL_RADIUS
     np.testing.assert_array_equal(ds.rewards, near.astype(np.float32))
     np.testing.assert_array_equal(ds.infos["success"], near)
@@ -164,7 +164,7 @@ class _PassesTheGoal:
 
 @pytest.mark.parametrize("goal_terminals", [True, False])
 def test_goal_steps_are_terminals_as_in_d4rl_and_the_episode_runs_on(goal_terminals: bool) -> None:
-    maze = MAZES["medium"]
+    maze = get_maze("medium")
     config = AntMazeBuildConfig(transitions=10, episode_steps=10, goal_terminals=goal_terminals)
     out = play_episode(_PassesTheGoal(maze.cell_xy(maze.goal_cell)), _StandStill(), maze, config, 0, 0)
     assert np.flatnonzero(out["rewards"]).tolist() == [3, 4, 5]  # the next state is on the goal
@@ -177,7 +177,7 @@ def test_goal_steps_are_terminals_as_in_d4rl_and_the_episode_runs_on(goal_termin
 
 def test_goal_info_holds_the_commanded_play_goal(built: Path) -> None:
     ds = load_hdf5(built)
-    maze = MAZES["medium"]
+    maze = get_maze("medium")
     cells = {maze.xy_cell(g) for g in ds.infos["goal"]}
     assert cells <= set(maze.play_goal_cells)
     for i in range(ds.n_episodes):
@@ -213,7 +213,7 @@ class _StandStill:
 
 @pytest.mark.parametrize("recommand", [True, False])
 def test_reaching_the_commanded_goal_commands_another_goal_cell(recommand: bool) -> None:
-    maze = MAZES["large"]
+    maze = get_maze("large")
     env = _ReachAtStep3()
     config = AntMazeBuildConfig(transitions=1000, episode_steps=10, new_goal_on_reach=recommand)
     ep = play_episode(env, _StandStill(), maze, config, seed=0, episode=0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from prefmoe.envs.antmaze import GOAL_RADIUS, MAZES, D4RLAntMaze, get_maze, maze_of_task
+from prefmoe.envs.antmaze import GOAL_RADIUS, D4RLAntMaze, get_maze, maze_of_task
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
@@ -54,13 +54,13 @@ def test_layouts_are_d4rls_with_its_reset_and_play_goal_cells(name: str, d4rl: s
 
 
 def test_evaluation_cells_are_d4rls() -> None:
-    assert (MAZES["medium"].start_cell, MAZES["medium"].goal_cell) == ((1, 1), (6, 6))
-    assert (MAZES["large"].start_cell, MAZES["large"].goal_cell) == ((1, 1), (7, 9))
-    assert maze_of_task("antmaze-large-play") is MAZES["large"]
+    assert (get_maze("medium").start_cell, get_maze("medium").goal_cell) == ((1, 1), (6, 6))
+    assert (get_maze("large").start_cell, get_maze("large").goal_cell) == ((1, 1), (7, 9))
+    assert maze_of_task("antmaze-large-play") is get_maze("large")
 
 
 def test_d4rl_frame_puts_the_start_cell_at_the_origin_and_rows_along_y() -> None:
-    m = MAZES["large"]
+    m = get_maze("large")
     np.testing.assert_allclose(m.d4rl_xy(m.cell_xy((1, 1))), [0.0, 0.0])
     np.testing.assert_allclose(m.d4rl_xy(m.cell_xy(m.goal_cell)), [32.0, 24.0])  # D4RL: (4 col - 4, 4 row - 4)
     for cell in m.free_cells:
@@ -153,7 +153,7 @@ def test_goal_noise_jitters_the_goal_within_its_cell() -> None:
 
 
 def test_planner_walks_a_shortest_path_of_free_neighbours() -> None:
-    maze = MAZES["medium"]
+    maze = get_maze("medium")
     cell, path = maze.start_cell, [maze.start_cell]
     while cell != maze.goal_cell:
         nxt = maze.next_cell(cell, maze.goal_cell)
@@ -162,7 +162,7 @@ def test_planner_walks_a_shortest_path_of_free_neighbours() -> None:
         path.append(cell)
     assert len(path) - 1 == 10  # (1,1) (2,1) (2,2) (3,2) (3,3) (3,4) (4,4) (4,5) (4,6) (5,6) (6,6)
     assert [maze.cells_between(c, maze.goal_cell) for c in path] == list(range(10, -1, -1))
-    assert MAZES["large"].cells_between(MAZES["large"].start_cell, MAZES["large"].goal_cell) == 14
+    assert get_maze("large").cells_between(get_maze("large").start_cell, get_maze("large").goal_cell) == 14
     goal = maze.cell_xy(maze.goal_cell) + 0.7
     np.testing.assert_allclose(maze.waypoint(maze.cell_xy((5, 6)), goal), maze.cell_xy((6, 6)))
     np.testing.assert_allclose(maze.waypoint(maze.cell_xy((6, 6)) - 0.5, goal), goal)  # own cell: the goal itself

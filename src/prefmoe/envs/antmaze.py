@@ -161,7 +161,10 @@ def _layout(grid: list[list[Any]]) -> tuple[tuple[int, ...], ...]:
     return tuple(tuple(1 if v == 1 else 0 for v in row) for row in grid)
 
 
-def _build_mazes() -> dict[str, Maze]:
+@functools.cache
+def mazes() -> dict[str, Maze]:
+    """D4RL's two mazes by name, read from gymnasium-robotics' maps on first use (importing gymnasium-robotics
+    prints a notice about its Adroit environments on stderr, so commands that never touch a maze do not)."""
     from gymnasium_robotics.envs.maze import maps
 
     return {
@@ -172,13 +175,10 @@ def _build_mazes() -> dict[str, Maze]:
     }
 
 
-MAZES: dict[str, Maze] = _build_mazes()
-
-
 def get_maze(name: str) -> Maze:
-    if name not in MAZES:
-        raise PrefMoEError(f"unknown maze {name!r}; known: {', '.join(MAZES)}")
-    return MAZES[name]
+    if name not in mazes():
+        raise PrefMoEError(f"unknown maze {name!r}; known: {', '.join(mazes())}")
+    return mazes()[name]
 
 
 def maze_of_task(task_name: str) -> Maze:
