@@ -126,6 +126,17 @@ def test_bench_spec_command_lists_cells_with_their_state(button_press, tmp_path,
     assert len(lines) == 2 and all(line.startswith("todo") for line in lines)
 
 
+def test_bench_list_says_missing_for_a_cell_whose_dataset_is_not_here(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PREFMOE_DATA", str(tmp_path / "empty"))
+    monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps({"defaults": {"task": "hopper-medium-replay", "threads": 1, "device": "cpu"},
+                                "grids": [{"model": ["mr", "bc"]}]}))
+    assert run_spec_command(str(path), ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("missing") for line in lines)
+
+
 def test_bench_spec_command_runs_a_spec_file_and_a_second_call_reruns_nothing(button_press, tmp_path, capsys,
                                                                              monkeypatch):
     monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))

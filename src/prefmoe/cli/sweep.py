@@ -99,8 +99,9 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     if args.list:
         layout = SweepLayout(Path(args.out))
         labels = cell_labels(cells)
+        locator = DataLocator.from_env(os.environ)
         for cell in cells:
-            print(f"{cell_state(layout, cell):6s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip())
+            print(f"{cell_state(layout, cell, locator):7s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip())
         return 0
     show = not args.quiet and sys.stderr.isatty()
     summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,

@@ -243,8 +243,9 @@ def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | 
     return problem is None
 
 
-def cell_state(layout: SweepLayout, cell: Cell) -> str:
-    """`done`, `stale` (a finished record the next run sets aside: `stale_reason`), `failed` or `todo`."""
+def cell_state(layout: SweepLayout, cell: Cell, locator: DataLocator | None = None) -> str:
+    """`done`, `stale` (a finished record the next run sets aside: `stale_reason`), `missing` (no dataset through
+    `locator`, when given), `failed` or `todo`."""
     if is_finished(layout, cell):
         return "done"
     try:
@@ -253,6 +254,8 @@ def cell_state(layout: SweepLayout, cell: Cell) -> str:
         record = None
     if record is not None and record_problem(record) is None and stale_reason(record, cell) is not None:
         return "stale"
+    if locator is not None and missing_reason(cell.config, locator) is not None:
+        return "missing"
     return "failed" if layout.failure(cell.cell_id).exists() else "todo"
 
 
