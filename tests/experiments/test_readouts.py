@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from prefmoe.experiments.readouts import readout_rows
@@ -27,3 +29,14 @@ def test_a_sweep_that_does_not_vary_the_readout_has_no_readout_section(tmp_path)
 def test_the_report_of_a_readout_sweep_has_the_readout_table(tmp_path):
     md = write_report(write_readout_sweep(tmp_path / "s"), tmp_path / "r", plots=False)["report.md"].read_text()
     assert "## Readouts" in md and "| button-press | prefmoe | window | 3 | 71.0" in md and "+31.0 (3)" in md
+
+
+def test_the_readout_varies_when_the_last_records_leave_the_field_out_as_the_pipeline_writes_them(tmp_path):
+    root = write_readout_sweep(tmp_path)
+    for path in (root / "results").glob("*.json"):
+        record = json.loads(path.read_text())
+        if record["config"].get("readout") == "last":  # a later field at its default is not written
+            del record["config"]["readout"]
+            path.write_text(json.dumps(record))
+    rows = {(r.model, r.readout): r for r in readout_rows(load_sweep(root))}
+    assert rows[("prefmoe", "window")].diff == pytest.approx(31.0) and rows[("prefmoe", "last")].score.seeds == 3

@@ -129,7 +129,9 @@ def load_sweep(root: str | Path) -> SweepData:
     records = done + others
     if not records:
         raise PrefMoEError(f"{root}: the sweep folder holds no records yet")
-    varying = sorted(k for k in records[0]["config"]
+    # every record's keys: a later field at its default is left out of the configs that predate it or keep it
+    keys = {k for r in records for k in r["config"]}
+    varying = sorted(k for k in keys
                      if k not in NOT_COLUMNS and len({json.dumps(r["config"].get(k)) for r in records}) > 1)
     rows = []
     for rec in records:
