@@ -246,12 +246,12 @@ def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | 
 def cell_state(layout: SweepLayout, cell: Cell, locator: DataLocator | None = None) -> str:
     """`done`, `stale` (a finished record the next run sets aside: `stale_reason`), `missing` (no dataset through
     `locator`, when given), `failed` or `todo`."""
-    if is_finished(layout, cell):
-        return "done"
     try:
         record = read_json(layout.result(cell.cell_id))
-    except PrefMoEError:
+    except PrefMoEError:  # absent or unreadable
         record = None
+    if record is not None and record_problem(record, RESULTS, cell) is None:
+        return "done"
     if record is not None and record_problem(record) is None and stale_reason(record, cell) is not None:
         return "stale"
     if locator is not None and missing_reason(cell.config, locator) is not None:
