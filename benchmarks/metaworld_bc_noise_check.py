@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from prefmoe.atomic import write_json
+from prefmoe.data.build_metaworld import SCRIPTED_GAIN_WARNING
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import DataLocator, load_dataset
 from prefmoe.envs.factory import make_env
@@ -74,21 +75,19 @@ def main() -> None:
         raise SystemExit(f"{args.task} is not a MetaWorld task")
     path = find_or_build_dataset(task, DataLocator.from_env(os.environ), progress=False)
     data = load_dataset(path)
-    episode = data.episode_index()
-    succeeded = np.zeros(episode.max() + 1, bool)
-    np.logical_or.at(succeeded, episode, data.infos["success"] > 0)
-    in_success = succeeded[episode]
+    succeeded = data.episode_successes()
+    in_success = succeeded[data.episode_index()]
     random = data.infos["random_action"].astype(bool)
     work = args.work or Path(tempfile.mkdtemp(prefix="bc-noise-"))
+    config = preset_config("cpu", algo="bc", steps=args.steps, seed=0, device="cpu", eval_every=10000,
+                           eval_episodes=10, final_eval_episodes=20)
     rows = []
-    for name, keep in (("successful episodes, scripted actions only", in_success & ~random),
-                       ("successful episodes, with their random actions", in_success)):
-        run = work / ("clean" if "only" in name else "noisy")
-        config = preset_config("cpu", algo="bc", steps=args.steps, seed=0, device="cpu", eval_every=10000,
-                               eval_episodes=10, final_eval_episodes=20)
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
-            result = train_policy(subset(data, keep), run, config, task=task, progress=False)
+    for folder, name, keep in (("clean", "successful episodes, scripted actions only", in_success & ~random),
+                               ("noisy", "successful episodes, with their random actions", in_success)):
+        run = work / folder
+        result = train_policy(subset(data, keep), run, config, task=task, progress=False)
+        with warnings.catch_warnings():  # the trace asks the scripted policy for its action at every step
+            warnings.filterwarnings("ignore", message=SCRIPTED_GAIN_WARNING, category=UserWarning)
             steps = trace(run, args.task, 200, 20)
         rows.append({"data": name, "transitions": int(keep.sum()),
                      "random_share": float(random[keep].mean()), "bc_updates": args.steps,

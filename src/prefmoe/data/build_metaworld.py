@@ -85,6 +85,10 @@ class MetaWorldBuildConfig(ConfigDict):
 
 
 # Presets are data: drawer-close is closed by random flailing, so it needs fully random episodes to fail.
+SCRIPTED_GAIN_WARNING = r"Constant\(s\) may be too high"
+"""The text of the UserWarning MetaWorld's scripted policies give at every step where a gain exceeds the action
+clip (the env clips actions to [-1, 1], as intended)."""
+
 TASK_PRESETS: dict[str, MetaWorldBuildConfig] = {
     "drawer-close": MetaWorldBuildConfig(eps_max=0.98, random_fraction=0.3),
 }
@@ -105,7 +109,7 @@ def collect_metaworld(task: str, config: MetaWorldBuildConfig, seed: int = 0, pr
     with warnings.catch_warnings():
         # MetaWorld's scripted policies warn that their gains exceed the action clip at every step where they do
         # (the env clips actions to [-1, 1], as intended): a third-party message, not about the data
-        warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high", category=UserWarning)
+        warnings.filterwarnings("ignore", message=SCRIPTED_GAIN_WARNING, category=UserWarning)
         env = make_env(spec, seed=seed)
         env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)
         goal_tasks = env.get_wrapper_attr("tasks")

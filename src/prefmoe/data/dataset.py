@@ -240,6 +240,14 @@ class OfflineDataset:
             self._fingerprint = h.hexdigest()[:16]
         return self._fingerprint
 
+    def episode_successes(self) -> np.ndarray | None:
+        """(E,) whether each episode reaches `infos["success"]` at some step (any column of a 2-d flag); None
+        when the dataset records no success."""
+        if "success" not in self.infos:
+            return None
+        success = np.asarray(self.infos["success"], dtype=np.float64).reshape(self.n_transitions, -1)
+        return np.maximum.reduceat(success.max(axis=1), self.episode_starts) > 0
+
     @property
     def env_id(self) -> str | None:
         value = self.metadata.get("env_id")

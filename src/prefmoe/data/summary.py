@@ -88,8 +88,7 @@ def summarize(dataset: OfflineDataset, task: TaskSpec | None = None) -> dict[str
     }
     reached = None
     if "success" in dataset.infos and (scoring is None or scoring.domain in (METAWORLD, ANTMAZE)):
-        success = np.asarray(dataset.infos["success"], dtype=np.float64).reshape(dataset.n_transitions, -1)
-        reached = np.maximum.reduceat(success.max(axis=1), dataset.episode_starts) > 0  # (E,)
+        reached = dataset.episode_successes()  # (E,)
         out["success_rate"] = float(reached.mean())
         out["n_successful_episodes"] = int(reached.sum())
     if scoring is not None and scoring.metric == NORMALIZED_SCORE and scoring.ref_max_score is not None:
