@@ -191,6 +191,33 @@ def test_cells_differing_only_in_post_reward_fields_share_one_reward_model(butto
                      progress=False, reward_root=shared)
 
 
+def test_the_record_says_what_the_reward_model_trained_with_and_matches_the_presets(button_press, tmp_path):
+    config = _config(button_press, model="pt", stage="reward")
+    result = run_pipeline(config, tmp_path / "run", _locator(tmp_path), log=lambda _m: None, progress=False)
+    trained = json.loads((tmp_path / "run" / "reward" / "config.json").read_text())
+    assert result["reward_settings"]["train_config"] == trained["train_config"]  # epochs=1 from the cell, etc.
+    assert result["reward_settings"]["train_config"]["epochs"] == 1
+    assert result["reward_settings"] == pipeline_module.reward_settings(config)  # what the sweep compares
+    assert "max_timestep" not in result["reward_settings"]["model_config"]  # the pool's, not a preset's
+    assert pipeline_module.reward_settings(config.replace(model="oracle")) is None
+
+
+def test_a_relabeled_dataset_made_by_another_reward_model_is_not_reused(button_press, tmp_path):
+    from prefmoe.data.hdf5 import save_hdf5
+
+    config, logs = _config(button_press, model="pt"), []
+    first = run_pipeline(config, tmp_path / "run", _locator(tmp_path), log=lambda _m: None, progress=False)
+    relabeled = tmp_path / "run" / "relabeled.hdf5"
+    data = load_dataset(relabeled)
+    data.metadata["relabel"]["config_hash"] = "0ther0model00000"  # as if an earlier reward model had made it
+    save_hdf5(data, relabeled)
+    (tmp_path / "run" / "policy" / "result.json").unlink()
+    second = run_pipeline(config, tmp_path / "run", _locator(tmp_path), log=logs.append, progress=False)
+    assert any("[relabel] not reused" in m and "0ther0model00000" in m for m in logs)
+    assert load_dataset(relabeled).metadata["relabel"]["config_hash"] != "0ther0model00000"
+    assert second["relabel"] == first["relabel"]
+
+
 # ----------------------------------------------------------------- reuse only what verifies
 def test_a_stage_is_reused_when_its_output_loads(tmp_path):
     from prefmoe.experiments.pipeline import Stages

@@ -17,8 +17,8 @@ from prefmoe.data.locate import DataLocator, cache_path
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import sweep as sweep_module
-from prefmoe.experiments.pipeline import data_recipe, policy_config
-from prefmoe.experiments.spec import load_spec, parse_spec, resolve_cells
+from prefmoe.experiments.pipeline import data_recipe, policy_config, reward_settings
+from prefmoe.experiments.spec import load_spec, parse_spec, resolve_cells, reward_id
 from prefmoe.experiments.sweep import load_records, run_sweep
 
 
@@ -352,6 +352,80 @@ def test_a_record_whose_policy_trained_with_other_preset_settings_is_set_aside_a
     other = sweep_module.SweepLayout(tmp_path / "other")
     write_json(other.result(changed.cell_id), records[changed])
     assert sweep_module.reuse_record(sweep_module.SweepLayout(tmp_path / "third"), changed, [other.root]) is None
+
+
+def _reward_trained_with(cell, **changes) -> dict:
+    record = _record(cell, cell.config.stage)
+    now = reward_settings(cell.config)
+    record["result"]["reward_settings"] = {part: {**values, **changes.get(part, {})} for part, values in now.items()}
+    return record
+
+
+def test_a_record_whose_reward_model_trained_with_other_settings_is_set_aside_with_its_reward_folder(tmp_path,
+                                                                                                   monkeypatch):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "antmaze-medium-play", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu", "stage": "reward"},
+                       "grids": [{"model": ["pt", "prefmoe", "mr", "prefmmt"]}]})
+    changed, same, uncompared, unjudged = resolve_cells(spec)
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    records = {changed: _reward_trained_with(changed, train_config={"epochs": 123}, model_config={"inter_layers": 9}),
+               same: _reward_trained_with(same),
+               uncompared: _reward_trained_with(uncompared, train_config={"checkpoint_every": 7,
+                                                                          "eval_batch_size": 3}),
+               unjudged: _record(unjudged, "reward")}  # made before records carried the settings: not judged
+    for cell, record in records.items():
+        write_json(layout.result(cell.cell_id), record)
+        write_json(layout.cell_dir(cell.cell_id) / "config.json", {"cell": cell.cell_id})
+        write_json(layout.reward_dir(reward_id(cell.config)) / "config.json", {"reward": cell.cell_id})
+    problem = sweep_module.record_problem(records[changed], "results", changed)
+    assert problem is not None and "train_config.epochs=123" in problem and "model_config.inter_layers=9" in problem
+    assert [sweep_module.cell_state(layout, c) for c in (changed, same, uncompared, unjudged)] == [
+        "stale", "done", "done", "done"]
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell, "reward"))
+    monkeypatch.setattr(sweep_module, "missing_reason", lambda config, locator: None)
+    messages: list[str] = []
+    summary = run_sweep(spec, list(records), tmp_path / "sw", _locator(tmp_path), progress=False,
+                        write=messages.append)
+    assert ran == [changed.cell_id] and summary.skipped == 3
+    [kept] = (tmp_path / "sw" / "stale").iterdir()
+    assert kept.name.startswith(f"{changed.cell_id}--reward-")
+    assert json.loads((kept / f"{changed.cell_id}.json").read_text()) == records[changed]
+    assert json.loads((kept / "cells" / "config.json").read_text()) == {"cell": changed.cell_id}
+    assert json.loads((kept / "rewards" / "config.json").read_text()) == {"reward": changed.cell_id}
+    assert not layout.reward_dir(reward_id(changed.config)).exists()  # the rerun trains its model afresh
+    assert layout.reward_dir(reward_id(same.config)).is_dir()
+    assert any("set aside" in m and "train_config.epochs=123" in m for m in messages)
+
+
+def test_a_shared_reward_folder_trained_with_other_settings_is_set_aside_before_its_cells_run(tmp_path,
+                                                                                             monkeypatch):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "antmaze-medium-play", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"},
+                       "grids": [{"model": ["pt", "mr"]}]})
+    changed, same = resolve_cells(spec)
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    for cell, epochs in ((changed, 77), (same, None)):
+        settings = reward_settings(cell.config)
+        run = {**settings, "train_config": {**settings["train_config"], "epochs": epochs or
+                                            settings["train_config"]["epochs"]}}
+        run["model_config"] = {**run["model_config"], "max_timestep": 999}  # the pool's field: not compared
+        write_json(layout.reward_dir(reward_id(cell.config)) / "reward" / "config.json", run)
+        write_json(layout.cell_dir(cell.cell_id) / "config.json", {"cell": cell.cell_id})  # unfinished cells
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    monkeypatch.setattr(sweep_module, "missing_reason", lambda config, locator: None)
+    messages: list[str] = []
+    run_sweep(spec, [changed, same], tmp_path / "sw", _locator(tmp_path), progress=False, write=messages.append)
+    assert ran == [changed.cell_id, same.cell_id]
+    [kept] = (tmp_path / "sw" / "stale").iterdir()
+    assert kept.name.startswith(f"{reward_id(changed.config)}--reward-")
+    assert json.loads((kept / "rewards" / "reward" / "config.json").read_text())["train_config"]["epochs"] == 77
+    assert json.loads((kept / "cells" / "config.json").read_text()) == {"cell": changed.cell_id}
+    assert layout.reward_dir(reward_id(same.config)).is_dir() and layout.cell_dir(same.cell_id).is_dir()
+    assert any("trains again" in m and "train_config.epochs=77" in m for m in messages)
 
 
 def test_table1_takes_its_reference_columns_from_the_headroom_sweep_without_running_them(tmp_path, monkeypatch):

@@ -39,7 +39,7 @@ from prefmoe.prefs.crowd import PRESETS as CROWD_PRESETS
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
-from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, relabel_dataset
+from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, config_hash, relabel_dataset
 from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
@@ -47,7 +47,7 @@ from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
 from prefmoe.run_folder import RunFolder
 from prefmoe.training.metrics import evaluate_reward_model
-from prefmoe.training.run import train_reward_model
+from prefmoe.training.run import preset_settings, run_settings, train_reward_model
 from prefmoe.training.run_dir import RunDir
 from prefmoe.training.scalar_log import WandbRun
 
@@ -195,6 +195,22 @@ def policy_config(config: PipelineConfig, task: TaskSpec) -> IQLConfig:
     return resolve_config(iql, task)
 
 
+def reward_overrides(config: PipelineConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ModelConfig and TrainConfig overrides a cell gives its reward model (None keeps the preset's value)."""
+    return {"experts": config.experts, "balance_coef": config.balance_coef}, {"epochs": config.reward_epochs}
+
+
+def reward_settings(config: PipelineConfig) -> dict[str, Any] | None:
+    """The settings the cell's reward model trains with under the current presets (`training.run.preset_settings`:
+    model, train and label-filter configs, the pool's fields left out); None for a reference method.
+
+    Like `policy_config`: the cell id hashes `config` only, so the sweep compares this with the settings a record
+    was made with (`result.reward_settings`, `experiments.sweep.stale_settings`)."""
+    if config.model in REFERENCE_METHODS:
+        return None
+    return preset_settings(config.model, config.preset, *reward_overrides(config))
+
+
 def make_pool(config: PipelineConfig, task: TaskSpec, dataset: OfflineDataset) -> PreferencePool:
     """The cell's preference pool: a given file, or the task's default crowd at the fixed pool seed."""
     if config.labels is not None:
@@ -325,8 +341,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             result["pool"] = {k: v for k, v in pool_stats(pool).items()
                               if k in ("n_pairs", "n_annotators", "tie_rate", "gt_agreement", "bayes_ceiling",
                                        "bayes_ceiling_n")}
-            model_overrides = {"experts": config.experts, "balance_coef": config.balance_coef}
-            train_overrides = {"epochs": config.reward_epochs}
+            model_overrides, train_overrides = reward_overrides(config)
 
             def reward_stage() -> None:
                 run = train_reward_model(dataset, pool, model=config.model, preset=config.preset, out=reward_dir,
@@ -341,6 +356,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                 return read_json(metrics_path)
 
             result["reward"] = reward_stages.run("reward", metrics_path, reward_stage, load=reward_outputs)
+            # what the reward model trained with: a later preset change makes the record stale
+            reward_run = RunDir(reward_dir).read_config()
+            result["reward_settings"] = run_settings(reward_run)
             if shared:
                 stages.done.update({f"shared {k}": v for k, v in reward_stages.done.items()})
         if config.stage == "reward":
@@ -355,7 +373,15 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
                                       stride=config.relabel_stride, readout=config.readout), relabeled)
 
-        policy_data = stages.run("relabel", relabeled, relabel_stage, load=lambda: load_dataset(relabeled))
+        def relabel_outputs() -> OfflineDataset:
+            data = load_dataset(relabeled)
+            made_by = data.metadata.get("relabel", {}).get("config_hash")
+            if made_by != config_hash(reward_run):
+                raise PrefMoEError(f"{relabeled}: relabeled by reward model {made_by}, not by the one in "
+                                   f"{reward_dir} ({config_hash(reward_run)})")
+            return data
+
+        policy_data = stages.run("relabel", relabeled, relabel_stage, load=relabel_outputs)
         result["relabel"] = policy_data.metadata.get("relabel", {}).get("fidelity")
 
     iql = policy_config(config, task)

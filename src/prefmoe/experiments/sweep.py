@@ -13,9 +13,11 @@ Layout of a sweep folder:
                               sweep folder it was copied from (`--reuse`) instead of being run here
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
-    stale/<cell_id>--<tag>/   a finished cell set aside because its task's dataset recipe (tag: the old recipe)
-                              or its policy settings (tag: policy-<hash>) changed since: its record and folder,
-                              kept (the cell runs again under the current presets)
+    stale/<cell_id>--<tag>/   a finished cell set aside because its task's dataset recipe (tag: the old recipe),
+                              its reward model's settings (tag: reward-<hash>) or its policy settings (tag:
+                              policy-<hash>) changed since: its record and folder, and for a reward change the
+                              shared reward folder too, kept (the cell runs again under the current presets)
+    stale/<reward_id>--<tag>/ a shared reward folder set aside (tag: reward-<hash>) when no record held it
     .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
                               and locks stay out, the records and the cells' JSON, CSV and log files go in
 
@@ -32,9 +34,10 @@ machine, `prefmoe bench SPEC --out FOLDER` with the same options reads `results/
 record; `prefmoe report FOLDER` needs nothing but the records. The cell ids include the thread count and the device,
 so a rerun with other `--threads` or on a GPU makes new cells instead of reusing these. They do not include the
 recipe of a dataset the pipeline builds on demand (MetaWorld's `TASK_PRESETS`) nor the preset values a cell leaves
-unset (IQL's steps, a task's beta), so a record names the file it used and the policy config it trained with, and
-a record made from another recipe, or with other policy settings, than the presets now give is stale: set aside, and
-the cell runs again. (The reward model's resolved config is checked when its run resumes, not for finished records.)
+unset (IQL's steps, a task's beta, a reward model's epochs), so a record names the file it used and the reward-model
+and policy settings it trained with, and a record made from another recipe, or with other settings, than the presets
+now give is stale: set aside, and the cell runs again. A shared reward folder trained with other settings is set
+aside the same way, and a relabeled dataset is reused only with the reward model that made it.
 """
 
 from __future__ import annotations
@@ -53,13 +56,23 @@ from prefmoe.device import machine_name
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock
-from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, data_recipe, policy_config, run_pipeline
+from prefmoe.experiments.pipeline import (
+    REFERENCE_METHODS,
+    REWARD_DIR,
+    PipelineConfig,
+    data_recipe,
+    policy_config,
+    reward_settings,
+    run_pipeline,
+)
 from prefmoe.experiments.spec import Cell, Spec, digest, reward_id
+from prefmoe.training.run import run_settings
 
 BACKENDS = ("local", "ray")
 RESULTS, FAILURES, MISSING, CELLS, REWARDS, STALE = "results", "failures", "missing", "cells", "rewards", "stale"
-UNCOMPARED_SETTINGS = ("log_every", "checkpoint_every")
-"""Policy config fields that change no number of a run (resumes after kill -9 give identical results)."""
+UNCOMPARED_SETTINGS = ("log_every", "checkpoint_every", "eval_batch_size")
+"""Reward-model and policy config fields that change no number of a run (resumes after kill -9 give identical
+results; evaluation batches change no prediction)."""
 GITIGNORE = """# Written by prefmoe's sweep runner: records and the cells' small files stay, large files stay out.
 **/checkpoints/
 *.safetensors
@@ -157,33 +170,79 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -
 
 def stale_reason(record: dict[str, Any], cell: Cell) -> tuple[str, str] | None:
     """Why a finished record of `cell` no longer is the run the cell's config now makes, as (tag, words): its
-    dataset recipe (`stale_recipe`) or its policy settings (`stale_settings`) differ from what the current presets
-    give; None when neither does. The tag names the folder it is set aside in (`stale/<cell_id>--<tag>/`)."""
+    dataset recipe (`stale_recipe`), its reward model's or its policy's settings (`stale_settings`) differ from what
+    the current presets give; None when none does. The tag names the folder it is set aside in
+    (`stale/<cell_id>--<tag>/`)."""
     old = stale_recipe(record, cell)
     if old is not None:
         return old, (f"made from dataset recipe {old}, but {cell.config.task}'s preset now builds "
                      f"{data_recipe(get_task(cell.config.task))}")
-    changed = stale_settings(record, cell)
-    if changed is not None:
-        was = ", ".join(f"{k}={a!r}" for k, (a, _) in changed.items())
-        now = ", ".join(f"{k}={b!r}" for k, (_, b) in changed.items())
-        tag = f"policy-{digest(record['result']['policy_config'])}"
-        return tag, f"its policy trained with {was}, but the presets now give {now}"
-    return None
-
-
-def stale_settings(record: dict[str, Any], cell: Cell) -> dict[str, tuple[Any, Any]] | None:
-    """The policy settings (field: (the record's, the current)) in which the IQL or BC config a finished record
-    trained with (`result.policy_config`) differs from what the presets now give the cell
-    (`pipeline.policy_config`); None when none differs, for a reward-stage cell, or for a record made before
-    records carried the config (it cannot be judged). Logging and checkpoint intervals change no number and are
-    not compared."""
-    used = record["result"].get("policy_config")
-    if not isinstance(used, dict) or (cell.config.stage or "all") == "reward":
+    stale = stale_settings(record, cell)
+    if stale is None:
         return None
-    now = policy_config(cell.config, get_task(cell.config.task)).to_dict()
-    changed = {k: (used.get(k), v) for k, v in now.items() if k not in UNCOMPARED_SETTINGS and used.get(k) != v}
-    return changed or None
+    stage, changed = stale
+    used = record["result"][SETTINGS_KEYS[stage]]
+    return f"{stage}-{digest(used)}", f"its {stage} {changed_words(changed)}"
+
+
+SETTINGS_KEYS = {"reward": "reward_settings", "policy": "policy_config"}
+"""Where a record's result keeps the settings each stage trained with."""
+
+
+def stale_settings(record: dict[str, Any], cell: Cell) -> tuple[str, dict[str, tuple[Any, Any]]] | None:
+    """The first stage (`reward`, then `policy`) whose settings in a finished record (`SETTINGS_KEYS`) differ from
+    what the presets now give the cell (`pipeline.reward_settings`, `pipeline.policy_config`), with the fields that
+    differ (field: (the record's, the current)); None when none differs. A stage the record does not carry settings
+    for (a reference method's reward, a reward-stage cell's policy, a record made before records carried them)
+    cannot be judged and is not compared; nor are `UNCOMPARED_SETTINGS`."""
+    result = record["result"]
+    changed = changed_settings(result.get(SETTINGS_KEYS["reward"]), reward_settings(cell.config))
+    if changed:
+        return "reward", changed
+    if (cell.config.stage or "all") == "reward":
+        return None
+    changed = changed_settings(result.get(SETTINGS_KEYS["policy"]),
+                               policy_config(cell.config, get_task(cell.config.task)).to_dict())
+    return ("policy", changed) if changed else None
+
+
+def changed_settings(used: Any, now: dict[str, Any] | None) -> dict[str, tuple[Any, Any]]:
+    """Fields (nested ones as `part.field`) whose value in `now` differs from `used`'s; {} when either is missing."""
+    if not isinstance(used, dict) or now is None:
+        return {}
+    changed: dict[str, tuple[Any, Any]] = {}
+    for key, value in now.items():
+        if key in UNCOMPARED_SETTINGS:
+            continue
+        old = used.get(key)
+        if isinstance(value, dict):
+            inner = changed_settings(old if isinstance(old, dict) else {}, value)
+            changed.update({f"{key}.{k}": v for k, v in inner.items()})
+        elif old != value:
+            changed[key] = (old, value)
+    return changed
+
+
+def changed_words(changed: dict[str, tuple[Any, Any]]) -> str:
+    """`trained with a=1, but the presets now give a=2` for `changed` (field: (old, new))."""
+    was = ", ".join(f"{k}={a!r}" for k, (a, _) in changed.items())
+    now = ", ".join(f"{k}={b!r}" for k, (_, b) in changed.items())
+    return f"trained with {was}, but the presets now give {now}"
+
+
+def stale_reward_folder(layout: SweepLayout, cell: Cell) -> tuple[str, str] | None:
+    """(tag, words) when the shared reward folder of `cell` holds a reward model trained with other settings than
+    the presets now give it (its `reward/config.json`); None when it is current, absent or holds no run yet."""
+    now = reward_settings(cell.config)
+    path = layout.reward_dir(reward_id(cell.config)) / REWARD_DIR / "config.json"
+    if now is None or not path.exists():
+        return None
+    try:
+        used = run_settings(read_json(path))
+    except PrefMoEError:  # unreadable: the reward run's own resume check reports it
+        return None
+    changed = changed_settings(used, now)
+    return (f"reward-{digest(used)}", f"its reward model {changed_words(changed)}") if changed else None
 
 
 def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
@@ -203,29 +262,48 @@ def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
 
 
 def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None]) -> None:
-    """Move a stale record of `cell` and its folder to `stale/<cell_id>--<tag>/` (`stale_reason`), so the cell
-    runs again, on its task's current dataset and settings, in a fresh folder (nothing is deleted)."""
+    """Move a stale record of `cell` and its folder to `stale/<cell_id>--<tag>/` (`stale_reason`), with the shared
+    reward folder when the reward model is what is stale; and a shared reward folder trained with other settings
+    (`stale_reward_folder`) to `stale/<reward_id>--<tag>/`, with the cell's unfinished folder (relabeled by that
+    model). The cell then runs again, on its task's current dataset and settings, in fresh folders (nothing is
+    deleted)."""
     path = layout.result(cell.cell_id)
     try:
         record = read_json(path)
     except PrefMoEError:
-        return
-    if record_problem(record, RESULTS) is not None:
-        return
-    stale = stale_reason(record, cell)
-    if stale is None:
-        return
-    tag, why = stale
-    target = layout.stale_dir(cell.cell_id, tag)
-    n = 1
-    while target.exists():  # set aside before for the same reason: keep both
+        record = None
+    stale = None if record is None or record_problem(record, RESULTS) is not None else stale_reason(record, cell)
+    shared = None if cell.config.model in REFERENCE_METHODS else layout.reward_dir(reward_id(cell.config))
+    if stale is not None:
+        tag, why = stale
+        target = _fresh(layout.stale_dir(cell.cell_id, tag))
+        path.replace(target / path.name)
+        moved = [layout.cell_dir(cell.cell_id)]
+        if tag.startswith("reward-") and shared is not None:
+            moved.append(shared)
+        for folder in moved:
+            if folder.is_dir():
+                folder.replace(target / folder.parent.name)
+        write(f"[sweep] {cell.cell_id}: {why}; set aside in {target}, the cell runs again")
+    folder_stale = None if shared is None else stale_reward_folder(layout, cell)
+    if folder_stale is not None and shared is not None:
+        tag, why = folder_stale
+        target = _fresh(layout.stale_dir(shared.name, tag))
+        shared.replace(target / REWARDS)
+        if layout.cell_dir(cell.cell_id).is_dir():
+            layout.cell_dir(cell.cell_id).replace(target / CELLS)
+        write(f"[sweep] {shared.name}: {why}; set aside in {target}, the reward model trains again")
+
+
+def _fresh(target: Path) -> Path:
+    """`target`, or `target-2`, `-3`, ... where it exists (set aside before for the same reason: keep both),
+    created."""
+    fresh, n = target, 1
+    while fresh.exists():
         n += 1
-        target = layout.stale_dir(cell.cell_id, f"{tag}-{n}")
-    target.mkdir(parents=True)
-    path.replace(target / path.name)
-    if layout.cell_dir(cell.cell_id).is_dir():
-        layout.cell_dir(cell.cell_id).replace(target / CELLS)
-    write(f"[sweep] {cell.cell_id}: {why}; set aside in {target}, the cell runs again")
+        fresh = target.with_name(f"{target.name}-{n}")
+    fresh.mkdir(parents=True)
+    return fresh
 
 
 def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | None = None) -> bool:

@@ -70,25 +70,70 @@ def open_inputs(dataset: OfflineDataset | str | os.PathLike[str], pool: Preferen
     return ds, PreferencePool.load(pool, ds)
 
 
-def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrides: dict[str, Any] | None,
-                    train_overrides: dict[str, Any] | None) -> tuple[ModelConfig, TrainConfig]:
-    """The preset's configs with overrides; the model's window (max_timestep) defaults to the pool's segments,
-    and an annotator-aware model's membership table (annotators) to the pool's distinct annotators.
+POOL_FIELDS = ("max_timestep", "annotators")
+"""ModelConfig fields that `resolve_configs` takes from the pool (its segment length, its annotators)."""
+SETTINGS = ("model_config", "train_config", "label_filter_config")
+"""The parts of a reward-model run's config.json that the presets decide."""
+
+
+def preset_configs(model: str, preset: str, model_overrides: dict[str, Any] | None = None,
+                   train_overrides: dict[str, Any] | None = None) -> tuple[ModelConfig, TrainConfig]:
+    """The preset's configs, the model class's defaults on them, then the overrides; the pool's fields
+    (`POOL_FIELDS`) are left at the preset's values (`resolve_configs` sets them).
 
     A model class may carry `train_defaults` (TrainConfig fields it needs, e.g. an ensemble's optimizer) and
     `model_defaults` (ModelConfig fields, e.g. a router variant's); they replace the preset's values and the user's
     overrides replace them.
     """
     check_model(model)
-    overrides = {"max_timestep": int(pool.segment_len), **(model_overrides or {})}
+    defaults = getattr(MODELS[model], "model_defaults", {})
+    mcfg = model_preset(preset).replace(**defaults).replace(**(model_overrides or {}))
+    return mcfg, model_train_config(MODELS[model], train_preset(preset), train_overrides)
+
+
+def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrides: dict[str, Any] | None,
+                    train_overrides: dict[str, Any] | None) -> tuple[ModelConfig, TrainConfig]:
+    """`preset_configs`, with the model's window (max_timestep) defaulting to the pool's segments, and an
+    annotator-aware model's membership table (annotators) to the pool's distinct annotators."""
+    check_model(model)
+    from_pool: dict[str, Any] = {"max_timestep": int(pool.segment_len)}
     # a factory may be a plain function: its models then ignore annotators (RewardModel.uses_annotators)
     if getattr(MODELS[model], "uses_annotators", False):
-        overrides["annotators"] = n_annotators(pool)
-    mcfg = model_preset(preset).replace(**getattr(MODELS[model], "model_defaults", {})).replace(**overrides)
+        from_pool["annotators"] = n_annotators(pool)
+    mcfg, tcfg = preset_configs(model, preset, {**from_pool, **(model_overrides or {})}, train_overrides)
     if mcfg.max_timestep < int(pool.segment_len):
         raise PrefMoEError(f"max_timestep {mcfg.max_timestep} is shorter than the pool's {pool.segment_len}-step "
                            f"segments ({pool.source})")
-    return mcfg, model_train_config(MODELS[model], train_preset(preset), train_overrides)
+    return mcfg, tcfg
+
+
+def label_filter_config(model: str, filter_overrides: dict[str, Any] | None = None) -> RimeConfig | None:
+    """The label filter's settings for a model that has one (RIME's: `label_filter = "rime"`), else None."""
+    check_model(model)
+    if getattr(MODELS[model], "label_filter", None) is None:
+        return None
+    return RimeConfig().replace(**(filter_overrides or {}))
+
+
+def run_settings(config: dict[str, Any]) -> dict[str, Any]:
+    """The `SETTINGS` of a reward-model run's config.json without the pool's fields (`POOL_FIELDS`): what the
+    presets and overrides decided, comparable across pools (`experiments.sweep.stale_settings` compares them)."""
+    settings = {k: dict(config[k]) for k in SETTINGS if isinstance(config.get(k), dict)}
+    for name in POOL_FIELDS:
+        settings.get("model_config", {}).pop(name, None)
+    return settings
+
+
+def preset_settings(model: str, preset: str, model_overrides: dict[str, Any] | None = None,
+                    train_overrides: dict[str, Any] | None = None,
+                    filter_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """`run_settings` of the run `train_reward_model` would make with these arguments under the current presets."""
+    mcfg, tcfg = preset_configs(model, preset, model_overrides, train_overrides)
+    config: dict[str, Any] = {"model_config": mcfg.to_dict(), "train_config": tcfg.to_dict()}
+    filter_config = label_filter_config(model, filter_overrides)
+    if filter_config is not None:
+        config["label_filter_config"] = filter_config.to_dict()
+    return run_settings(config)
 
 
 def n_annotators(pool: PreferencePool) -> int:
@@ -109,9 +154,8 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     {"experts": 2} or {"epochs": 10}. `tensorboard` also logs every epoch's metrics to `out/tensorboard`, `wandb`
     to that W&B run (prefmoe.training.scalar_log).
     """
-    check_model(model)
-    label_filter = getattr(MODELS[model], "label_filter", None)
-    if filter_overrides and label_filter is None:  # settings that would be silently ignored
+    filter_config = label_filter_config(model, filter_overrides)
+    if filter_overrides and filter_config is None:  # settings that would be silently ignored
         raise PrefMoEError(f"RIME label-filter settings ({', '.join(f'rime_{k}' for k in sorted(filter_overrides))}) "
                            f"apply only to a model with a label filter (rime); {model} has none")
     ds, pl = open_inputs(dataset, pool)
@@ -140,9 +184,7 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
         "device": str(dev),
         "prefmoe_version": __version__,
     }
-    filter_config = None
-    if label_filter is not None:
-        filter_config = RimeConfig().replace(**(filter_overrides or {}))
+    if filter_config is not None:
         config["label_filter_config"] = filter_config.to_dict()
     run = RunDir(out)
     if run.config_path.exists():
