@@ -40,3 +40,15 @@ def test_the_readout_varies_when_the_last_records_leave_the_field_out_as_the_pip
             path.write_text(json.dumps(record))
     rows = {(r.model, r.readout): r for r in readout_rows(load_sweep(root))}
     assert rows[("prefmoe", "window")].diff == pytest.approx(31.0) and rows[("prefmoe", "last")].score.seeds == 3
+
+
+def test_columns_name_the_readout_a_cell_used_and_leave_it_out_where_it_means_nothing(tmp_path):
+    root = write_readout_sweep(tmp_path)
+    for path in (root / "results").glob("*.json"):
+        record = json.loads(path.read_text())
+        if record["config"].get("readout") == "last" or record["config"]["model"] == "mr":
+            record["config"].pop("readout", None)  # as the pipeline writes them: a later field at its default
+            path.write_text(json.dumps(record))
+    columns = set(load_sweep(root).columns())
+    assert {"prefmoe readout=last", "prefmoe readout=window", "mr"} <= columns  # not `readout=default`
+    assert not any("default" in c for c in columns)

@@ -12,8 +12,10 @@ from typing import Any
 from prefmoe.atomic import read_json
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
-from prefmoe.experiments.pipeline import REFERENCE_METHODS
+from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
+from prefmoe.experiments.spec import READOUT_FIELDS
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
+from prefmoe.models.registry import is_markovian
 
 DOMAINS = (LOCOMOTION, ANTMAZE, METAWORLD)
 DOMAIN_NAMES = {LOCOMOTION: "D4RL Locomotion", ANTMAZE: "AntMaze", METAWORLD: "MetaWorld"}
@@ -40,6 +42,16 @@ def model_rank(model: str) -> int:
 def is_reference(column: str) -> bool:
     """Whether a column is a reference method (oracle, zero, BC) rather than a reward model."""
     return column.split(" ")[0] in REFERENCE_METHODS
+
+
+def meaningless(setting: str, model: str) -> bool:
+    """Whether `setting` means nothing for `model`'s cells, so their column label leaves it out: PrefMoE's
+    architecture fields for a reference method, the relabel readout for a reference method or a Markovian model
+    (the sweep resets both, `spec.make_cell`)."""
+    reference = model in REFERENCE_METHODS
+    if setting in MODEL_FIELDS:
+        return reference
+    return setting in READOUT_FIELDS and (reference or is_markovian(model))
 
 
 def fmt_value(v: Any) -> str:
@@ -135,10 +147,11 @@ def load_sweep(root: str | Path) -> SweepData:
                      if k not in NOT_COLUMNS and len({json.dumps(r["config"].get(k)) for r in records}) > 1)
     rows = []
     for rec in records:
-        cfg = rec["config"]
+        # a later field left out of a config holds its earlier meaning (`readout` absent: `last`), not "default"
+        cfg = {**{k: v for k, v in PipelineConfig.later_fields.items() if k in varying}, **rec["config"]}
         context = tuple((k, cfg.get(k)) for k in varying)
         label = " ".join([cfg["model"]] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in context
-                                           if not (k in MODEL_FIELDS and cfg["model"] in REFERENCE_METHODS)])
+                                           if not meaningless(k, cfg["model"])])
         row = Row(cell_id=rec["cell_id"], status=rec.get("status", "done"), config=cfg, column=label,
                   context=tuple((k, v) for k, v in context if k not in MODEL_FIELDS),
                   reason=rec.get("reason") or rec.get("error") or "")
