@@ -426,6 +426,15 @@ def test_a_shared_reward_folder_trained_with_other_settings_is_set_aside_before_
     assert json.loads((kept / "cells" / "config.json").read_text()) == {"cell": changed.cell_id}
     assert layout.reward_dir(reward_id(same.config)).is_dir() and layout.cell_dir(same.cell_id).is_dir()
     assert any("trains again" in m and "train_config.epochs=77" in m for m in messages)
+    # a record too old to carry its settings, made with a stale shared model, goes with it
+    again = _record(changed)
+    write_json(layout.result(changed.cell_id), again)
+    write_json(layout.reward_dir(reward_id(changed.config)) / "reward" / "config.json",
+               {**reward_settings(changed.config), "train_config": {"epochs": 78}})
+    sweep_module.set_aside_stale(layout, changed, messages.append)
+    assert not layout.result(changed.cell_id).exists()
+    [moved] = [p for p in (tmp_path / "sw" / "stale").iterdir() if (p / f"{changed.cell_id}.json").exists()]
+    assert json.loads((moved / "rewards" / "reward" / "config.json").read_text())["train_config"] == {"epochs": 78}
 
 
 def test_table1_takes_its_reference_columns_from_the_headroom_sweep_without_running_them(tmp_path, monkeypatch):

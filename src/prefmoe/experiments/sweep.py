@@ -264,9 +264,9 @@ def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
 def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None]) -> None:
     """Move a stale record of `cell` and its folder to `stale/<cell_id>--<tag>/` (`stale_reason`), with the shared
     reward folder when the reward model is what is stale; and a shared reward folder trained with other settings
-    (`stale_reward_folder`) to `stale/<reward_id>--<tag>/`, with the cell's unfinished folder (relabeled by that
-    model). The cell then runs again, on its task's current dataset and settings, in fresh folders (nothing is
-    deleted)."""
+    (`stale_reward_folder`) to `stale/<reward_id>--<tag>/`, with the cell's folder (relabeled by that model) and any
+    record of it (one too old to carry the settings it was made with). The cell then runs again, on its task's
+    current dataset and settings, in fresh folders (nothing is deleted)."""
     path = layout.result(cell.cell_id)
     try:
         record = read_json(path)
@@ -290,6 +290,8 @@ def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None
         tag, why = folder_stale
         target = _fresh(layout.stale_dir(shared.name, tag))
         shared.replace(target / REWARDS)
+        if path.exists():  # a record made with that model, from before records carried the reward settings
+            path.replace(target / path.name)
         if layout.cell_dir(cell.cell_id).is_dir():
             layout.cell_dir(cell.cell_id).replace(target / CELLS)
         write(f"[sweep] {shared.name}: {why}; set aside in {target}, the reward model trains again")
