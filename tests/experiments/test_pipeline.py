@@ -202,6 +202,18 @@ def test_the_record_says_what_the_reward_model_trained_with_and_matches_the_pres
     assert pipeline_module.reward_settings(config.replace(model="oracle")) is None
 
 
+def test_a_cells_policy_takes_its_tasks_settings_at_the_preset(monkeypatch):
+    from prefmoe.rl import config as rl_config
+
+    monkeypatch.setitem(rl_config.TASK_SETTINGS, "cpu", {"hopper-medium-replay": {"steps": 300_000}})
+    cell = PipelineConfig(task="hopper-medium-replay", model="oracle", preset="cpu")
+    assert pipeline_module.policy_config(cell, get_task(cell.task)).steps == 300_000
+    assert pipeline_module.policy_config(cell.replace(model="bc"), get_task(cell.task)).steps == 300_000
+    assert pipeline_module.policy_config(cell.replace(policy_steps=7), get_task(cell.task)).steps == 7
+    other = cell.replace(task="hopper-medium-expert")
+    assert pipeline_module.policy_config(other, get_task(other.task)).steps == 100_000
+
+
 def test_a_relabeled_dataset_made_by_another_reward_model_is_not_reused(button_press, tmp_path):
     from prefmoe.data.hdf5 import save_hdf5
 

@@ -100,6 +100,17 @@ def test_task_comes_from_metadata_file_name_or_env_id(hopper_dataset: OfflineDat
     assert dataset_task(hopper_dataset, "walker2d-medium").name == "walker2d-medium"
 
 
+def test_a_tasks_settings_at_a_preset_sit_between_the_preset_and_the_runs_own(monkeypatch) -> None:
+    from prefmoe.rl import config as rl_config
+
+    monkeypatch.setitem(rl_config.TASK_SETTINGS, "cpu", {"hopper-medium-replay": {"steps": 300_000, "polyak": 0.001}})
+    assert preset_config("cpu", "hopper-medium-replay").steps == 300_000
+    assert preset_config("cpu", "hopper-medium-replay", steps=None).polyak == 0.001  # None keeps the task's value
+    assert preset_config("cpu", "hopper-medium-replay", steps=50).steps == 50  # the run's own setting wins
+    assert preset_config("cpu", "hopper-medium-expert").steps == 100_000  # other tasks keep the preset's
+    assert preset_config("paper", "hopper-medium-replay").steps == 1_000_000  # and other presets
+
+
 def test_presets_resolve_task_dependent_evaluation() -> None:
     smoke = resolve_config(preset_config("smoke"), get_task("hopper-medium-replay"))
     assert (smoke.steps, smoke.eval_every, smoke.eval_episodes, smoke.final_eval_episodes) == (500, 250, 2, 2)

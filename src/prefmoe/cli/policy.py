@@ -51,11 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     set_threads(args.threads)
-    given = flag_values(args, IQLConfig)  # checked before the dataset loads
-    configs = [preset_config(args.preset, **given)] if args.seeds is None else [
-        preset_config(args.preset, **{**given, "seed": seed}) for seed in args.seeds]
+    given = flag_values(args, IQLConfig)
+    preset_config(args.preset, **given)  # the flags are checked before the dataset loads
     dataset = open_dataset(args.dataset)
     task = dataset_task(dataset, args.task)
+    configs = [preset_config(args.preset, task.name, **given)] if args.seeds is None else [
+        preset_config(args.preset, task.name, **{**given, "seed": seed}) for seed in args.seeds]
     seeds = [c.seed for c in configs]
     run_dirs = [Path(args.out)] if args.seeds is None else seed_run_dirs(args.out, seeds)
     before = [run_status(d) for d in run_dirs]

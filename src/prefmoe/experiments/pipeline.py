@@ -186,12 +186,13 @@ def data_recipe(task: TaskSpec) -> str | None:
 
 def policy_config(config: PipelineConfig, task: TaskSpec) -> IQLConfig:
     """The IQL (BC for `bc`) config the cell's policy stage trains with under the current presets: the preset's
-    values, the cell's steps, seed and device, and the task's fields (`rl.config.resolve_config`).
+    values, the task's settings at that preset (`rl.config.TASK_SETTINGS`), the cell's steps, seed and device, and
+    the task's fields (`rl.config.resolve_config`).
 
     The cell id hashes `config` only, so a preset changed later keeps the id; the sweep compares this with the
     config a record was made with (`experiments.sweep.stale_settings`)."""
-    iql = preset_config(config.preset, algo="bc" if config.model == BC else "iql", steps=config.policy_steps,
-                        seed=config.seed, device=config.device)
+    iql = preset_config(config.preset, task.name, algo="bc" if config.model == BC else "iql",
+                        steps=config.policy_steps, seed=config.seed, device=config.device)
     return resolve_config(iql, task)
 
 

@@ -100,9 +100,21 @@ PRESETS: dict[str, IQLConfig] = {
 }
 
 
-def preset_config(preset: str = "cpu", **overrides: Any) -> IQLConfig:
-    """PRESETS[preset] with `overrides` (IQLConfig.from_preset: None keeps the preset's value)."""
-    return IQLConfig.from_preset(PRESETS, preset, "preset", **overrides)
+TASK_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
+    "cpu": {},
+}
+"""Per preset, the tasks whose IQL settings at that budget differ from the preset's, as IQLConfig fields: what opened
+a task's headroom in the trials of docs/results/headroom-trials/ (issue 17). A run's own settings (a cell's
+`policy_steps`, a `policy train` flag) still win. Data, not code: a change here makes the records of that task's
+cells stale (`experiments.sweep`), so they run again."""
+
+
+def preset_config(preset: str = "cpu", task: str | None = None, **overrides: Any) -> IQLConfig:
+    """PRESETS[preset] with `task`'s TASK_SETTINGS for that preset, then `overrides` (IQLConfig.from_preset: None
+    keeps the value below it)."""
+    settings = TASK_SETTINGS.get(preset, {}).get(task, {}) if task is not None else {}
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return IQLConfig.from_preset(PRESETS, preset, "preset", **{**settings, **given})
 
 
 def resolve_config(config: IQLConfig, task: TaskSpec) -> IQLConfig:
