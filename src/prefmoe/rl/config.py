@@ -101,7 +101,8 @@ PRESETS: dict[str, IQLConfig] = {
 
 
 TASK_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
-    "cpu": {},
+    # 100k updates: oracle 11.7 under zero's 20.7 (fragile policies); 300k: oracle 39.4, zero 22.5, BC 19.4
+    "cpu": {"hopper-medium-replay": {"steps": 300_000}},
 }
 """Per preset, the tasks whose IQL settings at that budget differ from the preset's, as IQLConfig fields: what opened
 a task's headroom in the trials of docs/results/headroom-trials/ (issue 17). A run's own settings (a cell's
