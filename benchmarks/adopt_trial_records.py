@@ -25,10 +25,6 @@ from prefmoe.experiments.spec import load_spec, parse_spec, resolve_cells
 OVERRIDES = {"preset": "cpu", "threads": 1, "device": "cpu"}
 
 
-def compared(config: dict) -> dict:
-    return {k: v for k, v in config.items() if k not in sweep.UNCOMPARED_SETTINGS}
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("task")
@@ -41,10 +37,12 @@ def main() -> None:
     for tc in resolve_cells(spec, OVERRIDES, tasks=[args.task]):
         cell = cells[tc.config.model]
         record = json.loads(trial.result(tc.cell_id).read_text())
-        if sweep.record_problem(record, sweep.RESULTS, tc) is not None:
-            raise SystemExit(f"{tc.cell_id}: {sweep.record_problem(record, sweep.RESULTS, tc)}")
+        problem = sweep.record_problem(record, sweep.RESULTS, tc)
+        if problem is not None:
+            raise SystemExit(f"{tc.cell_id}: {problem}")
+        used = record["result"].get("policy_config")
         now = policy_config(cell.config, get_task(cell.config.task)).to_dict()
-        if compared(now) != compared(record["result"]["policy_config"]):
+        if not isinstance(used, dict) or sweep.changed_settings(used, now):
             raise SystemExit(f"{tc.cell_id}: not the run {cell.cell_id} makes under the current presets")
         sweep.set_aside_stale(head, cell, print)
         copy = {**record, "cell_id": cell.cell_id, "config": cell.config.to_dict(),
