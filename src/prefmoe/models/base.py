@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch
@@ -71,6 +71,11 @@ class RewardModel(nn.Module):
     model_defaults: ClassVar[dict[str, Any]] = {}
     """ModelConfig fields this model name stands for (a named router variant of PrefMoE): a run applies them over
     the preset, and the user's overrides over them; the resolved config then holds them."""
+    train_defaults: ClassVar[dict[str, Any]] = {}
+    """TrainConfig fields this model needs (an ensemble's optimizer), applied over the preset the same way
+    (`training.rime.model_train_config`)."""
+    label_filter: ClassVar[str | None] = None
+    """Name of the per-epoch label filter of prefmoe.training.rime that chooses the training pairs (None: all)."""
     reward_choice: str | None = None
     """The reward `rewards`, `score` and relabeling read, among `reward_choices()` (None: the model's only one)."""
 
@@ -178,15 +183,17 @@ class RewardModel(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
 
-ModelFactory = Callable[["ModelConfig", int, int], RewardModel]  # factory(config, obs_dim, act_dim)
-MODELS: dict[str, ModelFactory] = {}
+ModelClass = TypeVar("ModelClass", bound=type[RewardModel])
+MODELS: dict[str, type[RewardModel]] = {}
 
 
-def register_model(name: str) -> Callable[[ModelFactory], ModelFactory]:
-    """Register a factory(config, obs_dim, act_dim) -> RewardModel (a RewardModel subclass is one) under `name`."""
+def register_model(name: str) -> Callable[[ModelClass], ModelClass]:
+    """Register a RewardModel subclass, built as cls(config, obs_dim, act_dim), under `name`; its class
+    attributes (`markovian`, `uses_annotators`, `model_defaults`, `train_defaults`, `label_filter`) are read
+    without building it."""
 
-    def deco(factory: ModelFactory) -> ModelFactory:
-        MODELS[name] = factory
-        return factory
+    def deco(cls: ModelClass) -> ModelClass:
+        MODELS[name] = cls
+        return cls
 
     return deco

@@ -35,9 +35,11 @@ def matched_inter_hidden(config: ModelConfig, obs_dim: int, act_dim: int) -> int
 
 
 @register_model("prefmmt-wide")
-def wide_prefmmt(config: ModelConfig, obs_dim: int, act_dim: int) -> PrefMMT:
+class WidePrefMMT(PrefMMT):
     """PrefMMT whose inter-modal feed-forward layers are widened to PrefMoE's parameter count at `config`.
 
     `model.config` stays the given config, so a checkpoint's config rebuilds the same widths.
     """
-    return PrefMMT(config, obs_dim, act_dim, inter_hidden=matched_inter_hidden(config, obs_dim, act_dim))
+
+    def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
+        super().__init__(config, obs_dim, act_dim, inter_hidden=matched_inter_hidden(config, obs_dim, act_dim))

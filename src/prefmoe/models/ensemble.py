@@ -16,7 +16,7 @@ epoch by the denoising discriminator of `prefmoe.training.rime` (attached throug
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -40,9 +40,7 @@ class MREnsemble(RewardModel):
     """M members r_m(s, a); r_t = mean_m r_m,t and rho = sum_t r_t = mean_m R_m (what relabeling uses)."""
 
     markovian = True
-    label_filter: ClassVar[str | None] = None
-    """Name of the per-epoch label filter of prefmoe.training.rime that chooses the training pairs (None: all)."""
-    train_defaults: ClassVar[dict[str, float]] = {"lr": 3e-4, "weight_decay": 0.0, "min_lr_ratio": 1.0,
+    train_defaults: ClassVar[dict[str, Any]] = {"lr": 3e-4, "weight_decay": 0.0, "min_lr_ratio": 1.0,
                                                   "warmup_fraction": 0.3}
     """RIME's optimizer: Adam (AdamW with no decay is Adam) at a constant 3e-4 after a linear warm-up from 0 over
     `warmup_fraction` of the epochs (3,000 of 10,000 in the paper's offline setting)."""

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import functools
 import importlib
 import pkgutil
-
-import torch
 
 import prefmoe.models as _package
 from prefmoe.errors import unknown_name
 from prefmoe.models.base import MODELS, RewardModel
-from prefmoe.models.config import ModelConfig, model_preset
+from prefmoe.models.config import ModelConfig
 
 
 def _import_model_modules() -> None:
@@ -38,9 +35,8 @@ def build_model(name: str, config: ModelConfig, obs_dim: int, act_dim: int) -> R
     return MODELS[name](config, obs_dim, act_dim)
 
 
-@functools.cache
 def is_markovian(name: str) -> bool:
     """Whether the registered model `name` scores each transition on its own (relabeled per transition, so a
-    readout or relabel stride means nothing for it); built once on the meta device (no memory, no init)."""
-    with torch.device("meta"):
-        return build_model(name, model_preset("smoke"), 2, 2).markovian
+    readout or relabel stride means nothing for it): its class's `markovian`."""
+    check_model(name)
+    return MODELS[name].markovian

@@ -332,7 +332,7 @@ def label_filter_hooks(model: RewardModel, pool: PreferencePool | None = None, c
     `pool` is the training split. A filter of the asked-for kind already among the caller's hooks `given` (one
     built by hand, to read its state) is not added twice.
     """
-    name = getattr(model, "label_filter", None)
+    name = model.label_filter
     if name is None:
         return ()
     if name not in LABEL_FILTERS:
@@ -343,15 +343,15 @@ def label_filter_hooks(model: RewardModel, pool: PreferencePool | None = None, c
     return (kind(config, pool),)
 
 
-def model_train_config(model: type | RewardModel, config: TrainConfig, overrides: dict[str, Any] | None = None
-                       ) -> TrainConfig:
+def model_train_config(model: type[RewardModel] | RewardModel, config: TrainConfig,
+                       overrides: dict[str, Any] | None = None) -> TrainConfig:
     """`config` with the model's `train_defaults` applied, then the user's non-None `overrides` on top.
 
     A `warmup_fraction` default sets warmup_epochs = fraction * epochs (after the epochs override), unless the
     user gave warmup_epochs.
     """
     user = {k: v for k, v in (overrides or {}).items() if v is not None}
-    defaults = dict(getattr(model, "train_defaults", None) or {})
+    defaults = dict(model.train_defaults)
     fraction = defaults.pop("warmup_fraction", None)
     resolved = config.replace(**defaults).replace(**user)
     if fraction is not None and "warmup_epochs" not in user:

@@ -86,8 +86,7 @@ def preset_configs(model: str, preset: str, model_overrides: dict[str, Any] | No
     overrides replace them.
     """
     check_model(model)
-    defaults = getattr(MODELS[model], "model_defaults", {})
-    mcfg = model_preset(preset).replace(**defaults).replace(**(model_overrides or {}))
+    mcfg = model_preset(preset).replace(**MODELS[model].model_defaults).replace(**(model_overrides or {}))
     return mcfg, model_train_config(MODELS[model], train_preset(preset), train_overrides)
 
 
@@ -97,8 +96,7 @@ def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrid
     annotator-aware model's membership table (annotators) to the pool's distinct annotators."""
     check_model(model)
     from_pool: dict[str, Any] = {"max_timestep": int(pool.segment_len)}
-    # a factory may be a plain function: its models then ignore annotators (RewardModel.uses_annotators)
-    if getattr(MODELS[model], "uses_annotators", False):
+    if MODELS[model].uses_annotators:
         from_pool["annotators"] = n_annotators(pool)
     mcfg, tcfg = preset_configs(model, preset, {**from_pool, **(model_overrides or {})}, train_overrides)
     if mcfg.max_timestep < int(pool.segment_len):
@@ -110,7 +108,7 @@ def resolve_configs(model: str, preset: str, pool: PreferencePool, model_overrid
 def label_filter_config(model: str, filter_overrides: dict[str, Any] | None = None) -> RimeConfig | None:
     """The label filter's settings for a model that has one (RIME's: `label_filter = "rime"`), else None."""
     check_model(model)
-    if getattr(MODELS[model], "label_filter", None) is None:
+    if MODELS[model].label_filter is None:
         return None
     return RimeConfig().replace(**(filter_overrides or {}))
 
