@@ -9,19 +9,12 @@ from pathlib import Path
 import pytest
 
 from prefmoe.cli.main import main
-from prefmoe.data.build_metaworld import build_metaworld, default_config
 from prefmoe.data.locate import DataLocator, cache_path, load_dataset
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import pipeline as pipeline_module
 from prefmoe.experiments.pipeline import PipelineConfig, run_pipeline
-
-
-@pytest.fixture(scope="module")
-def button_press(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("data") / "button-press.hdf5"
-    build_metaworld("button-press", path, default_config("button-press", episodes=4), seed=0, progress=False)
-    return path
+from tests.experiments.pipeline_fixtures import local_locator
 
 
 def _config(dataset: Path, **changes: object) -> PipelineConfig:
@@ -31,12 +24,8 @@ def _config(dataset: Path, **changes: object) -> PipelineConfig:
     return PipelineConfig(**values)
 
 
-def _locator(tmp_path: Path) -> DataLocator:
-    return DataLocator(search_path=(), cache_dir=tmp_path / "cache")
-
-
 def test_pipeline_runs_every_stage_and_writes_a_result_with_eval_reward_metrics_and_config(button_press, tmp_path):
-    result = run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+    result = run_pipeline(_config(button_press), tmp_path / "run", local_locator(tmp_path), log=lambda _m: None,
                           progress=False)
     on_disk = json.loads((tmp_path / "run" / "result.json").read_text())
     assert on_disk["eval"]["metric"] == "success_rate"
@@ -50,18 +39,18 @@ def test_pipeline_runs_every_stage_and_writes_a_result_with_eval_reward_metrics_
 
 def test_rerunning_a_finished_run_reuses_every_stage_and_gives_the_same_result(button_press, tmp_path):
     messages: list[str] = []
-    first = run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+    first = run_pipeline(_config(button_press), tmp_path / "run", local_locator(tmp_path), log=lambda _m: None,
                          progress=False)
-    second = run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=messages.append,
+    second = run_pipeline(_config(button_press), tmp_path / "run", local_locator(tmp_path), log=messages.append,
                           progress=False)
     assert [m for m in messages if "running" in m] == []
     assert second["eval"] == first["eval"] and second["reward"] == first["reward"]
 
 
 def test_seeds_vary_the_reward_model_but_not_the_pool(button_press, tmp_path):
-    run_pipeline(_config(button_press, seed=0, stage="reward"), tmp_path / "a", _locator(tmp_path),
+    run_pipeline(_config(button_press, seed=0, stage="reward"), tmp_path / "a", local_locator(tmp_path),
                  log=lambda _m: None, progress=False)
-    run_pipeline(_config(button_press, seed=1, stage="reward"), tmp_path / "b", _locator(tmp_path),
+    run_pipeline(_config(button_press, seed=1, stage="reward"), tmp_path / "b", local_locator(tmp_path),
                  log=lambda _m: None, progress=False)
     assert (tmp_path / "a" / "pool.safetensors").read_bytes() == (tmp_path / "b" / "pool.safetensors").read_bytes()
     assert not (tmp_path / "a" / "relabeled.hdf5").exists()
@@ -69,7 +58,7 @@ def test_seeds_vary_the_reward_model_but_not_the_pool(button_press, tmp_path):
 
 def test_oracle_zero_and_bc_skip_the_reward_stages(button_press, tmp_path):
     for model in ("oracle", "zero", "bc"):
-        result = run_pipeline(_config(button_press, model=model), tmp_path / model, _locator(tmp_path),
+        result = run_pipeline(_config(button_press, model=model), tmp_path / model, local_locator(tmp_path),
                               log=lambda _m: None, progress=False)
         assert set(result["stages"]) == {"policy"}
         assert result["eval"]["algo"] == ("bc" if model == "bc" else "iql")
@@ -83,10 +72,10 @@ def test_oracle_zero_and_bc_skip_the_reward_stages(button_press, tmp_path):
 
 
 def test_a_run_folder_with_other_settings_is_refused(button_press, tmp_path):
-    run_pipeline(_config(button_press, stage="reward"), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+    run_pipeline(_config(button_press, stage="reward"), tmp_path / "run", local_locator(tmp_path), log=lambda _m: None,
                  progress=False)
     with pytest.raises(PrefMoEError, match="other settings"):
-        run_pipeline(_config(button_press, stage="reward", pairs=50), tmp_path / "run", _locator(tmp_path),
+        run_pipeline(_config(button_press, stage="reward", pairs=50), tmp_path / "run", local_locator(tmp_path),
                      log=lambda _m: None, progress=False)
 
 
@@ -156,14 +145,14 @@ def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged(
 
 def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path):
     result = run_pipeline(_config(button_press, model="pt", relabel_stride=20), tmp_path / "run",
-                          _locator(tmp_path), log=lambda _m: None, progress=False)
+                          local_locator(tmp_path), log=lambda _m: None, progress=False)
     meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
     assert meta["stride"] == 20 and meta["exact"] is False and result["config"]["relabel_stride"] == 20
 
 
 def test_the_pipeline_relabels_with_the_configured_readout(button_press, tmp_path):
     result = run_pipeline(_config(button_press, model="pt", readout="window"), tmp_path / "run",
-                          _locator(tmp_path), log=lambda _m: None, progress=False)
+                          local_locator(tmp_path), log=lambda _m: None, progress=False)
     meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
     assert meta["readout"] == "window" and result["config"]["readout"] == "window"
     assert set(result["relabel"]) == {"spearman_step", "spearman_return", "spearman_segment"}
@@ -176,9 +165,9 @@ def test_cells_differing_only_in_post_reward_fields_share_one_reward_model(butto
     assert reward_id(last) == reward_id(window)
     assert reward_id(last) != reward_id(last.replace(seed=1))
     shared, logs = tmp_path / "rewards" / reward_id(last), []
-    first = run_pipeline(last, tmp_path / "a", _locator(tmp_path), log=lambda _m: None, progress=False,
+    first = run_pipeline(last, tmp_path / "a", local_locator(tmp_path), log=lambda _m: None, progress=False,
                          reward_root=shared)
-    second = run_pipeline(window, tmp_path / "b", _locator(tmp_path), log=logs.append, progress=False,
+    second = run_pipeline(window, tmp_path / "b", local_locator(tmp_path), log=logs.append, progress=False,
                           reward_root=shared)
     assert "[reward] reused reward_metrics.json" in logs  # trained once, by the first cell
     assert first["reward"] == second["reward"]
@@ -187,13 +176,13 @@ def test_cells_differing_only_in_post_reward_fields_share_one_reward_model(butto
     readouts = [load_dataset(tmp_path / c / "relabeled.hdf5").metadata["relabel"]["readout"] for c in "ab"]
     assert readouts == ["last", "window"]
     with pytest.raises(PrefMoEError, match="other settings"):
-        run_pipeline(last.replace(pairs=61), tmp_path / "c", _locator(tmp_path), log=lambda _m: None,
+        run_pipeline(last.replace(pairs=61), tmp_path / "c", local_locator(tmp_path), log=lambda _m: None,
                      progress=False, reward_root=shared)
 
 
 def test_the_record_says_what_the_reward_model_trained_with_and_matches_the_presets(button_press, tmp_path):
     config = _config(button_press, model="pt", stage="reward")
-    result = run_pipeline(config, tmp_path / "run", _locator(tmp_path), log=lambda _m: None, progress=False)
+    result = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
     trained = json.loads((tmp_path / "run" / "reward" / "config.json").read_text())
     assert result["reward_settings"]["train_config"] == trained["train_config"]  # epochs=1 from the cell, etc.
     assert result["reward_settings"]["train_config"]["epochs"] == 1
@@ -218,13 +207,13 @@ def test_a_relabeled_dataset_made_by_another_reward_model_is_not_reused(button_p
     from prefmoe.data.hdf5 import save_hdf5
 
     config, logs = _config(button_press, model="pt"), []
-    first = run_pipeline(config, tmp_path / "run", _locator(tmp_path), log=lambda _m: None, progress=False)
+    first = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
     relabeled = tmp_path / "run" / "relabeled.hdf5"
     data = load_dataset(relabeled)
     data.metadata["relabel"]["config_hash"] = "0ther0model00000"  # as if an earlier reward model had made it
     save_hdf5(data, relabeled)
     (tmp_path / "run" / "policy" / "result.json").unlink()
-    second = run_pipeline(config, tmp_path / "run", _locator(tmp_path), log=logs.append, progress=False)
+    second = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=logs.append, progress=False)
     assert any("[relabel] not reused" in m and "0ther0model00000" in m for m in logs)
     assert load_dataset(relabeled).metadata["relabel"]["config_hash"] != "0ther0model00000"
     assert second["relabel"] == first["relabel"]
@@ -292,7 +281,7 @@ def _resume(finished_run, button_press, tmp_path, damage) -> tuple[dict, list[st
     shutil.copytree(finished_run[0], root)
     damage(root)
     log: list[str] = []
-    result = run_pipeline(_config(button_press), root, _locator(tmp_path), log=log.append, progress=False)
+    result = run_pipeline(_config(button_press), root, local_locator(tmp_path), log=log.append, progress=False)
     return result, log
 
 
@@ -349,7 +338,7 @@ def test_a_garbage_config_json_on_resume_is_one_error_naming_it(finished_run, bu
     shutil.copytree(finished_run[0], tmp_path / "run")
     (tmp_path / "run" / "config.json").write_bytes(text.encode("latin1"))
     with pytest.raises(PrefMoEError, match=r"run/config.json: .*; it says which run the folder holds"):
-        run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None,
+        run_pipeline(_config(button_press), tmp_path / "run", local_locator(tmp_path), log=lambda _m: None,
                      progress=False)
 
 
@@ -365,7 +354,7 @@ def test_the_pipelines_scalars_go_to_each_stages_tensorboard_and_to_wandb_by_sta
     from tests.training.test_scalar_log import FakeWandbRun
 
     wandb = FakeWandbRun()
-    run_pipeline(_config(button_press), tmp_path / "run", _locator(tmp_path), log=lambda _m: None, progress=False,
+    run_pipeline(_config(button_press), tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False,
                  tensorboard=True, wandb=WandbRun(wandb))
     for stage in ("reward", "policy"):
         assert list((tmp_path / "run" / stage / "tensorboard").glob("events.out.tfevents.*")), stage
@@ -379,7 +368,7 @@ def test_resume_point_names_the_kept_stages_and_the_policys_checkpoint(button_pr
     from prefmoe.rl.policy_run import train_policy
 
     root = tmp_path / "run"
-    run_pipeline(_config(button_press, stage="reward"), root, _locator(tmp_path), log=lambda _m: None,
+    run_pipeline(_config(button_press, stage="reward"), root, local_locator(tmp_path), log=lambda _m: None,
                  progress=False)
     assert resume_point(root) == "the finished stages (pool, reward) are kept"
     config = preset_config("smoke", steps=500, eval_episodes=0, device="cpu")

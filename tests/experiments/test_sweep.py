@@ -12,43 +12,21 @@ import pytest
 from prefmoe import __version__
 from prefmoe.atomic import write_json
 from prefmoe.cli.sweep import run_spec_command
-from prefmoe.data.build_metaworld import build_metaworld, default_config
-from prefmoe.data.locate import DataLocator, cache_path
+from prefmoe.data.locate import cache_path
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import sweep as sweep_module
 from prefmoe.experiments.pipeline import data_recipe, policy_config, reward_settings
 from prefmoe.experiments.spec import load_spec, parse_spec, resolve_cells, reward_id
 from prefmoe.experiments.sweep import load_records, run_sweep
-
-
-@pytest.fixture(scope="module")
-def button_press(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("data") / "button-press.hdf5"
-    build_metaworld("button-press", path, default_config("button-press", episodes=4), seed=0, progress=False)
-    return path
-
-
-def _spec(dataset: Path, grids: list[dict] | None = None, seeds: list[int] | None = None):
-    defaults = {"task": "button-press", "dataset": str(dataset), "preset": "smoke", "pairs": 40, "annotators": 4,
-                "reward_epochs": 1, "policy_steps": 20, "threads": 1, "device": "cpu"}
-    return parse_spec({"name": "tiny", "defaults": defaults, "grids": grids or [{"model": ["mr", "prefmoe"]}],
-                       "seeds": seeds or [0]})
-
-
-def _locator(tmp_path: Path) -> DataLocator:
-    return DataLocator(search_path=(), cache_dir=tmp_path / "cache")
-
-
-def _quiet(_msg: str) -> None:
-    pass
+from tests.experiments.pipeline_fixtures import local_locator, quiet, tiny_spec
 
 
 def test_sweep_writes_one_result_per_cell_and_a_rerun_runs_nothing(button_press, tmp_path):
-    spec = _spec(button_press, [{"model": ["mr", "bc"]}, {"task": "antmaze-medium-play", "model": "mr",
+    spec = tiny_spec(button_press, [{"model": ["mr", "bc"]}, {"task": "antmaze-medium-play", "model": "mr",
                                                            "dataset": None}])
     cells = resolve_cells(spec)
-    first = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    first = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert len(first.done) == 2 and first.failed == [] and len(first.missing) == 1
     results = load_records(tmp_path / "sw", "results")
     assert {r["config"]["model"] for r in results} == {"mr", "bc"}
@@ -58,23 +36,23 @@ def test_sweep_writes_one_result_per_cell_and_a_rerun_runs_nothing(button_press,
     missing = load_records(tmp_path / "sw", "missing")
     assert "prefmoe data build antmaze-medium-play" in missing[0]["reason"]
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()}
-    second = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    second = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert second.skipped == 2 and second.done == [] and len(second.missing) == 1
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()} == before
 
 
 def test_a_failing_cell_is_recorded_and_the_sweep_goes_on(button_press, tmp_path):
-    spec = _spec(button_press, [{"model": "mr", "stage": "reward"},
+    spec = tiny_spec(button_press, [{"model": "mr", "stage": "reward"},
                                 {"model": "mr", "stage": "reward", "dataset": str(tmp_path / "nope.hdf5")}])
-    summary = run_sweep(spec, resolve_cells(spec), tmp_path / "sw", _locator(tmp_path), progress=False,
-                        write=_quiet)
+    summary = run_sweep(spec, resolve_cells(spec), tmp_path / "sw", local_locator(tmp_path), progress=False,
+                        write=quiet)
     assert len(summary.done) == 1 and len(summary.failed) == 1
     failure = load_records(tmp_path / "sw", "failures")[0]
     assert "no such file" in failure["error"] and failure["status"] == "failed"
 
 
 def test_a_killed_sweep_keeps_its_finished_cells_and_resumes_with_the_rest(button_press, tmp_path, monkeypatch):
-    spec = _spec(button_press, [{"model": ["mr", "pt"], "stage": "reward"}])
+    spec = tiny_spec(button_press, [{"model": ["mr", "pt"], "stage": "reward"}])
     cells = resolve_cells(spec)
     real = sweep_module.run_cell
     calls: list[str] = []
@@ -87,22 +65,22 @@ def test_a_killed_sweep_keeps_its_finished_cells_and_resumes_with_the_rest(butto
 
     monkeypatch.setattr(sweep_module, "run_cell", killed_on_second)
     with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+        run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     monkeypatch.setattr(sweep_module, "run_cell", real)
     assert [r["cell_id"] for r in load_records(tmp_path / "sw", "results")] == [calls[0]]
-    resumed = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    resumed = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert resumed.skipped == 1 and resumed.done == [calls[1]]
 
 
 def test_ray_backend_writes_the_same_results_as_local_except_timings(button_press, tmp_path):
     ray = pytest.importorskip("ray")
-    spec = _spec(button_press, [{"model": "mr"}, {"model": "prefmoe", "stage": "reward"}])
+    spec = tiny_spec(button_press, [{"model": "mr"}, {"model": "prefmoe", "stage": "reward"}])
     cells = resolve_cells(spec)
-    run_sweep(spec, cells, tmp_path / "local", _locator(tmp_path), progress=False, write=_quiet)
+    run_sweep(spec, cells, tmp_path / "local", local_locator(tmp_path), progress=False, write=quiet)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        summary = run_sweep(spec, cells, tmp_path / "ray", _locator(tmp_path), backend="ray", progress=False,
-                            write=_quiet)
+        summary = run_sweep(spec, cells, tmp_path / "ray", local_locator(tmp_path), backend="ray", progress=False,
+                            write=quiet)
     finally:
         ray.shutdown()
     assert len(summary.done) == 2
@@ -120,7 +98,7 @@ def test_bench_spec_command_with_an_unknown_spec_raises_a_one_line_error(tmp_pat
 
 def test_bench_spec_command_lists_cells_with_their_state(button_press, tmp_path, capsys):
     path = tmp_path / "tiny.json"
-    path.write_text(json.dumps({"defaults": _spec(button_press).defaults, "grids": [{"model": ["mr", "pt"]}]}))
+    path.write_text(json.dumps({"defaults": tiny_spec(button_press).defaults, "grids": [{"model": ["mr", "pt"]}]}))
     assert run_spec_command(str(path), ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith("todo") for line in lines)
@@ -141,7 +119,8 @@ def test_bench_spec_command_runs_a_spec_file_and_a_second_call_reruns_nothing(bu
                                                                              monkeypatch):
     monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))
     path = tmp_path / "tiny.json"
-    path.write_text(json.dumps({"name": "tiny", "defaults": _spec(button_press).defaults, "grids": [{"model": "mr"}]}))
+    path.write_text(json.dumps({"name": "tiny", "defaults": tiny_spec(button_press).defaults,
+                                "grids": [{"model": "mr"}]}))
     argv = ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--stage", "reward", "--set", "pairs=30", "--quiet"]
     assert run_spec_command(str(path), argv) == 0
     assert "0 already done, 1 run now" in capsys.readouterr().out
@@ -168,17 +147,17 @@ def test_register_spec_runner_adds_packaged_specs_and_a_spec_path_subcommand_to_
 
 
 def test_a_cell_held_by_another_runner_is_left_to_it_and_not_recorded_as_failed(button_press, tmp_path):
-    spec = _spec(button_press, [{"model": "mr", "stage": "reward"}], seeds=[0, 1])
+    spec = tiny_spec(button_press, [{"model": "mr", "stage": "reward"}], seeds=[0, 1])
     cells = resolve_cells(spec)
     held = cells[0]
     lock = tmp_path / "sw" / "cells" / held.cell_id / ".lock"
     lock.parent.mkdir(parents=True)
     lock.write_text(json.dumps({"host": "another-machine", "pid": 1}))
-    summary = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    summary = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert summary.elsewhere == [held.cell_id] and len(summary.done) == 1 and summary.failed == []
     assert load_records(tmp_path / "sw", "failures") == [] and lock.exists()
     lock.unlink()  # that runner is gone: the next call runs the cell
-    again = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=_quiet)
+    again = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert again.done == [held.cell_id] and again.skipped == 1 and again.elsewhere == []
 
 
@@ -240,7 +219,7 @@ def test_a_damaged_or_incomplete_result_record_is_not_reused_and_the_cell_runs_a
     monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
                         _record(cell))
     messages: list[str] = []
-    summary = run_sweep(spec, cells, tmp_path / "sw", _locator(tmp_path), progress=False, write=messages.append)
+    summary = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=messages.append)
     assert ran == [bad.cell_id] and summary.skipped == 1 and summary.done == [bad.cell_id]
     assert any(f"{bad.cell_id}.json" in m and "running the cell again" in m for m in messages)
     assert json.loads(layout.result(bad.cell_id).read_text()) == _record(bad)
@@ -276,9 +255,9 @@ def test_spec_json_lists_the_cells_of_every_call_so_runners_with_different_filte
     root = tmp_path / "sw"
     root.mkdir()
     (root / "spec.json").write_text("{not json")  # a damaged list is started afresh, not fatal
-    run_sweep(spec, cells[2:], root, _locator(tmp_path), progress=False, write=_quiet)
-    run_sweep(spec, cells[:2], root, _locator(tmp_path), progress=False, write=_quiet)
-    run_sweep(spec, cells[1:3], root, _locator(tmp_path), progress=False, write=_quiet)
+    run_sweep(spec, cells[2:], root, local_locator(tmp_path), progress=False, write=quiet)
+    run_sweep(spec, cells[:2], root, local_locator(tmp_path), progress=False, write=quiet)
+    run_sweep(spec, cells[1:3], root, local_locator(tmp_path), progress=False, write=quiet)
     assert json.loads((root / "spec.json").read_text())["cells"] == ids[2:] + ids[:2]
 
 
@@ -298,7 +277,7 @@ def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_run
     monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
                         _record(cell))
     messages: list[str] = []
-    summary = run_sweep(spec, [old, current], tmp_path / "sw", _locator(tmp_path), progress=False,
+    summary = run_sweep(spec, [old, current], tmp_path / "sw", local_locator(tmp_path), progress=False,
                         write=messages.append)
     assert ran == [old.cell_id] and summary.skipped == 1
     kept = layout.stale_dir(old.cell_id, "0ld0recipe")
@@ -340,7 +319,7 @@ def test_a_record_whose_policy_trained_with_other_preset_settings_is_set_aside_a
                         _record(cell))
     monkeypatch.setattr(sweep_module, "missing_reason", lambda config, locator: None)
     messages: list[str] = []
-    summary = run_sweep(spec, [changed, same, intervals, unjudged], tmp_path / "sw", _locator(tmp_path),
+    summary = run_sweep(spec, [changed, same, intervals, unjudged], tmp_path / "sw", local_locator(tmp_path),
                         progress=False, write=messages.append)
     assert ran == [changed.cell_id] and summary.skipped == 3
     [kept] = (tmp_path / "sw" / "stale").iterdir()
@@ -386,7 +365,7 @@ def test_a_record_whose_reward_model_trained_with_other_settings_is_set_aside_wi
                         _record(cell, "reward"))
     monkeypatch.setattr(sweep_module, "missing_reason", lambda config, locator: None)
     messages: list[str] = []
-    summary = run_sweep(spec, list(records), tmp_path / "sw", _locator(tmp_path), progress=False,
+    summary = run_sweep(spec, list(records), tmp_path / "sw", local_locator(tmp_path), progress=False,
                         write=messages.append)
     assert ran == [changed.cell_id] and summary.skipped == 3
     [kept] = (tmp_path / "sw" / "stale").iterdir()
@@ -418,7 +397,7 @@ def test_a_shared_reward_folder_trained_with_other_settings_is_set_aside_before_
                         _record(cell))
     monkeypatch.setattr(sweep_module, "missing_reason", lambda config, locator: None)
     messages: list[str] = []
-    run_sweep(spec, [changed, same], tmp_path / "sw", _locator(tmp_path), progress=False, write=messages.append)
+    run_sweep(spec, [changed, same], tmp_path / "sw", local_locator(tmp_path), progress=False, write=messages.append)
     assert ran == [changed.cell_id, same.cell_id]
     [kept] = (tmp_path / "sw" / "stale").iterdir()
     assert kept.name.startswith(f"{reward_id(changed.config)}--reward-")
@@ -450,14 +429,14 @@ def test_table1_takes_its_reference_columns_from_the_headroom_sweep_without_runn
     monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
                         _record(cell))
     spec = load_spec("table1")
-    summary = run_sweep(spec, table1, tmp_path / "t1", _locator(tmp_path), progress=False, write=_quiet,
+    summary = run_sweep(spec, table1, tmp_path / "t1", local_locator(tmp_path), progress=False, write=quiet,
                         reuse=[source.root])
     assert sorted(summary.reused) == sorted(c.cell_id for c in headroom[1:])
     assert sorted(ran) == sorted(c.cell_id for c in table1 if c.cell_id not in summary.reused)
     copied = json.loads((tmp_path / "t1" / "results" / f"{headroom[1].cell_id}.json").read_text())
     assert copied == {**_record(headroom[1]), "reused_from": "headroom-cpu"}
-    again = run_sweep(spec, table1, tmp_path / "t1", _locator(tmp_path), progress=False, write=_quiet)
+    again = run_sweep(spec, table1, tmp_path / "t1", local_locator(tmp_path), progress=False, write=quiet)
     assert again.skipped == len(table1) and again.done == [] and again.reused == []
     with pytest.raises(PrefMoEError, match="not a sweep folder"):
-        run_sweep(spec, table1, tmp_path / "t1", _locator(tmp_path), progress=False, write=_quiet,
+        run_sweep(spec, table1, tmp_path / "t1", local_locator(tmp_path), progress=False, write=quiet,
                   reuse=[tmp_path / "nope"])

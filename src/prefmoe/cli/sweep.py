@@ -13,6 +13,12 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from prefmoe.data.locate import DataLocator
+    from prefmoe.experiments.spec import Cell
+    from prefmoe.experiments.sweep import SweepLayout
 
 DESCRIPTION = ("Run every cell of an experiment spec into one folder: results/<cell>.json per finished run (skipped "
                "on a rerun), failures/ and missing/ with their reasons. SPEC is a packaged spec (table1, experts, "
@@ -73,6 +79,44 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar; one line per finished cell")
 
 
+RUNS_AGAIN = ("todo", "stale", "failed")  # cell states a run of the sweep would (re)run
+
+
+def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, reuse: Sequence[str]) -> None:
+    """One line per cell on stdout: its state (`reuse` where a --reuse folder holds its record), id, distinguishing
+    settings and, for a cell to run, its estimated time; the total on stderr (experiments.cost)."""
+    from prefmoe.experiments.cost import StageTimes, cell_cost, hours
+    from prefmoe.experiments.pipeline import REWARD_METRICS
+    from prefmoe.experiments.spec import cell_labels, reward_id
+    from prefmoe.experiments.sweep import cell_state, load_records, reusable_record
+
+    labels = cell_labels(cells)
+    times = StageTimes.from_records(record for folder in (layout.root, *map(Path, reuse))
+                                    for record in load_records(folder, skip_damaged=True))
+    counted: set[str] = set()  # reward models already in some cell's estimate
+    left, unknown, total = 0, 0, 0.0
+    for cell in cells:
+        state, estimate = cell_state(layout, cell, locator), ""
+        if state in RUNS_AGAIN and reuse and reusable_record(cell, reuse) is not None:
+            state = "reuse"
+        if state in RUNS_AGAIN:
+            rid = reward_id(cell.config)
+            pending = rid not in counted and not (layout.reward_dir(rid) / REWARD_METRICS).exists()
+            counted.add(rid)
+            cost = cell_cost(cell.config, times, pending)
+            left, total = left + 1, total + cost.seconds
+            unknown += bool(cost.unknown)
+            estimate = "  " + " + ".join(([f"~{hours(cost.seconds)}"] if cost.seconds or not cost.unknown else [])
+                                         + [f"{part} ?" for part in cost.unknown])
+        print(f"{state:7s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip() + estimate)
+    if left:
+        where = f" on {', '.join(sorted(times.machines))}" if times.machines else ""
+        print(f"{left} cells to run: about {hours(total)} of one-thread cells"
+              + (f", plus the stages without an estimate (`?`) of {unknown} of them" if unknown else "")
+              + f" (median stage times of {times.records} finished records here and in --reuse folders{where})",
+              file=sys.stderr)
+
+
 def run_spec_command(target: str, argv: Sequence[str]) -> int:
     """Parse the options after `prefmoe bench SPEC` and run the sweep; 1 when any cell failed."""
     args = build_spec_parser().parse_args(list(argv))
@@ -82,8 +126,8 @@ def run_spec_command(target: str, argv: Sequence[str]) -> int:
 def run_spec(target: str, args: argparse.Namespace) -> int:
     from prefmoe.data.locate import DataLocator
     from prefmoe.errors import PrefMoEError
-    from prefmoe.experiments.spec import cell_labels, load_spec, parse_assignment, resolve_cells
-    from prefmoe.experiments.sweep import SweepLayout, cell_state, run_sweep
+    from prefmoe.experiments.spec import load_spec, parse_assignment, resolve_cells
+    from prefmoe.experiments.sweep import SweepLayout, run_sweep
 
     spec = load_spec(target)
     from prefmoe.device import resolve_device
@@ -97,11 +141,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     if not cells:
         raise PrefMoEError(f"{spec.source}: no cells left after --tasks/--models filters")
     if args.list:
-        layout = SweepLayout(Path(args.out))
-        labels = cell_labels(cells)
-        locator = DataLocator.from_env(os.environ)
-        for cell in cells:
-            print(f"{cell_state(layout, cell, locator):7s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip())
+        print_listing(cells, SweepLayout(Path(args.out)), DataLocator.from_env(os.environ), args.reuse or [])
         return 0
     show = not args.quiet and sys.stderr.isatty()
     summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,

@@ -56,6 +56,7 @@ ZERO = "zero"  # IQL on a constant reward: what the data's terminals and the beh
 BC = "bc"  # behaviour cloning: no reward at all
 REFERENCE_METHODS = (ORACLE, ZERO, BC)
 REWARD_DIR, POLICY_DIR = "reward", "policy"  # the reward-model run and the policy run inside a pipeline folder
+REWARD_METRICS = "reward_metrics.json"  # the trained reward model's evaluation, beside its run folder
 STAGES = ("pool", "reward", "relabel", "policy")
 """The stages of a pipeline run, in order (stages.json records the finished ones)."""
 
@@ -330,7 +331,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         shared = reward_root is not None and Path(reward_root) != root
         reward_home = Path(reward_root) if shared else root
         pool_path, reward_dir = reward_home / "pool.safetensors", reward_home / REWARD_DIR
-        metrics_path = reward_home / "reward_metrics.json"
+        metrics_path = reward_home / REWARD_METRICS
         with held_lock(reward_home, log) if shared else contextlib.nullcontext():
             reward_stages = stages
             if shared:

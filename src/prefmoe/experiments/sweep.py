@@ -398,8 +398,9 @@ def store_record(layout: SweepLayout, record: dict[str, Any]) -> None:
         write_json(layout.failure(cell), record)
 
 
-def load_records(sweep_dir: str | Path, kind: str = RESULTS) -> list[dict[str, Any]]:
-    """Every record of one kind (`results`, `failures`, `missing`) in a sweep folder, in cell-id order."""
+def load_records(sweep_dir: str | Path, kind: str = RESULTS, skip_damaged: bool = False) -> list[dict[str, Any]]:
+    """Every record of one kind (`results`, `failures`, `missing`) in a sweep folder, in cell-id order. A record
+    that does not parse or is incomplete raises, or with `skip_damaged` is left out (its cell runs again anyway)."""
     folder = Path(sweep_dir) / kind
     if not folder.is_dir():
         return []
@@ -408,9 +409,13 @@ def load_records(sweep_dir: str | Path, kind: str = RESULTS) -> list[dict[str, A
         try:
             record = read_json(path)
         except PrefMoEError as exc:
+            if skip_damaged:
+                continue
             raise PrefMoEError(f"{exc} (delete it to rerun that cell)") from None
         problem = record_problem(record, kind)
         if problem is not None:
+            if skip_damaged:
+                continue
             raise PrefMoEError(f"{path}: not a complete {kind.rstrip('s')} record ({problem}); delete it to rerun "
                                "that cell")
         records.append(record)
@@ -469,22 +474,31 @@ def _cells_asked_before(path: Path) -> list[str]:
     return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
 
 
-def reuse_record(layout: SweepLayout, cell: Cell, sources: Sequence[str | Path]) -> Path | None:
-    """Copy the first complete, current record of `cell` found in the sweep folders `sources` into this sweep's
-    `results/`, marked `reused_from` (the source folder's name); the source folder, or None when none has one.
+def reusable_record(cell: Cell, sources: Sequence[str | Path]) -> tuple[Path, dict[str, Any]] | None:
+    """(source folder, record) of the first complete, current record of `cell` in the sweep folders `sources`, or
+    None when none has one.
 
     The cell id hashes the whole pipeline config, so an equal id is the same run (Table 1 takes its oracle, zero
     and BC columns from the headroom sweep this way instead of running them again)."""
     for source in map(Path, sources):
-        path = SweepLayout(source).result(cell.cell_id)
         try:
-            record = read_json(path)
+            record = read_json(SweepLayout(source).result(cell.cell_id))
         except PrefMoEError:  # absent or unreadable there: not reusable
             continue
         if record_problem(record, RESULTS, cell) is None:
-            write_json(layout.result(cell.cell_id), {**record, "reused_from": source.resolve().name})
-            return source
+            return source, record
     return None
+
+
+def reuse_record(layout: SweepLayout, cell: Cell, sources: Sequence[str | Path]) -> Path | None:
+    """Copy `reusable_record`'s record into this sweep's `results/`, marked `reused_from` (the source folder's
+    name); the source folder, or None when none has one."""
+    found = reusable_record(cell, sources)
+    if found is None:
+        return None
+    source, record = found
+    write_json(layout.result(cell.cell_id), {**record, "reused_from": source.resolve().name})
+    return source
 
 
 def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocator, backend: str = "local",

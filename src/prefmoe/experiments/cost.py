@@ -1,0 +1,109 @@
+"""What a sweep's unfinished cells will cost, estimated from the stage times of finished records.
+
+A sweep at the cpu preset takes many core-hours, and the machine it continues on has a few hours of two cores, so
+`prefmoe bench SPEC --list` says what each cell left would take and what all of them would. The estimate of a cell
+is the sum of the stages it would still run:
+
+- its reward model (cells of a reward model, unless the shared reward folder already holds a trained one, and only
+  once among the cells that share it): the median `reward` / `shared reward` seconds of the records of the same
+  model on the same task, else of that model on any task;
+- its policy (stage `all`): the median `policy` seconds of the records with the same task, algorithm (IQL or BC)
+  and number of updates, else the same task and algorithm scaled by the updates.
+
+Relabeling and pools take seconds and are left out. Record times were measured under whatever load their runners
+had (their `timings.machine` names the machine), so an estimate is a planning number, not a benchmark.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, policy_config
+
+REWARD_STAGES = ("reward", "shared reward")
+
+
+@dataclass
+class StageTimes:
+    """Stage seconds of finished records: policy by (task, algo, updates), reward models by (task, model)."""
+
+    policy: dict[tuple[str, str, int], list[float]] = field(default_factory=lambda: defaultdict(list))
+    reward: dict[tuple[str, str], list[float]] = field(default_factory=lambda: defaultdict(list))
+    machines: set[str] = field(default_factory=set)
+    records: int = 0
+
+    @classmethod
+    def from_records(cls, records: Iterable[dict[str, Any]]) -> StageTimes:
+        """Collect the stage times of `records`; each reward model counts once (the cells that share one all carry
+        its time)."""
+        times = cls()
+        seen_rewards: set[tuple[str, str, Any, float]] = set()
+        for record in records:
+            timings, config = record.get("timings") or {}, record.get("config") or {}
+            stages = timings.get("stages") or {}
+            task, model = config.get("task"), config.get("model")
+            if not stages or task is None or model is None:
+                continue
+            times.records += 1
+            if timings.get("machine"):
+                times.machines.add(str(timings["machine"]))
+            policy = (record.get("result") or {}).get("policy_config") or {}
+            if "policy" in stages and policy.get("algo") and policy.get("steps"):
+                times.policy[(task, policy["algo"], int(policy["steps"]))].append(float(stages["policy"]["seconds"]))
+            for name in REWARD_STAGES:
+                if name in stages:
+                    seconds = float(stages[name]["seconds"])
+                    key = (task, model, config.get("seed"), seconds)
+                    if key not in seen_rewards:
+                        seen_rewards.add(key)
+                        times.reward[(task, model)].append(seconds)
+        return times
+
+    def policy_seconds(self, task: str, algo: str, steps: int) -> float | None:
+        """Median policy seconds of this task, algorithm and updates; else of this task and algorithm, scaled by
+        the updates; None without either."""
+        exact = self.policy.get((task, algo, steps))
+        if exact:
+            return statistics.median(exact)
+        scaled = [s * steps / n for (t, a, n), secs in self.policy.items() if (t, a) == (task, algo) for s in secs]
+        return statistics.median(scaled) if scaled else None
+
+    def reward_seconds(self, task: str, model: str) -> float | None:
+        """Median reward-model seconds of this model on this task, else on any task; None without either."""
+        exact = self.reward.get((task, model))
+        if exact:
+            return statistics.median(exact)
+        anywhere = [s for (_, m), secs in self.reward.items() if m == model for s in secs]
+        return statistics.median(anywhere) if anywhere else None
+
+
+@dataclass(frozen=True)
+class CellCost:
+    """Estimated seconds of one cell's remaining stages, and the stages it runs that have no estimate."""
+
+    seconds: float
+    """The sum over the stages with an estimate."""
+    unknown: tuple[str, ...] = ()
+    """Stages the cell runs without an estimate (`reward`, `policy`): no record of that model or task yet."""
+
+
+def cell_cost(config: PipelineConfig, times: StageTimes, reward_pending: bool) -> CellCost:
+    """What `config` would still run: its reward model when `reward_pending` (not trained yet, and not counted for
+    another cell that shares it), its policy when its stage is `all`."""
+    parts: dict[str, float | None] = {}
+    if config.model not in REFERENCE_METHODS and reward_pending:
+        parts["reward"] = times.reward_seconds(config.task, config.model)
+    if config.stage == "all":
+        policy = policy_config(config, config.task_spec())
+        parts["policy"] = times.policy_seconds(config.task, policy.algo, policy.steps)
+    return CellCost(sum(s for s in parts.values() if s is not None),
+                    tuple(name for name, s in parts.items() if s is None))
+
+
+def hours(seconds: float) -> str:
+    """`35 min` under two hours, else `4.2 h`."""
+    return f"{seconds / 60:.0f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"

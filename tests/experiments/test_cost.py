@@ -1,0 +1,92 @@
+"""Cost estimates of a sweep's unfinished cells from finished records' stage times, and `bench --list` showing
+them, with `reuse` for cells a --reuse folder holds."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from prefmoe.cli.sweep import run_spec_command
+from prefmoe.experiments.cost import StageTimes, cell_cost, hours
+from prefmoe.experiments.pipeline import PipelineConfig
+from prefmoe.experiments.spec import resolve_cells
+from prefmoe.experiments.sweep import run_sweep
+from tests.experiments.pipeline_fixtures import local_locator, quiet, tiny_spec
+
+
+def _record(task: str, model: str, seed: int, stages: dict[str, float], algo: str | None = "iql",
+            steps: int = 100_000) -> dict:
+    result = {"policy_config": {"algo": algo, "steps": steps}} if algo else {}
+    return {"config": {"task": task, "model": model, "seed": seed}, "result": result,
+            "timings": {"machine": "AMD EPYC, 2 cores", "stages": {k: {"seconds": v} for k, v in stages.items()}}}
+
+
+def test_stage_times_take_medians_scale_by_updates_and_fall_back_to_the_model_on_other_tasks() -> None:
+    times = StageTimes.from_records([
+        _record("button-press", "oracle", 0, {"policy": 1000.0}),
+        _record("button-press", "oracle", 1, {"policy": 3000.0}),
+        _record("button-press", "zero", 0, {"policy": 2600.0}),
+        _record("button-press", "bc", 0, {"policy": 500.0}, algo="bc"),
+        _record("button-press", "pt", 0, {"policy": 2000.0, "relabel": 9.0, "shared reward": 240.0}),
+        _record("button-press", "pt", 0, {"policy": 2200.0, "relabel": 30.0, "shared reward": 240.0}),  # same model
+        _record("button-press", "pt", 1, {"shared reward": 300.0}, algo=None),  # a reward-stage cell
+        _record("window-close", "prefmoe", 0, {"reward": 900.0}, algo=None),
+    ])
+    assert times.records == 8 and times.machines == {"AMD EPYC, 2 cores"}
+    assert times.policy_seconds("button-press", "iql", 100_000) == 2200.0  # median of 1000, 3000, 2600, 2000, 2200
+    assert times.policy_seconds("button-press", "bc", 100_000) == 500.0
+    assert times.policy_seconds("button-press", "iql", 300_000) == 3 * 2200.0  # scaled by the updates
+    assert times.policy_seconds("window-close", "iql", 100_000) is None
+    assert times.reward_seconds("button-press", "pt") == 270.0  # seed 0's model counted once: median of 240, 300
+    assert times.reward_seconds("button-press", "prefmoe") == 900.0  # the model on another task
+    assert times.reward_seconds("button-press", "mr") is None
+
+
+def test_cell_cost_counts_the_reward_model_once_and_names_the_stages_without_an_estimate() -> None:
+    times = StageTimes.from_records([_record("button-press", "oracle", 0, {"policy": 1800.0}),
+                                     _record("button-press", "pt", 0, {"shared reward": 240.0}, algo=None)])
+    cell = PipelineConfig(task="button-press", model="pt", preset="cpu", seed=1)
+    assert cell_cost(cell, times, reward_pending=True).seconds == 2040.0
+    assert cell_cost(cell, times, reward_pending=False).seconds == 1800.0  # a shared model already counted
+    reward_only = PipelineConfig(task="button-press", model="pt", preset="cpu", seed=1, stage="reward")
+    assert cell_cost(reward_only, times, reward_pending=True).seconds == 240.0
+    oracle = PipelineConfig(task="button-press", model="oracle", preset="cpu", seed=2)
+    assert cell_cost(oracle, times, reward_pending=True).seconds == 1800.0  # a reference method has no reward model
+    unknown = cell_cost(PipelineConfig(task="window-close", model="mr", preset="cpu"), times, reward_pending=True)
+    assert (unknown.seconds, unknown.unknown) == (0.0, ("reward", "policy"))
+    assert (hours(2100), hours(7200 * 1.05)) == ("35 min", "2.1 h")
+
+
+def test_bench_list_shows_reused_cells_and_estimates_the_rest_from_finished_records(button_press, tmp_path,
+                                                                                   capsys):
+    done = tiny_spec(button_press, [{"model": "oracle"}], seeds=[0])
+    run_sweep(done, resolve_cells(done), tmp_path / "refs", local_locator(tmp_path), progress=False, write=quiet)
+    path = tmp_path / "spec.json"
+    spec = tiny_spec(button_press, [{"model": ["oracle", "mr"]}], seeds=[0, 1])
+    path.write_text(json.dumps({"name": "tiny", "defaults": spec.defaults, "grids": list(spec.grids), "seeds": [0, 1]}))
+    argv = ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--list", "--reuse", str(tmp_path / "refs")]
+    assert run_spec_command(str(path), argv) == 0
+    out, err = capsys.readouterr()
+    lines = {line.split()[1].split("--")[1] + line.split()[1].split("--")[2]: line for line in out.splitlines()}
+    assert lines["oracles0"].startswith("reuse") and "~" not in lines["oracles0"]
+    assert lines["oracles1"].startswith("todo") and re.search(r"~\d+ min$", lines["oracles1"])
+    assert lines["mrs0"].endswith("reward ?")  # IQL's time on this task is known, MR's reward model's is not
+    assert re.match(r"3 cells to run: about \d+ min of one-thread cells, plus the stages without an estimate "
+                    r"\(`\?`\) of 2 of them \(median stage times of 1 finished records", err)
+
+
+@pytest.mark.parametrize("damage", ["{not json", "[]"])
+def test_bench_list_skips_a_damaged_record_when_estimating(button_press, tmp_path, capsys, damage):
+    path = tmp_path / "spec.json"
+    spec = tiny_spec(button_press, [{"model": "mr"}])
+    path.write_text(json.dumps({"name": "tiny", "defaults": spec.defaults, "grids": list(spec.grids)}))
+    results = Path(tmp_path / "sw" / "results")
+    results.mkdir(parents=True)
+    (results / "x.json").write_text(damage)
+    assert run_spec_command(str(path), ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--list"]) == 0
+    out, err = capsys.readouterr()
+    assert out.startswith("todo") and out.rstrip().endswith("reward ? + policy ?")
+    assert "of 0 finished records" in err
