@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from prefmoe.experiments.cell_lock import LOCK_NAME, cell_lock, read_holder
+from prefmoe.experiments.cell_lock import LOCK_NAME, cell_lock, is_held, read_holder
 
 
 def _dead_pid() -> int:
@@ -38,6 +38,16 @@ def test_a_lock_of_a_gone_process_on_this_host_is_taken_over(tmp_path: Path) -> 
     (tmp_path / LOCK_NAME).write_text(json.dumps({"host": socket.gethostname(), "pid": _dead_pid()}))
     with cell_lock(tmp_path) as holder:
         assert holder is None and read_holder(tmp_path)["pid"] == os.getpid()
+
+
+def test_is_held_is_true_for_a_live_holder_or_another_host_and_false_for_none_or_a_gone_one(tmp_path: Path) -> None:
+    assert not is_held(tmp_path)
+    with cell_lock(tmp_path):
+        assert is_held(tmp_path)
+    (tmp_path / LOCK_NAME).write_text(json.dumps({"host": socket.gethostname(), "pid": _dead_pid()}))
+    assert not is_held(tmp_path)
+    (tmp_path / LOCK_NAME).write_text(json.dumps({"host": "elsewhere.example", "pid": 1}))
+    assert is_held(tmp_path)
 
 
 def test_a_lock_from_another_host_or_unreadable_is_respected(tmp_path: Path) -> None:

@@ -153,9 +153,12 @@ def test_a_cell_held_by_another_runner_is_left_to_it_and_not_recorded_as_failed(
     lock = tmp_path / "sw" / "cells" / held.cell_id / ".lock"
     lock.parent.mkdir(parents=True)
     lock.write_text(json.dumps({"host": "another-machine", "pid": 1}))
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    assert [sweep_module.cell_state(layout, c) for c in cells] == ["running", "todo"]  # what --list says
     summary = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert summary.elsewhere == [held.cell_id] and len(summary.done) == 1 and summary.failed == []
     assert load_records(tmp_path / "sw", "failures") == [] and lock.exists()
+    assert [sweep_module.cell_state(layout, c) for c in cells] == ["running", "done"]
     lock.unlink()  # that runner is gone: the next call runs the cell
     again = run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
     assert again.done == [held.cell_id] and again.skipped == 1 and again.elsewhere == []

@@ -83,8 +83,9 @@ RUNS_AGAIN = ("todo", "stale", "failed")  # cell states a run of the sweep would
 
 
 def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, reuse: Sequence[str]) -> None:
-    """One line per cell on stdout: its state (`reuse` where a --reuse folder holds its record), id, distinguishing
-    settings and, for a cell to run, its estimated time; the total on stderr (experiments.cost)."""
+    """One line per cell on stdout: its state (`sweep.cell_state`, or `reuse` where a --reuse folder holds its
+    record), id, distinguishing settings and, for a cell to run, its estimated time; the total on stderr
+    (experiments.cost)."""
     from prefmoe.experiments.cost import StageTimes, cell_cost, hours
     from prefmoe.experiments.pipeline import REWARD_METRICS
     from prefmoe.experiments.spec import cell_labels, reward_id
@@ -94,9 +95,10 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
     times = StageTimes.from_records(record for folder in (layout.root, *map(Path, reuse))
                                     for record in load_records(folder, skip_damaged=True))
     counted: set[str] = set()  # reward models already in some cell's estimate
-    left, unknown, total = 0, 0, 0.0
+    left, unknown, running, total = 0, 0, 0, 0.0
     for cell in cells:
         state, estimate = cell_state(layout, cell, locator), ""
+        running += state == "running"
         if state in RUNS_AGAIN and reuse and reusable_record(cell, reuse) is not None:
             state = "reuse"
         if state in RUNS_AGAIN:
@@ -113,8 +115,8 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
         where = f" on {', '.join(sorted(times.machines))}" if times.machines else ""
         print(f"{left} cells to run: about {hours(total)} of one-thread cells"
               + (f", plus the stages without an estimate (`?`) of {unknown} of them" if unknown else "")
-              + f" (median stage times of {times.records} finished records here and in --reuse folders{where})",
-              file=sys.stderr)
+              + f" (median stage times of {times.records} finished records here and in --reuse folders{where})"
+              + (f"; {running} running now, not counted" if running else ""), file=sys.stderr)
 
 
 def run_spec_command(target: str, argv: Sequence[str]) -> int:

@@ -57,6 +57,12 @@ def _stale(holder: dict[str, Any], host: str) -> bool:
     return holder.get("host") == host and isinstance(pid, int) and not _alive(pid)
 
 
+def is_held(cell_dir: Path) -> bool:
+    """Whether a runner holds the cell now: a lock that is not stale (a lock from another host counts as held)."""
+    holder = read_holder(cell_dir)
+    return holder is not None and not _stale(holder, socket.gethostname())
+
+
 @contextlib.contextmanager
 def cell_lock(cell_dir: Path) -> Iterator[dict[str, Any] | None]:
     """Hold the cell for the `with` block: yields None when this process holds it (released on exit), else the

@@ -55,7 +55,7 @@ from prefmoe.data.locate import DataLocator, parse_cache_name
 from prefmoe.device import machine_name
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
-from prefmoe.experiments.cell_lock import cell_lock
+from prefmoe.experiments.cell_lock import cell_lock, is_held
 from prefmoe.experiments.pipeline import (
     REFERENCE_METHODS,
     REWARD_DIR,
@@ -325,7 +325,7 @@ def is_finished(layout: SweepLayout, cell: Cell, write: Callable[[str], None] | 
 
 def cell_state(layout: SweepLayout, cell: Cell, locator: DataLocator | None = None) -> str:
     """`done`, `stale` (a finished record the next run sets aside: `stale_reason`), `missing` (no dataset through
-    `locator`, when given), `failed` or `todo`."""
+    `locator`, when given), `running` (a runner holds it now), `failed` or `todo`."""
     try:
         record = read_json(layout.result(cell.cell_id))
     except PrefMoEError:  # absent or unreadable
@@ -336,6 +336,8 @@ def cell_state(layout: SweepLayout, cell: Cell, locator: DataLocator | None = No
         return "stale"
     if locator is not None and missing_reason(cell.config, locator) is not None:
         return "missing"
+    if is_held(layout.cell_dir(cell.cell_id)):
+        return "running"
     return "failed" if layout.failure(cell.cell_id).exists() else "todo"
 
 
