@@ -18,7 +18,7 @@ def test_each_readout_is_paired_with_last_over_the_same_seeds(tmp_path):
     assert window.diff_ci[0] == pytest.approx(30.0, abs=0.01) and window.diff_ci[1] == pytest.approx(32.0, abs=0.01)
     assert window.fidelity["spearman_step"] == pytest.approx(0.8)
     assert rows[("prefmoe", "last")].diff is None and rows[("prefmoe", "last")].score.mean == pytest.approx(40.0)
-    assert rows[("mr", "last")].score.seeds == 3
+    assert rows[("mr", "-")].score.seeds == 3 and rows[("mr", "-")].diff is None  # one reward per transition
 
 
 def test_a_sweep_that_does_not_vary_the_readout_has_no_readout_section(tmp_path):

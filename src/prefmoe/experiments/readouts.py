@@ -3,7 +3,8 @@
 Per (task, model, readout): the policy score (mean over seeds with a t interval), the relabeled rewards' fidelity
 (Spearman with the true reward per step, per training-length segment and per episode return), and the paired
 difference against the `last` readout over matched seeds (same reward model, same policy seed) with a 95%
-percentile bootstrap interval. A Markovian model (MR) has one readout; it is the reference row.
+percentile bootstrap interval. A Markovian model (MR) and the reference methods have no readout (`-`); they are the
+reference rows.
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ import numpy as np
 from prefmoe.experiments.headroom import Estimate, estimate
 from prefmoe.experiments.report_tables import markdown_section, number
 from prefmoe.experiments.statistics import bootstrap_ci
+from prefmoe.experiments.sweep_data import meaningless
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
 
 BASE_READOUT = "last"
+NO_READOUT = "-"  # the readout column of a reference method or a Markovian model (MR): one reward per transition
 FIDELITY_KEYS = ("spearman_step", "spearman_segment", "spearman_return")
 
 
@@ -46,7 +49,8 @@ def readout_rows(data: SweepData) -> list[ReadoutRow]:
     groups: dict[tuple[str, str, str], list[Row]] = defaultdict(list)
     for row in data.rows:
         if row.status == "done" and row.score is not None:
-            groups[(row.task, row.model, row.config.get("readout") or BASE_READOUT)].append(row)
+            readout = NO_READOUT if meaningless("readout", row.model) else row.config.get("readout") or BASE_READOUT
+            groups[(row.task, row.model, readout)].append(row)
     task_order = {t: i for i, t in enumerate(data.tasks())}
     out = []
     for (task, model, readout), rows in sorted(groups.items(), key=lambda kv: (task_order[kv[0][0]], kv[0][1],
