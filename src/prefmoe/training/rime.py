@@ -41,6 +41,7 @@ from prefmoe.atomic import write_json
 from prefmoe.config_base import ConfigDict
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel
+from prefmoe.models.ensemble import EnsembleOutput
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.config import TrainConfig
@@ -172,7 +173,7 @@ class RimeFilter(TrainerHook):
         for i in range(0, labels.shape[0], batch_size):
             b = bank.pairs(torch.arange(i, min(i + batch_size, labels.shape[0])))
             out = model(b.observations, b.actions, b.timesteps, b.mask)
-            scores = getattr(out, "member_scores", None)
+            scores = out.member_scores if isinstance(out, EnsembleOutput) else None
             scores = out.score[None] if scores is None else scores  # (M, 2B)
             half = scores.shape[1] // 2
             logits.append((scores[:, half:] - scores[:, :half]).float().cpu() * scale)  # (M, B)
