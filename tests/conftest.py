@@ -42,6 +42,16 @@ def toy_dataset() -> OfflineDataset:
     return make_dataset()
 
 
+@pytest.fixture(scope="module")
+def button_press(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny button-press dataset (4 episodes), built once per test module: the pipeline, sweep and CLI tests'."""
+    from prefmoe.data.build_metaworld import build_metaworld, default_config
+
+    path = tmp_path_factory.mktemp("data") / "button-press.hdf5"
+    build_metaworld("button-press", path, default_config("button-press", episodes=4), seed=0, progress=False)
+    return path
+
+
 # Tests that read ../shared/data carry this marker; without the data they are reported as skipped, never passed.
 requires_shared_data = pytest.mark.skipif(
     not (SHARED_DATA / "hopper-medium-replay.hdf5").exists(), reason="../shared/data is not present"

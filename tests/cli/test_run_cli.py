@@ -12,7 +12,6 @@ from prefmoe.cli.main import build_parser, main
 from prefmoe.cli.run import format_summary, pipeline_settings
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import PipelineConfig
-from tests.experiments.test_pipeline import button_press  # noqa: F401  (the module's dataset fixture)
 
 
 def _settings(*argv: str) -> dict:

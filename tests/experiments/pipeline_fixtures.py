@@ -1,5 +1,5 @@
-"""Helpers of the pipeline, sweep and cost tests (their dataset fixture, `button_press`, is in conftest.py): a spec
-of a few smoke-budget cells on a dataset, and a data locator that finds nothing but its own cache."""
+"""Helpers of the pipeline, sweep and cost tests (their dataset fixture, `button_press`, is in tests/conftest.py):
+a spec of a few smoke-budget cells on a dataset, and a data locator that finds nothing but its own cache."""
 
 from __future__ import annotations
 
