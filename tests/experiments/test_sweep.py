@@ -291,6 +291,36 @@ def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_run
     assert json.loads(layout.result(old.cell_id).read_text()) == _record(old)  # the rerun's record
 
 
+def test_a_shared_reward_folder_trained_on_another_dataset_recipe_goes_with_its_stale_record(tmp_path,
+                                                                                             monkeypatch):
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "door-open", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"}, "grids": [{"model": ["pt", "mr"]}]})
+    old, current = resolve_cells(spec)
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    recipe = data_recipe(get_task("door-open"))
+    for cell, used in ((old, "0ld0recipe"), (current, recipe)):
+        path = str(cache_path(tmp_path, "door-open", used, 0))
+        record = _record(cell)
+        record["result"]["dataset"] = {"path": path}
+        write_json(layout.result(cell.cell_id), record)
+        write_json(layout.reward_dir(reward_id(cell.config)) / "reward" / "config.json",
+                   {**reward_settings(cell.config), "dataset": path})
+    assert sweep_module.stale_reward_folder(layout, old)[0] == "0ld0recipe"
+    assert sweep_module.stale_reward_folder(layout, current) is None
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    messages: list[str] = []
+    run_sweep(spec, [old, current], tmp_path / "sw", local_locator(tmp_path), progress=False, write=messages.append)
+    assert ran == [old.cell_id]
+    kept = layout.stale_dir(reward_id(old.config), "0ld0recipe")
+    assert json.loads((kept / "rewards" / "reward" / "config.json").read_text())["dataset"].endswith(
+        f"door-open--0ld0recipe--seed0--v{__version__}.hdf5")
+    assert not layout.reward_dir(reward_id(old.config)).exists()  # the rerun trains on the current data
+    assert layout.reward_dir(reward_id(current.config)).is_dir()
+    assert any("trained on dataset recipe 0ld0recipe" in m for m in messages)
+
+
 def _trained_with(cell, **changes) -> dict:
     record = _record(cell)
     now = policy_config(cell.config, get_task(cell.config.task)).to_dict()

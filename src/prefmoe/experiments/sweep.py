@@ -17,7 +17,8 @@ Layout of a sweep folder:
                               its reward model's settings (tag: reward-<hash>) or its policy settings (tag:
                               policy-<hash>) changed since: its record and folder, and for a reward change the
                               shared reward folder too, kept (the cell runs again under the current presets)
-    stale/<reward_id>--<tag>/ a shared reward folder set aside (tag: reward-<hash>) when no record held it
+    stale/<reward_id>--<tag>/ a shared reward folder set aside (tag: reward-<hash>, or the dataset recipe it was
+                              trained on when the task's preset now builds another) when no record held it
     .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
                               and locks stay out, the records and the cells' JSON, CSV and log files go in
 
@@ -175,8 +176,7 @@ def stale_reason(record: dict[str, Any], cell: Cell) -> tuple[str, str] | None:
     (`stale/<cell_id>--<tag>/`)."""
     old = stale_recipe(record, cell)
     if old is not None:
-        return old, (f"made from dataset recipe {old}, but {cell.config.task}'s preset now builds "
-                     f"{data_recipe(get_task(cell.config.task))}")
+        return old, f"made from {recipe_words(old, cell)}"
     stale = stale_settings(record, cell)
     if stale is None:
         return None
@@ -231,34 +231,48 @@ def changed_words(changed: dict[str, tuple[Any, Any]]) -> str:
 
 
 def stale_reward_folder(layout: SweepLayout, cell: Cell) -> tuple[str, str] | None:
-    """(tag, words) when the shared reward folder of `cell` holds a reward model trained with other settings than
-    the presets now give it (its `reward/config.json`); None when it is current, absent or holds no run yet."""
+    """(tag, words) when the shared reward folder of `cell` holds a reward model trained on another dataset recipe
+    (tag: the old recipe) or with other settings (tag: reward-<hash>) than the presets now give it (its
+    `reward/config.json`); None when it is current, absent or holds no run yet."""
     now = reward_settings(cell.config)
     path = layout.reward_dir(reward_id(cell.config)) / REWARD_DIR / "config.json"
     if now is None or not path.exists():
         return None
     try:
-        used = run_settings(read_json(path))
+        run = read_json(path)
     except PrefMoEError:  # unreadable: the reward run's own resume check reports it
         return None
+    old = stale_dataset(run.get("dataset"), cell)
+    if old is not None:  # its pool and model index the old recipe's dataset
+        return old, f"its reward model was trained on {recipe_words(old, cell)}"
+    used = run_settings(run)
     changed = changed_settings(used, now)
     return (f"reward-{digest(used)}", f"its reward model {changed_words(changed)}") if changed else None
 
 
-def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
-    """The dataset recipe a finished record of `cell` was made from, when the pipeline now builds the cell's task
-    from another one (its preset changed); None when it is the same, or the data was a given or found file.
-
-    The recipe is read from the cache file name the record's result names (`data.locate.cache_path`)."""
+def stale_dataset(path: Any, cell: Cell) -> str | None:
+    """The recipe of the dataset file `path` when the pipeline now builds the cell's task from another one (its
+    preset changed); None when it is the same, or the data was a given or found file (no cache name to read a
+    recipe from: `data.locate.cache_path`)."""
     if cell.config.dataset is not None:
         return None
     expected = data_recipe(get_task(cell.config.task))
-    dataset = record["result"].get("dataset")
-    path = dataset.get("path") if isinstance(dataset, dict) else None
     parsed = parse_cache_name(Path(path).name) if isinstance(path, str) else None
     if expected is None or parsed is None or parsed[1] == expected:
         return None
     return parsed[1]
+
+
+def recipe_words(old: str, cell: Cell) -> str:
+    """`dataset recipe OLD, but TASK's preset now builds NEW`."""
+    return f"dataset recipe {old}, but {cell.config.task}'s preset now builds {data_recipe(get_task(cell.config.task))}"
+
+
+def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
+    """The dataset recipe a finished record of `cell` was made from, when the pipeline now builds the cell's task
+    from another one (`stale_dataset` of the file the record's result names)."""
+    dataset = record["result"].get("dataset")
+    return stale_dataset(dataset.get("path") if isinstance(dataset, dict) else None, cell)
 
 
 def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None]) -> None:
