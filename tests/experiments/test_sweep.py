@@ -264,17 +264,26 @@ def test_spec_json_lists_the_cells_of_every_call_so_runners_with_different_filte
     assert json.loads((root / "spec.json").read_text())["cells"] == ids[2:] + ids[:2]
 
 
-def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_runs_again(tmp_path, monkeypatch):
+def _door_open_cells_made_from_an_old_and_the_current_recipe(tmp_path: Path, models: list[str]):
+    """(spec, old cell, current cell, layout, dataset path per cell id): door-open cells whose records (and cell
+    folders) name a dataset of an old recipe and of the current one."""
     spec = parse_spec({"name": "tiny", "defaults": {"task": "door-open", "preset": "smoke", "threads": 1,
-                                                     "device": "cpu"}, "grids": [{"model": ["oracle", "bc"]}]})
+                                                     "device": "cpu"}, "grids": [{"model": models}]})
     old, current = resolve_cells(spec)
     layout = sweep_module.SweepLayout(tmp_path / "sw")
-    recipe = data_recipe(get_task("door-open"))
-    for cell, used in ((old, "0ld0recipe"), (current, recipe)):
+    paths = {}
+    for cell, used in ((old, "0ld0recipe"), (current, data_recipe(get_task("door-open")))):
+        paths[cell.cell_id] = str(cache_path(tmp_path, "door-open", used, 0))
         record = _record(cell)
-        record["result"]["dataset"] = {"path": str(cache_path(tmp_path, "door-open", used, 0))}
+        record["result"]["dataset"] = {"path": paths[cell.cell_id]}
         write_json(layout.result(cell.cell_id), record)
         write_json(layout.cell_dir(cell.cell_id) / "config.json", {"made": used})
+    return spec, old, current, layout, paths
+
+
+def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_runs_again(tmp_path, monkeypatch):
+    spec, old, current, layout, _ = _door_open_cells_made_from_an_old_and_the_current_recipe(tmp_path,
+                                                                                             ["oracle", "bc"])
     assert not sweep_module.is_finished(layout, old) and sweep_module.is_finished(layout, current)
     ran: list[str] = []
     monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
@@ -293,18 +302,11 @@ def test_a_record_made_from_another_dataset_recipe_is_set_aside_and_the_cell_run
 
 def test_a_shared_reward_folder_trained_on_another_dataset_recipe_goes_with_its_stale_record(tmp_path,
                                                                                              monkeypatch):
-    spec = parse_spec({"name": "tiny", "defaults": {"task": "door-open", "preset": "smoke", "threads": 1,
-                                                     "device": "cpu"}, "grids": [{"model": ["pt", "mr"]}]})
-    old, current = resolve_cells(spec)
-    layout = sweep_module.SweepLayout(tmp_path / "sw")
-    recipe = data_recipe(get_task("door-open"))
-    for cell, used in ((old, "0ld0recipe"), (current, recipe)):
-        path = str(cache_path(tmp_path, "door-open", used, 0))
-        record = _record(cell)
-        record["result"]["dataset"] = {"path": path}
-        write_json(layout.result(cell.cell_id), record)
+    spec, old, current, layout, paths = _door_open_cells_made_from_an_old_and_the_current_recipe(tmp_path,
+                                                                                                 ["pt", "mr"])
+    for cell in (old, current):
         write_json(layout.reward_dir(reward_id(cell.config)) / "reward" / "config.json",
-                   {**reward_settings(cell.config), "dataset": path})
+                   {**reward_settings(cell.config), "dataset": paths[cell.cell_id]})
     assert sweep_module.stale_reward_folder(layout, old)[0] == "0ld0recipe"
     assert sweep_module.stale_reward_folder(layout, current) is None
     ran: list[str] = []
