@@ -32,6 +32,9 @@ def test_pipeline_runs_every_stage_and_writes_a_result_with_eval_reward_metrics_
     assert 0.0 <= on_disk["eval"]["score"] <= 100.0
     assert on_disk["reward"]["val_accuracy"] is not None
     assert on_disk["config"]["model"] == "prefmoe" and on_disk["config"]["threads"] == 1
+    from prefmoe.data.locate import load_dataset
+
+    assert on_disk["dataset"]["fingerprint"] == load_dataset(button_press).fingerprint()  # the content, not the path
     assert set(result["stages"]) == {"pool", "reward", "relabel", "policy"}
     for name in ("pool.safetensors", "reward/config.json", "relabeled.hdf5", "policy/result.json"):
         assert (tmp_path / "run" / name).exists(), name

@@ -321,7 +321,11 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     data_path = find_or_build_dataset(task, locator, config.dataset, progress=progress)
     dataset = load_dataset(data_path)
     behaviour = summarize(dataset, task)
-    result = PipelineResult({"config": resolved, "dataset": {"path": str(data_path), **_behaviour(behaviour)}})
+    # the content hash too: a file replaced in place under the same path is then told apart from the one a record
+    # was made from (the sweep's recipe check reads only the cache names of the files it builds)
+    result = PipelineResult({"config": resolved, "dataset": {"path": str(data_path),
+                                                             "fingerprint": dataset.fingerprint(),
+                                                             **_behaviour(behaviour)}})
 
     policy_data = dataset
     if config.model == ZERO:
