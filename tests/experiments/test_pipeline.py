@@ -50,6 +50,27 @@ def test_rerunning_a_finished_run_reuses_every_stage_and_gives_the_same_result(b
     assert second["eval"] == first["eval"] and second["reward"] == first["reward"]
 
 
+def test_a_dataset_replaced_in_place_retrains_the_reward_model_instead_of_reusing_it(button_press, tmp_path):
+    import shutil
+
+    from prefmoe.data.hdf5 import save_hdf5
+    from prefmoe.data.locate import load_dataset
+
+    data = tmp_path / "bp.hdf5"
+    shutil.copy(button_press, data)
+    config = _config(data, model="mr", stage="reward")
+    run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
+    old = load_dataset(data)
+    save_hdf5(old.with_rewards(-old.rewards), data)  # same path, same config: only the content says it changed
+    messages: list[str] = []
+    again = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=messages.append, progress=False)
+    assert any(m.startswith("[reward] not reused") and "dataset_fingerprint" in m for m in messages)
+    assert (tmp_path / "run" / "reward.stale" / "config.json").exists()  # the old model is kept, not deleted
+    trained = json.loads((tmp_path / "run" / "reward" / "config.json").read_text())
+    assert trained["dataset_fingerprint"] == load_dataset(data).fingerprint() != old.fingerprint()
+    assert again["reward"] == json.loads((tmp_path / "run" / "reward_metrics.json").read_text())  # the new model's
+
+
 def test_seeds_vary_the_reward_model_but_not_the_pool(button_press, tmp_path):
     run_pipeline(_config(button_press, seed=0, stage="reward"), tmp_path / "a", local_locator(tmp_path),
                  log=lambda _m: None, progress=False)

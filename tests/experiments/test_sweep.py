@@ -12,7 +12,7 @@ import pytest
 from prefmoe import __version__
 from prefmoe.atomic import write_json
 from prefmoe.cli.sweep import run_spec_command
-from prefmoe.data.locate import cache_path
+from prefmoe.data.locate import DataLocator, cache_path
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments import sweep as sweep_module
@@ -321,6 +321,45 @@ def test_a_shared_reward_folder_trained_on_another_dataset_recipe_goes_with_its_
     assert not layout.reward_dir(reward_id(old.config)).exists()  # the rerun trains on the current data
     assert layout.reward_dir(reward_id(current.config)).is_dir()
     assert any("trained on dataset recipe 0ld0recipe" in m for m in messages)
+
+
+def test_a_record_whose_dataset_file_now_holds_other_data_is_set_aside_with_its_reward_folder(button_press,
+                                                                                               tmp_path, monkeypatch):
+    import shutil
+
+    from prefmoe.data.hdf5 import save_hdf5
+    from prefmoe.data.locate import load_dataset
+
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copy(button_press, data / "button-press.hdf5")  # found in the search path, as ../shared/data's files are
+    locator = DataLocator(search_path=(data,), cache_dir=tmp_path / "cache")
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "button-press", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"}, "grids": [{"model": ["oracle", "pt"]}]})
+    cells = resolve_cells(spec)
+    layout = sweep_module.SweepLayout(tmp_path / "sw")
+    made_from = load_dataset(data / "button-press.hdf5").fingerprint()
+    for cell in cells:
+        record = _record(cell)
+        record["result"]["dataset"] = {"path": str(data / "button-press.hdf5"), "fingerprint": made_from}
+        write_json(layout.result(cell.cell_id), record)
+    write_json(layout.reward_dir(reward_id(cells[1].config)) / "reward" / "config.json", {"made": made_from})
+    assert [sweep_module.cell_state(layout, c, locator) for c in cells] == ["done", "done"]
+    old = load_dataset(data / "button-press.hdf5")
+    save_hdf5(old.with_rewards(old.rewards + 1.0), data / "button-press.hdf5")  # rebuilt in place
+    assert [sweep_module.cell_state(layout, c, locator) for c in cells] == ["stale", "stale"]
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.cell_id) or
+                        _record(cell))
+    messages: list[str] = []
+    run_sweep(spec, cells, layout.root, locator, progress=False, write=messages.append)
+    assert ran == [c.cell_id for c in cells]
+    kept = {p.name: p for p in (layout.root / "stale").iterdir()}
+    assert set(kept) == {f"{c.cell_id}--data-{made_from}" for c in cells}
+    pt = kept[f"{cells[1].cell_id}--data-{made_from}"]
+    assert json.loads((pt / "rewards" / "reward" / "config.json").read_text()) == {"made": made_from}
+    assert not layout.reward_dir(reward_id(cells[1].config)).exists()  # the reward model trains on the new data
+    assert any("now holds other data" in m for m in messages)
 
 
 def _trained_with(cell, **changes) -> dict:

@@ -47,7 +47,7 @@ from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
 from prefmoe.run_folder import RunFolder
 from prefmoe.training.metrics import evaluate_reward_model
-from prefmoe.training.run import preset_settings, run_settings, train_reward_model
+from prefmoe.training.run import pool_fingerprint, preset_settings, run_settings, train_reward_model
 from prefmoe.training.run_dir import RunDir
 from prefmoe.training.scalar_log import WandbRun
 
@@ -164,19 +164,29 @@ def find_or_build_dataset(task: TaskSpec, locator: DataLocator, explicit: str | 
     A MetaWorld task built on demand uses the cache file of its preset's recipe only (`data_recipe`): a file the
     user built with other settings (`prefmoe data build door-open --random-fraction 0.25`) is never picked up.
     """
+    found = find_dataset(task, locator, explicit)
+    if found is not None:
+        return found
+    recipe = data_recipe(task)
+    if recipe is None:  # nothing to build: say where it was looked for
+        return locator.resolve(task.name)
+    config = metaworld_config(task.name)
+    out = cache_path(locator.cache_dir, task.name, recipe, 0)
+    if not out.exists():
+        build_metaworld(task.name, out, config, seed=0, progress=progress)
+    return out
+
+
+def find_dataset(task: TaskSpec, locator: DataLocator, explicit: str | None = None) -> Path | None:
+    """The file `find_or_build_dataset` would use without building one; None when it would have to build it (or,
+    for a task with no builder, when no file is found). An explicit path that does not exist raises."""
     if explicit is not None:
         return locator.resolve(explicit)
     recipe = data_recipe(task)
     try:
         return locator.resolve(task.name, recipe_id=recipe, seed=None if recipe is None else 0)
     except PrefMoEError:
-        if recipe is None:
-            raise
-    config = metaworld_config(task.name)
-    out = cache_path(locator.cache_dir, task.name, recipe, 0)
-    if not out.exists():
-        build_metaworld(task.name, out, config, seed=0, progress=progress)
-    return out
+        return None
 
 
 def data_recipe(task: TaskSpec) -> str | None:
@@ -230,6 +240,16 @@ def make_pool(config: PipelineConfig, task: TaskSpec, dataset: OfflineDataset) -
 
 
 T = TypeVar("T")
+
+
+def free_name(target: Path) -> Path:
+    """`target`, or `target-2`, `-3`, ... where it exists: where to set something aside without replacing what an
+    earlier set-aside left there."""
+    free, n = target, 1
+    while free.exists():
+        n += 1
+        free = target.with_name(f"{target.name}-{n}")
+    return free
 
 
 class Stages:
@@ -358,7 +378,15 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                 write_json(metrics_path, evaluate_reward_model(run.model, run.config, dataset, pool))
 
             def reward_outputs() -> dict[str, Any]:
-                RunDir(reward_dir).load_best()  # the checkpoint relabel reads: it must verify too
+                run = RunDir(reward_dir)
+                trained = run.read_config()
+                this = {"dataset_fingerprint": dataset.fingerprint(), "pool_fingerprint": pool_fingerprint(pool)}
+                other = {k: trained.get(k) for k in this if trained.get(k) != this[k]}
+                if other:  # a dataset replaced in place: the pool was rebuilt, the model it trained is not this one
+                    run.path.replace(free_name(run.path.with_name(run.path.name + ".stale")))
+                    raise PrefMoEError(f"{reward_dir}: trained with {other}, this cell's data gives "
+                                       f"{ {k: this[k] for k in other} }; set aside, training again")
+                run.load_best()  # the checkpoint relabel reads: it must verify too
                 return read_json(metrics_path)
 
             result["reward"] = reward_stages.run("reward", metrics_path, reward_stage, load=reward_outputs)

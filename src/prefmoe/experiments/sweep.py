@@ -13,10 +13,11 @@ Layout of a sweep folder:
                               sweep folder it was copied from (`--reuse`) instead of being run here
     failures/<cell_id>.json   the error of a cell's latest failed try (removed when it later succeeds)
     missing/<cell_id>.json    a cell whose task has no dataset here, with the reason (checked again every call)
-    stale/<cell_id>--<tag>/   a finished cell set aside because its task's dataset recipe (tag: the old recipe),
-                              its reward model's settings (tag: reward-<hash>) or its policy settings (tag:
-                              policy-<hash>) changed since: its record and folder, and for a reward change the
-                              shared reward folder too, kept (the cell runs again under the current presets)
+    stale/<cell_id>--<tag>/   a finished cell set aside because its dataset file now holds other data (tag:
+                              data-<the old content hash>), its task's dataset recipe (tag: the old recipe), its
+                              reward model's settings (tag: reward-<hash>) or its policy settings (tag:
+                              policy-<hash>) changed since: its record and folder, and for a data or reward change
+                              the shared reward folder too, kept (the cell runs again under the current presets)
     stale/<reward_id>--<tag>/ a shared reward folder set aside (tag: reward-<hash>, or the dataset recipe it was
                               trained on when the task's preset now builds another) when no record held it
     .gitignore                keeps a sweep folder inside a repository small: checkpoints, pools, relabeled datasets
@@ -44,6 +45,7 @@ aside the same way, and a relabeled dataset is reused only with the reward model
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -52,7 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from prefmoe.atomic import read_json, write_json, write_text
-from prefmoe.data.locate import DataLocator, parse_cache_name
+from prefmoe.data.locate import DataLocator, load_dataset, parse_cache_name
 from prefmoe.device import machine_name
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
@@ -62,6 +64,8 @@ from prefmoe.experiments.pipeline import (
     REWARD_DIR,
     PipelineConfig,
     data_recipe,
+    find_dataset,
+    free_name,
     policy_config,
     reward_settings,
     run_pipeline,
@@ -169,11 +173,16 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -
     return None
 
 
-def stale_reason(record: dict[str, Any], cell: Cell) -> tuple[str, str] | None:
-    """Why a finished record of `cell` no longer is the run the cell's config now makes, as (tag, words): its
-    dataset recipe (`stale_recipe`), its reward model's or its policy's settings (`stale_settings`) differ from what
-    the current presets give; None when none does. The tag names the folder it is set aside in
-    (`stale/<cell_id>--<tag>/`)."""
+def stale_reason(record: dict[str, Any], cell: Cell, locator: DataLocator | None = None) -> tuple[str, str] | None:
+    """Why a finished record of `cell` no longer is the run the cell's config now makes, as (tag, words): the
+    dataset file it would use now holds other data (`stale_data`, given `locator`), its dataset recipe
+    (`stale_recipe`), its reward model's or its policy's settings (`stale_settings`) differ from what the current
+    presets give; None when none does. The tag names the folder it is set aside in (`stale/<cell_id>--<tag>/`)."""
+    if locator is not None:
+        changed = stale_data(record, cell, locator)
+        if changed is not None:
+            used, path = changed
+            return f"data-{used}", f"made from dataset content {used}, but {path} now holds other data"
     old = stale_recipe(record, cell)
     if old is not None:
         return old, f"made from {recipe_words(old, cell)}"
@@ -268,6 +277,35 @@ def recipe_words(old: str, cell: Cell) -> str:
     return f"dataset recipe {old}, but {cell.config.task}'s preset now builds {data_recipe(get_task(cell.config.task))}"
 
 
+@functools.cache
+def _content_hash(path: str, size: int, mtime_ns: int) -> str:
+    return load_dataset(path).fingerprint()
+
+
+def file_fingerprint(path: Path) -> str:
+    """The content hash of the dataset file at `path` (`OfflineDataset.fingerprint`), read once per process for
+    each size and modification time of the file."""
+    stat = path.stat()
+    return _content_hash(str(path), stat.st_size, stat.st_mtime_ns)
+
+
+def stale_data(record: dict[str, Any], cell: Cell, locator: DataLocator) -> tuple[str, Path] | None:
+    """(the content hash a finished record of `cell` was made from, the file) when the dataset file the cell would
+    use now (`pipeline.find_dataset`: a file replaced in place, say a rebuilt one under ../shared/data) holds other
+    data; None when it holds the same, when no file is found without building one, or when the record carries no
+    hash (made before records did)."""
+    dataset = record["result"].get("dataset")
+    used = dataset.get("fingerprint") if isinstance(dataset, dict) else None
+    if not isinstance(used, str):
+        return None
+    try:
+        path = find_dataset(cell.config.task_spec(), locator, cell.config.dataset)
+        now = None if path is None else file_fingerprint(path)
+    except (PrefMoEError, OSError):  # unreadable here: the run itself reports it
+        return None
+    return None if path is None or now == used else (used, path)
+
+
 def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
     """The dataset recipe a finished record of `cell` was made from, when the pipeline now builds the cell's task
     from another one (`stale_dataset` of the file the record's result names)."""
@@ -275,7 +313,8 @@ def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
     return stale_dataset(dataset.get("path") if isinstance(dataset, dict) else None, cell)
 
 
-def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None]) -> None:
+def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None],
+                    locator: DataLocator | None = None) -> None:
     """Move a stale record of `cell` and its folder to `stale/<cell_id>--<tag>/` (`stale_reason`), with the shared
     reward folder when the reward model is what is stale; and a shared reward folder trained with other settings
     (`stale_reward_folder`) to `stale/<reward_id>--<tag>/`, with the cell's folder (relabeled by that model) and any
@@ -286,14 +325,15 @@ def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None
         record = read_json(path)
     except PrefMoEError:
         record = None
-    stale = None if record is None or record_problem(record, RESULTS) is not None else stale_reason(record, cell)
+    stale = (None if record is None or record_problem(record, RESULTS) is not None
+             else stale_reason(record, cell, locator))
     shared = None if cell.config.model in REFERENCE_METHODS else layout.reward_dir(reward_id(cell.config))
     if stale is not None:
         tag, why = stale
         target = _fresh(layout.stale_dir(cell.cell_id, tag))
         path.replace(target / path.name)
         moved = [layout.cell_dir(cell.cell_id)]
-        if tag.startswith("reward-") and shared is not None:
+        if tag.startswith(("reward-", "data-")) and shared is not None:  # its pool and model are stale too
             moved.append(shared)
         for folder in moved:
             if folder.is_dir():
@@ -312,12 +352,8 @@ def set_aside_stale(layout: SweepLayout, cell: Cell, write: Callable[[str], None
 
 
 def _fresh(target: Path) -> Path:
-    """`target`, or `target-2`, `-3`, ... where it exists (set aside before for the same reason: keep both),
-    created."""
-    fresh, n = target, 1
-    while fresh.exists():
-        n += 1
-        fresh = target.with_name(f"{target.name}-{n}")
+    """`pipeline.free_name(target)` (set aside before for the same reason: keep both), created."""
+    fresh = free_name(target)
     fresh.mkdir(parents=True)
     return fresh
 
@@ -344,10 +380,11 @@ def cell_state(layout: SweepLayout, cell: Cell, locator: DataLocator | None = No
         record = read_json(layout.result(cell.cell_id))
     except PrefMoEError:  # absent or unreadable
         record = None
-    if record is not None and record_problem(record, RESULTS, cell) is None:
-        return "done"
-    if record is not None and record_problem(record) is None and stale_reason(record, cell) is not None:
-        return "stale"
+    if record is not None and record_problem(record) is None:
+        if stale_reason(record, cell, locator) is not None:
+            return "stale"
+        if record_problem(record, RESULTS, cell) is None:
+            return "done"
     if locator is not None and missing_reason(cell.config, locator) is not None:
         return "missing"
     if is_held(layout.cell_dir(cell.cell_id)):
@@ -537,7 +574,7 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
     summary = SweepSummary(total=len(cells))
     todo: list[Cell] = []
     for cell in cells:
-        set_aside_stale(layout, cell, write)
+        set_aside_stale(layout, cell, write, locator)
         if is_finished(layout, cell, write):
             summary.skipped += 1
             continue
