@@ -360,6 +360,13 @@ def test_a_record_whose_dataset_file_now_holds_other_data_is_set_aside_with_its_
     assert json.loads((pt / "rewards" / "reward" / "config.json").read_text()) == {"made": made_from}
     assert not layout.reward_dir(reward_id(cells[1].config)).exists()  # the reward model trains on the new data
     assert any("now holds other data" in m for m in messages)
+    # a copy of such a record in another sweep folder is not reused either
+    other = sweep_module.SweepLayout(tmp_path / "other")
+    record = _record(cells[0])
+    record["result"]["dataset"] = {"path": str(data / "button-press.hdf5"), "fingerprint": made_from}
+    write_json(other.result(cells[0].cell_id), record)
+    assert sweep_module.reusable_record(cells[0], [other.root]) is not None  # without a locator: not judged
+    assert sweep_module.reusable_record(cells[0], [other.root], locator) is None
 
 
 def _trained_with(cell, **changes) -> dict:

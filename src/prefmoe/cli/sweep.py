@@ -99,7 +99,7 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
     for cell in cells:
         state, estimate = cell_state(layout, cell, locator), ""
         running += state == "running"
-        if state in RUNS_AGAIN and reuse and reusable_record(cell, reuse) is not None:
+        if state in RUNS_AGAIN and reuse and reusable_record(cell, reuse, locator) is not None:
             state = "reuse"
         if state in RUNS_AGAIN:
             rid = reward_id(cell.config)

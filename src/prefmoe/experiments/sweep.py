@@ -527,9 +527,11 @@ def _cells_asked_before(path: Path) -> list[str]:
     return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
 
 
-def reusable_record(cell: Cell, sources: Sequence[str | Path]) -> tuple[Path, dict[str, Any]] | None:
+def reusable_record(cell: Cell, sources: Sequence[str | Path], locator: DataLocator | None = None
+                    ) -> tuple[Path, dict[str, Any]] | None:
     """(source folder, record) of the first complete, current record of `cell` in the sweep folders `sources`, or
-    None when none has one.
+    None when none has one; given `locator`, one made from other data than the cell's file now holds
+    (`stale_data`) is not current either.
 
     The cell id hashes the whole pipeline config, so an equal id is the same run (Table 1 takes its oracle, zero
     and BC columns from the headroom sweep this way instead of running them again)."""
@@ -538,15 +540,17 @@ def reusable_record(cell: Cell, sources: Sequence[str | Path]) -> tuple[Path, di
             record = read_json(SweepLayout(source).result(cell.cell_id))
         except PrefMoEError:  # absent or unreadable there: not reusable
             continue
-        if record_problem(record, RESULTS, cell) is None:
+        if record_problem(record, RESULTS, cell) is None and (locator is None or
+                                                              stale_data(record, cell, locator) is None):
             return source, record
     return None
 
 
-def reuse_record(layout: SweepLayout, cell: Cell, sources: Sequence[str | Path]) -> Path | None:
+def reuse_record(layout: SweepLayout, cell: Cell, sources: Sequence[str | Path],
+                 locator: DataLocator | None = None) -> Path | None:
     """Copy `reusable_record`'s record into this sweep's `results/`, marked `reused_from` (the source folder's
     name); the source folder, or None when none has one."""
-    found = reusable_record(cell, sources)
+    found = reusable_record(cell, sources, locator)
     if found is None:
         return None
     source, record = found
@@ -578,7 +582,7 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
         if is_finished(layout, cell, write):
             summary.skipped += 1
             continue
-        if reuse_record(layout, cell, reuse) is not None:
+        if reuse_record(layout, cell, reuse, locator) is not None:
             summary.skipped += 1
             summary.reused.append(cell.cell_id)
             continue
