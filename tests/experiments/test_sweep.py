@@ -369,6 +369,23 @@ def test_a_record_whose_dataset_file_now_holds_other_data_is_set_aside_with_its_
     assert sweep_module.reusable_record(cells[0], [other.root], locator) is None
 
 
+def test_a_dataset_the_pipeline_builds_into_the_cache_is_judged_by_its_recipe_not_its_bits(button_press, tmp_path):
+    """A rebuild on another CPU may differ in the last bits of its floats: that must not make every record stale."""
+    import shutil
+
+    locator = DataLocator(search_path=(), cache_dir=tmp_path / "cache")
+    spec = parse_spec({"name": "tiny", "defaults": {"task": "button-press", "preset": "smoke", "threads": 1,
+                                                     "device": "cpu"}, "grids": [{"model": "oracle"}]})
+    [cell] = resolve_cells(spec)
+    path = cache_path(tmp_path / "cache", "button-press", data_recipe(get_task("button-press")), 0)
+    path.parent.mkdir(parents=True)
+    shutil.copy(button_press, path)
+    record = _record(cell)
+    record["result"]["dataset"] = {"path": str(path), "fingerprint": "0" * 16}  # not this file's content
+    assert sweep_module.stale_data(record, cell, locator) is None
+    assert sweep_module.stale_reason(record, cell, locator) is None
+
+
 def _trained_with(cell, **changes) -> dict:
     record = _record(cell)
     now = policy_config(cell.config, get_task(cell.config.task)).to_dict()

@@ -292,18 +292,22 @@ def file_fingerprint(path: Path) -> str:
 def stale_data(record: dict[str, Any], cell: Cell, locator: DataLocator) -> tuple[str, Path] | None:
     """(the content hash a finished record of `cell` was made from, the file) when the dataset file the cell would
     use now (`pipeline.find_dataset`: a file replaced in place, say a rebuilt one under ../shared/data) holds other
-    data; None when it holds the same, when no file is found without building one, or when the record carries no
-    hash (made before records did)."""
+    data; None when it holds the same, when no file is found without building one, when the record carries no hash
+    (made before records did), or when the file is one the pipeline builds into the cache: those are named by their
+    recipe, which `stale_recipe` checks, and a rebuild on another CPU may differ in the last bits of its floats
+    without being other data."""
     dataset = record["result"].get("dataset")
     used = dataset.get("fingerprint") if isinstance(dataset, dict) else None
     if not isinstance(used, str):
         return None
     try:
         path = find_dataset(cell.config.task_spec(), locator, cell.config.dataset)
-        now = None if path is None else file_fingerprint(path)
+        if path is None or path.resolve().is_relative_to(locator.cache_dir.resolve()):
+            return None
+        now = file_fingerprint(path)
     except (PrefMoEError, OSError):  # unreadable here: the run itself reports it
         return None
-    return None if path is None or now == used else (used, path)
+    return None if now == used else (used, path)
 
 
 def stale_recipe(record: dict[str, Any], cell: Cell) -> str | None:
