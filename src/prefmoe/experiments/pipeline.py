@@ -45,7 +45,7 @@ from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
 from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
-from prefmoe.run_folder import RunFolder
+from prefmoe.run_folder import RunFolder, setting_changes
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import pool_fingerprint, preset_settings, run_settings, train_reward_model
 from prefmoe.training.run_dir import RunDir
@@ -379,13 +379,12 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
 
             def reward_outputs() -> dict[str, Any]:
                 run = RunDir(reward_dir)
-                trained = run.read_config()
                 this = {"dataset_fingerprint": dataset.fingerprint(), "pool_fingerprint": pool_fingerprint(pool)}
-                other = {k: trained.get(k) for k in this if trained.get(k) != this[k]}
-                if other:  # a dataset replaced in place: the pool was rebuilt, the model it trained is not this one
+                changes = setting_changes(run.read_config(), this, identity=tuple(this))
+                if changes:  # a dataset replaced in place: the pool was rebuilt, the model it trained is not this one
                     run.path.replace(free_name(run.path.with_name(run.path.name + ".stale")))
-                    raise PrefMoEError(f"{reward_dir}: trained with {other}, this cell's data gives "
-                                       f"{ {k: this[k] for k in other} }; set aside, training again")
+                    raise PrefMoEError(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside, "
+                                       "training again")
                 run.load_best()  # the checkpoint relabel reads: it must verify too
                 return read_json(metrics_path)
 

@@ -146,8 +146,10 @@ def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
     return None
 
 
-def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -> str | None:
-    """Why `record` is not a complete record of `kind` (of `cell`, when given), or None when it is one."""
+def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
+                   locator: DataLocator | None = None) -> str | None:
+    """Why `record` is not a complete record of `kind` (of `cell`, when given: a current one, `stale_reason`, its
+    data judged through `locator` when given), or None when it is one."""
     if not isinstance(record, dict):
         return f"holds a JSON {type(record).__name__}, not a record"
     missing = [k for k in ("cell_id", "status", "config", *(("result",) if kind == RESULTS else ())) if k not in record]
@@ -167,7 +169,7 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None) -
         if not isinstance(result, dict) or not isinstance(result.get(needed), dict):
             return f"its result holds no {needed}"
         if cell is not None:
-            stale = stale_reason(record, cell)
+            stale = stale_reason(record, cell, locator)
             if stale is not None:
                 return stale[1]
     return None
@@ -384,11 +386,10 @@ def cell_state(layout: SweepLayout, cell: Cell, locator: DataLocator | None = No
         record = read_json(layout.result(cell.cell_id))
     except PrefMoEError:  # absent or unreadable
         record = None
-    if record is not None and record_problem(record) is None:
-        if stale_reason(record, cell, locator) is not None:
-            return "stale"
-        if record_problem(record, RESULTS, cell) is None:
-            return "done"
+    if record is not None and record_problem(record, RESULTS, cell, locator) is None:
+        return "done"
+    if record is not None and record_problem(record) is None and stale_reason(record, cell, locator) is not None:
+        return "stale"
     if locator is not None and missing_reason(cell.config, locator) is not None:
         return "missing"
     if is_held(layout.cell_dir(cell.cell_id)):
@@ -533,9 +534,8 @@ def _cells_asked_before(path: Path) -> list[str]:
 
 def reusable_record(cell: Cell, sources: Sequence[str | Path], locator: DataLocator | None = None
                     ) -> tuple[Path, dict[str, Any]] | None:
-    """(source folder, record) of the first complete, current record of `cell` in the sweep folders `sources`, or
-    None when none has one; given `locator`, one made from other data than the cell's file now holds
-    (`stale_data`) is not current either.
+    """(source folder, record) of the first complete, current record of `cell` in the sweep folders `sources`
+    (`record_problem`, its data judged through `locator` when given), or None when none has one.
 
     The cell id hashes the whole pipeline config, so an equal id is the same run (Table 1 takes its oracle, zero
     and BC columns from the headroom sweep this way instead of running them again)."""
@@ -544,8 +544,7 @@ def reusable_record(cell: Cell, sources: Sequence[str | Path], locator: DataLoca
             record = read_json(SweepLayout(source).result(cell.cell_id))
         except PrefMoEError:  # absent or unreadable there: not reusable
             continue
-        if record_problem(record, RESULTS, cell) is None and (locator is None or
-                                                              stale_data(record, cell, locator) is None):
+        if record_problem(record, RESULTS, cell, locator) is None:
             return source, record
     return None
 
