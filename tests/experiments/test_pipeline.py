@@ -257,6 +257,21 @@ def test_a_stage_is_reused_when_its_output_loads(tmp_path):
     assert calls == [] and log[-1] == "[s] reused out.json"
 
 
+def test_a_resumed_stage_counts_the_seconds_of_its_earlier_sessions(tmp_path):
+    from prefmoe.atomic import read_json
+    from prefmoe.experiments.pipeline import Stages
+
+    log: list[str] = []
+    marker = tmp_path / "out.json"
+    Stages(tmp_path, log.append).run("s", marker, lambda: marker.write_text("1"), load=lambda: 1,
+                                     earlier=lambda: 1234.5)
+    recorded = read_json(tmp_path / "stages.json")["s"]
+    assert recorded["earlier_sessions_s"] == 1234.5 and 1234.5 <= recorded["seconds"] < 1300
+    assert log[0] == "[s] running (resumed after 1234 s of earlier sessions)"
+    Stages(tmp_path / "b", print).run("s", tmp_path / "b.json", lambda: None, load=lambda: 1, earlier=lambda: 0.0)
+    assert "earlier_sessions_s" not in read_json(tmp_path / "b" / "stages.json")["s"]
+
+
 def test_a_stage_whose_output_does_not_load_is_set_aside_and_run_again(tmp_path):
     from prefmoe.atomic import read_json
     from prefmoe.experiments.pipeline import Stages
@@ -319,7 +334,7 @@ def test_a_truncated_stage_output_is_redone_and_gives_the_same_result(finished_r
 
     result, log = _resume(finished_run, button_press, tmp_path, truncate)
     assert any(m.startswith(f"[{stage}] not reused: ") for m in log), log
-    assert f"[{stage}] running" in log
+    assert any(m.startswith(f"[{stage}] running") for m in log), log
     assert _scores(result["eval"]) == _scores(finished_run[1]["eval"]) and result["reward"] == finished_run[1]["reward"]
 
 
@@ -399,6 +414,21 @@ def test_resume_point_names_the_kept_stages_and_the_policys_checkpoint(button_pr
     train_policy(load_dataset(button_press), root / "policy", config, progress=False, stop_after=300)
     assert resume_point(root) == ("the finished stages (pool, reward) are kept; the policy resumes from step 250 of "
                                   f"500 (its latest checkpoint, {root / 'policy' / 'checkpoints' / 'latest'})")
+
+
+def test_a_resumed_policy_stage_counts_the_time_of_the_session_that_was_cut(button_press, tmp_path, monkeypatch):
+    from prefmoe.rl.policy_run import run_status, train_policy
+
+    config, root = _config(button_press, policy_steps=500), tmp_path / "run"
+    monkeypatch.setattr(pipeline_module, "train_policy", lambda *a, **k: train_policy(*a, **k, stop_after=300))
+    with pytest.raises(PrefMoEError):  # the session ends after 300 updates, its checkpoint at 250
+        run_pipeline(config, root, local_locator(tmp_path), log=lambda _m: None, progress=False)
+    first_session = run_status(root / "policy")["wall_s"]
+    assert run_status(root / "policy")["step"] == 250 and first_session > 0
+    monkeypatch.undo()
+    result = run_pipeline(config, root, local_locator(tmp_path), log=lambda _m: None, progress=False)
+    policy = result["stages"]["policy"]
+    assert policy["earlier_sessions_s"] == round(first_session, 2) and policy["seconds"] > first_session
 
 
 def test_a_metaworld_task_built_on_demand_uses_its_presets_cache_file_only(tmp_path, monkeypatch):

@@ -50,7 +50,9 @@ def test_resumed_run_is_bit_identical_to_an_uninterrupted_one(hopper_dataset: Of
     full = _train(hopper_dataset, tmp_path / "full", config)
     partial = _train(hopper_dataset, tmp_path / "cut", config, stop_after=80)  # killed 30 updates after step 50
     assert partial == {"state": "interrupted", "step": 80, "steps": 150}
-    assert run_status(tmp_path / "cut") == {"state": "interrupted", "step": 50, "steps": 150}
+    status = run_status(tmp_path / "cut")
+    assert {k: status[k] for k in ("state", "step", "steps")} == {"state": "interrupted", "step": 50, "steps": 150}
+    assert status["wall_s"] > 0  # the training clock up to the checkpoint
     resumed = _train(hopper_dataset, tmp_path / "cut", config)
     a, _ = load_checkpoint(tmp_path / "full" / "checkpoints" / "latest")
     b, _ = load_checkpoint(tmp_path / "cut" / "checkpoints" / "latest")
@@ -59,8 +61,11 @@ def test_resumed_run_is_bit_identical_to_an_uninterrupted_one(hopper_dataset: Of
             assert torch.equal(value, b["algo"][net][key]), (net, key)
     assert resumed["returns"] == full["returns"]
     with (tmp_path / "cut" / "metrics.csv").open() as f:
-        steps = [int(r["step"]) for r in csv.DictReader(f)]
+        rows = list(csv.DictReader(f))
+    steps = [int(r["step"]) for r in rows]
     assert steps == sorted(steps) and len(steps) == len(set(steps)) + 1  # one train and one final row at 150
+    walls = [float(r["wall_s"]) for r in rows]  # one clock over both sessions: the second continues the first's
+    assert walls == sorted(walls) and walls[-1] > status["wall_s"]
 
 
 def test_rerunning_a_finished_run_returns_its_result_without_training(hopper_dataset: OfflineDataset,

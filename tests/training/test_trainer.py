@@ -51,8 +51,11 @@ def test_an_interrupted_run_resumes_to_the_same_metrics_and_weights_as_an_uninte
         _train(data, tmp_path / "cut", hooks=(Interrupt(2),))
     assert len(RunDir(tmp_path / "cut").read_metrics()) == 1  # the interrupted epoch's row is not written
     assert not RunDir(tmp_path / "cut").is_finished()
+    spent = RunDir(tmp_path / "cut").trained_seconds()  # what the first session cost, up to its checkpoint
+    assert spent == pytest.approx(RunDir(tmp_path / "cut").read_metrics()[0]["charts/epoch_s"]) and spent > 0
+    assert RunDir(tmp_path / "full").trained_seconds() > 0 and RunDir(tmp_path / "new").trained_seconds() == 0
     resumed = _train(data, tmp_path / "cut")
-    assert resumed.resumed
+    assert resumed.resumed and resumed.summary["train_wall_s"] > spent
     assert _learning_metrics(tmp_path / "cut") == _learning_metrics(tmp_path / "full")
     assert len(_learning_metrics(tmp_path / "full")) == EPOCHS
     for (name, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values(), strict=True):

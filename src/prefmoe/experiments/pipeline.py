@@ -43,7 +43,7 @@ from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, config_hash, rela
 from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
-from prefmoe.rl.policy_run import POLICY, RESULT, train_policy
+from prefmoe.rl.policy_run import POLICY, RESULT, run_status, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
 from prefmoe.run_folder import RunFolder, setting_changes
 from prefmoe.training.metrics import evaluate_reward_model
@@ -270,8 +270,11 @@ class Stages:
                 self.log(f"[stages] {exc}: each stage's outputs are checked instead")
                 self.trust_markers = True
 
-    def run(self, name: str, marker: Path, fn: Callable[[], Any], load: Callable[[], T]) -> T:
-        """`load()` of the stage's outputs, after running `fn` unless they are there and load."""
+    def run(self, name: str, marker: Path, fn: Callable[[], Any], load: Callable[[], T],
+            earlier: Callable[[], float] | None = None) -> T:
+        """`load()` of the stage's outputs, after running `fn` unless they are there and load. `earlier()`, asked
+        before `fn` runs, gives the seconds that interrupted sessions of the stage already spent on what `fn`
+        resumes (its checkpoint's training clock); they count in the stage's time."""
         if marker.exists() and (name in self.done or self.trust_markers):
             try:
                 value = load()
@@ -283,10 +286,13 @@ class Stages:
             else:
                 self.log(f"[{name}] reused {marker.relative_to(self.root)}")
                 return value
-        self.log(f"[{name}] running")
+        spent = earlier() if earlier is not None else 0.0
+        self.log(f"[{name}] running" + (f" (resumed after {spent:.0f} s of earlier sessions)" if spent else ""))
         t0 = time.perf_counter()
         fn()
-        self.done[name] = {"seconds": round(time.perf_counter() - t0, 2)}
+        self.done[name] = {"seconds": round(spent + time.perf_counter() - t0, 2)}
+        if spent:
+            self.done[name]["earlier_sessions_s"] = round(spent, 2)
         write_json(self.path, self.done)
         self.log(f"[{name}] done in {self.done[name]['seconds']:.1f} s")
         return load()
@@ -388,7 +394,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                 run.load_best()  # the checkpoint relabel reads: it must verify too
                 return read_json(metrics_path)
 
-            result["reward"] = reward_stages.run("reward", metrics_path, reward_stage, load=reward_outputs)
+            result["reward"] = reward_stages.run("reward", metrics_path, reward_stage, load=reward_outputs,
+                                                 earlier=RunDir(reward_dir).trained_seconds)
             # what the reward model trained with: a later preset change makes the record stale
             reward_run = RunDir(reward_dir).read_config()
             result["reward_settings"] = run_settings(reward_run)
@@ -429,7 +436,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         "policy", policy_dir / RESULT,
         lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress, log=log,
                              tensorboard=tensorboard, wandb=None if wandb is None else wandb.scoped("policy/")),
-        load=policy_outputs)
+        load=policy_outputs, earlier=lambda: float(run_status(policy_dir).get("wall_s", 0.0)))
     result["stages"] = stages.done
     write_json(root / "result.json", result)
     return result

@@ -118,20 +118,22 @@ def read_run_config(run_dir: str | Path) -> dict[str, Any]:
 
 
 def run_status(run_dir: str | Path) -> dict[str, Any]:
-    """{"state": "finished" | "interrupted" | "new", "step": k, "steps": N} of a run directory."""
+    """{"state": "finished" | "interrupted" | "new", "step": k, "steps": N} of a run directory; an interrupted one
+    also says how long it has trained up to its checkpoint ("wall_s": seconds over its sessions, 0 where the
+    checkpoint predates the clock)."""
     run_dir = Path(run_dir)
     if (run_dir / RESULT).exists():
         result = read_json(run_dir / RESULT)
         return {"state": "finished", "step": result.get("step"), "steps": result.get("step")}
     if (run_dir / CONFIG).exists():
         steps = read_run_config(run_dir)["config"]["steps"]
-        step = 0
+        step, wall_s = 0, 0.0
         if checkpoint_exists(run_dir / CHECKPOINT):
             meta = read_json(run_dir / (CHECKPOINT + ".json")).get("meta")
             if not isinstance(meta, dict) or not isinstance(meta.get("step"), int):
                 raise PrefMoEError(f"{run_dir / CHECKPOINT}.json: corrupt checkpoint (no step)")
-            step = meta["step"]
-        return {"state": "interrupted", "step": step, "steps": steps}
+            step, wall_s = meta["step"], float(meta.get("wall_s", 0.0))
+        return {"state": "interrupted", "step": step, "steps": steps, "wall_s": wall_s}
     return {"state": "new", "step": 0, "steps": None}
 
 
@@ -205,11 +207,14 @@ class _Run:
         self.algo.actor.obs_std.copy_(torch.from_numpy(obs_std))
         self.evals: list[dict[str, Any]] = []
         self.step = 0
+        self.wall_s = 0.0
+        """Seconds the run trained in earlier processes, up to its checkpoint (0 for checkpoints without a clock)."""
         if checkpoint_exists(run_dir / CHECKPOINT):
             state, meta = load_checkpoint(run_dir / CHECKPOINT)
             self.algo.load_state_dict(state["algo"])
             self.sample_gen.set_state(state["generator"])
             self.step, self.evals = int(meta["step"]), list(meta["evals"])
+            self.wall_s = float(meta.get("wall_s", 0.0))
         self.folder.truncate_metrics(self.step)  # rows after the checkpoint (or a kill before it) are trained again
 
 
@@ -280,24 +285,29 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
                     writer.add_scalar(key if "/" in key else f"charts/{key}", value, row["step"])
             writer.flush()
 
+    def wall() -> float:
+        """The run's training clock: this process's seconds plus those of the sessions its checkpoint continues."""
+        return round(wall0 + time.perf_counter() - t0, 3)
+
     def save_state() -> None:
         for i, run in enumerate(runs):
             save_checkpoint(run.dir / CHECKPOINT, {"algo": algo.member_state_dict(i), "generator": run.sample_gen
                                                    .get_state()},
-                            meta={"step": step, "evals": run.evals, "algo": config.algo, "task": task.name})
+                            meta={"step": step, "evals": run.evals, "algo": config.algo, "task": task.name,
+                                  "wall_s": wall()})
 
     def evaluate(i: int, n_episodes: int, kind: str) -> dict[str, Any]:
         run = runs[i]
         result = evaluate_policy(algo.actor(i), task, n_episodes, run.config.seed, eval_max_steps).summary(task)
         result["step"] = step
-        add_row(i, {"step": step, "kind": kind, "wall_s": round(time.perf_counter() - t0, 3),
+        add_row(i, {"step": step, "kind": kind, "wall_s": wall(),
                     "eval/score": result["score"], "eval/return_mean": result["return_mean"],
                     "eval/episodes": result["episodes"]})
         report.log(f"{run.dir}: step {step} of {config.steps}, {'final ' if kind == 'final' else ''}evaluation: "
                    f"{task.metric.replace('_', ' ')} {result['score']:.1f} over {result['episodes']} episodes")
         return result
 
-    t0 = time.perf_counter()
+    t0, wall0 = time.perf_counter(), runs[0].wall_s
     acc = torch.zeros(len(runs), len(metric_names), device=device)
     n_acc, t_log = 0, time.perf_counter()
     end = config.steps if stop_after is None else min(config.steps, step + stop_after)
@@ -324,7 +334,7 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
                 now = time.perf_counter()
                 means = (acc / n_acc).tolist()
                 for i, member_means in enumerate(means):
-                    row = {"step": step, "kind": "train", "wall_s": round(now - t0, 3),
+                    row = {"step": step, "kind": "train", "wall_s": round(wall0 + now - t0, 3),
                            "updates_per_s": round(n_acc / max(now - t_log, 1e-9), 1),
                            "charts/actor_lr": algo.optimizer.param_groups[-1]["lr"]}
                     row.update(dict(zip(metric_names, member_means, strict=True)))

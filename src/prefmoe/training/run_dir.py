@@ -70,9 +70,18 @@ class RunDir(RunFolder):
             return "the finished run (nothing left to train)"
         if not self.has_last():
             return f"the start (no checkpoint in {self.path} yet)"
-        meta = read_json(self.last_path.with_name(self.last_path.name + ".json")).get("meta", {})
+        meta = self._last_meta()
         epochs = self.read_config().get("train_config", {}).get("epochs")
         return f"epoch {meta.get('epoch')} of {epochs} (its last checkpoint, {self.last_path})"
+
+    def trained_seconds(self) -> float:
+        """Seconds of training up to the last checkpoint, over every session of the run (0 without a checkpoint or
+        for one that predates the clock): what a resumed run has already cost."""
+        return float(self._last_meta().get("wall_s", 0.0)) if self.has_last() else 0.0
+
+    def _last_meta(self) -> dict[str, Any]:
+        """The meta entries of the last checkpoint (epoch, step, wall_s), without loading its tensors."""
+        return read_json(self.last_path.with_name(self.last_path.name + ".json")).get("meta", {})
 
     # ----------------------------------------------------------------- summary
     def is_finished(self) -> bool:

@@ -347,7 +347,7 @@ class Trainer:
             # The row first: a kill between the two leaves a row past the checkpoint, which resume drops.
             self.run.append_metrics(metrics)
             if self.done or epoch % self.config.checkpoint_every == 0:
-                self.run.save_last(self.state_dict(), {"epoch": epoch, "step": self.step})
+                self.run.save_last(self.state_dict(), {"epoch": epoch, "step": self.step, "wall_s": self.wall_s})
         if self.tensorboard is not None:
             for key, value in metrics.items():
                 if key not in ("epoch", "step"):
