@@ -90,3 +90,16 @@ def test_bench_list_skips_a_damaged_record_when_estimating(button_press, tmp_pat
     out, err = capsys.readouterr()
     assert out.startswith("todo") and out.rstrip().endswith("reward ? + policy ?")
     assert "of 0 finished records" in err
+
+
+def test_the_sweep_status_line_gives_the_time_left_at_the_current_pace_as_the_estimates_do(monkeypatch) -> None:
+    from prefmoe.experiments import sweep as sweep_module
+
+    clock = [1000.0]
+    monkeypatch.setattr(sweep_module.time, "time", lambda: clock[0])
+    progress = sweep_module.Progress(total=12, skipped=2, show=False, write=lambda _line: None)
+    assert progress.line().endswith("time left unknown")
+    progress.update("start")
+    progress.update("done", "a")
+    clock[0] += 1800  # one cell in 30 min, 9 to go: 4.5 h
+    assert progress.line() == "3/12 done (2 reused), 0 running, 0 failed, 0 missing; 4.5 h left"

@@ -59,6 +59,7 @@ from prefmoe.device import machine_name
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock, is_held
+from prefmoe.experiments.cost import hours
 from prefmoe.experiments.pipeline import (
     REFERENCE_METHODS,
     REWARD_DIR,
@@ -497,7 +498,7 @@ class Progress:
         finished = self.done + self.failed
         todo = self.total - self.skipped - self.missing - self.elsewhere - finished
         elapsed = time.time() - self.t0
-        left = f"{elapsed / finished * todo / 60:.1f} min left" if finished else "time left unknown"
+        left = f"{hours(elapsed / finished * todo)} left" if finished else "time left unknown"
         other = f", {self.elsewhere} left to another runner" if self.elsewhere else ""
         return (f"{self.skipped + self.done}/{self.total} done ({self.skipped} reused), {self.running} running, "
                 f"{self.failed} failed, {self.missing} missing{other}; {left}")
