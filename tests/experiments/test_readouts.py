@@ -6,9 +6,10 @@ import json
 
 import pytest
 
-from prefmoe.experiments.readouts import readout_rows
+from prefmoe.atomic import write_json
+from prefmoe.experiments.readouts import readout_choice, readout_rows
 from prefmoe.experiments.report import load_sweep, write_report
-from tests.experiments.report_fixtures import write_headroom_sweep, write_readout_sweep
+from tests.experiments.report_fixtures import _record, write_headroom_sweep, write_readout_sweep
 
 
 def test_each_readout_is_paired_with_last_over_the_same_seeds(tmp_path):
@@ -52,3 +53,51 @@ def test_columns_name_the_readout_a_cell_used_and_leave_it_out_where_it_means_no
     columns = set(load_sweep(root).columns())
     assert {"prefmoe readout=last", "prefmoe readout=window", "mr"} <= columns  # not `readout=default`
     assert not any("default" in c for c in columns)
+
+
+def _add(root, task: str, model: str, scores: dict[str, list[float]]) -> None:
+    for readout, values in scores.items():
+        for seed, score in enumerate(values):
+            rec = _record(task, model, seed, score, {"readout": readout})
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+
+
+def test_the_readout_choice_is_the_best_mean_and_sequence_models_are_held_against_mr(tmp_path):
+    choice = readout_choice(load_sweep(write_readout_sweep(tmp_path)))
+    assert choice.pairs == 1 and choice.means == pytest.approx({"last": 40.0, "window": 71.0})
+    assert choice.best == "window" and [(m.model, m.chosen, m.against_best) for m in choice.models] == [
+        ("prefmoe", "window", None)]
+    (gap,) = choice.mr_gaps  # window 70 / 71 / 72 against MR's 90 on the same seeds
+    assert (gap.task, gap.model, gap.readout, gap.matched) == ("button-press", "prefmoe", "window", 3)
+    assert gap.gap == pytest.approx(-19.0) and not gap.within
+    assert gap.ci[0] == pytest.approx(-20.0, abs=0.01) and gap.ci[1] == pytest.approx(-18.0, abs=0.01)
+    md = write_report(tmp_path, tmp_path / "r", plots=False)["report.md"].read_text()
+    assert "the data choose **`window`**" in md and "| button-press | prefmoe | window | 71.0 | 90.0 | -19.0 | 3" in md
+
+
+def test_a_model_keeps_its_own_readout_only_where_it_beats_the_overall_choice_over_matched_runs(tmp_path):
+    root = write_readout_sweep(tmp_path)  # prefmoe: last 40, window 70-72
+    _add(root, "button-press", "pt", {"last": [90.0, 91.0, 92.0], "window": [50.0, 50.0, 50.0]})
+    _add(root, "window-close", "pt", {"last": [80.0]})  # not every readout: left out of the balanced means
+    choice = readout_choice(load_sweep(root))
+    assert choice.pairs == 2 and choice.means == pytest.approx({"last": 65.5, "window": 60.5})
+    models = {m.model: m for m in choice.models}
+    assert choice.best == "last" and models["pt"].chosen == "last" and models["pt"].tasks == 1
+    assert models["prefmoe"].own_best == "window" and models["prefmoe"].chosen == "window"  # +31 [30, 32]
+    assert models["prefmoe"].against_best[0] == pytest.approx(31.0) and models["prefmoe"].against_best[2] == 3
+    assert models["prefmoe"].against_best[1][0] > 0
+
+
+def test_an_own_best_readout_that_is_not_clearly_better_gives_way_to_the_overall_choice(tmp_path):
+    root = write_readout_sweep(tmp_path)
+    _add(root, "button-press", "pt", {"last": [100.0, 55.0, 100.0], "window": [80.0, 80.0, 80.0]})  # +5 by chance
+    choice = readout_choice(load_sweep(root))
+    pt = next(m for m in choice.models if m.model == "pt")
+    assert choice.best == "window" and pt.own_best == "last" and pt.against_best[1][0] <= 0 and pt.chosen == "window"
+
+
+def test_no_readout_choice_without_a_pair_that_has_every_readout(tmp_path):
+    _add(tmp_path, "button-press", "pt", {"last": [90.0]})
+    _add(tmp_path, "button-press", "prefmoe", {"window": [70.0]})
+    write_json(tmp_path / "spec.json", {"name": "mini-readout", "vary": "readout"})
+    assert readout_choice(load_sweep(tmp_path)) is None

@@ -42,15 +42,21 @@ class ReadoutRow:
     matched: int = 0
 
 
-def readout_rows(data: SweepData) -> list[ReadoutRow]:
-    """Rows for a sweep whose cells vary `readout`; [] otherwise."""
-    if "readout" not in data.varying:
-        return []
+def _groups(data: SweepData) -> dict[tuple[str, str, str], list[Row]]:
+    """The finished runs by (task, model, readout); a model without a readout under NO_READOUT."""
     groups: dict[tuple[str, str, str], list[Row]] = defaultdict(list)
     for row in data.rows:
         if row.status == "done" and row.score is not None:
             readout = NO_READOUT if meaningless("readout", row.model) else row.config.get("readout") or BASE_READOUT
             groups[(row.task, row.model, readout)].append(row)
+    return groups
+
+
+def readout_rows(data: SweepData) -> list[ReadoutRow]:
+    """Rows for a sweep whose cells vary `readout`; [] otherwise."""
+    if "readout" not in data.varying:
+        return []
+    groups = _groups(data)
     task_order = {t: i for i, t in enumerate(data.tasks())}
     out = []
     for (task, model, readout), rows in sorted(groups.items(), key=lambda kv: (task_order[kv[0][0]], kv[0][1],
@@ -86,3 +92,152 @@ def readout_markdown(rows: list[ReadoutRow]) -> list[str]:
         "reward model relabeled two ways; 95% percentile bootstrap).",
         ["task", "model", "readout", "seeds", "IQL score", "Spearman step", "segment", "return", "minus `last`",
          "95% CI"], body)
+
+
+MARKOVIAN_REFERENCE = "mr"
+"""The model the sequence models are held against (one reward per transition: no readout to choose)."""
+MR_MARGIN = 10.0
+"""Points within which a sequence model's mean score counts as MR's level (issue 18's bar)."""
+
+
+@dataclass
+class ModelChoice:
+    """The readouts of one sequence model over the tasks where it has all of them."""
+
+    model: str
+    tasks: int
+    means: dict[str, float]
+    """Each readout's mean over those tasks of the mean over seeds."""
+    own_best: str
+    against_best: tuple[float, tuple[float, float] | None, int] | None = None
+    """Its own best readout minus the overall best, over matched (task, seed) runs: (mean, 95% CI, matched); None
+    where its best is the overall best."""
+    chosen: str = ""
+    """Its own best where that beats the overall best with a 95% interval above 0 (the models differ), else the
+    overall best."""
+
+
+@dataclass
+class MRGap:
+    """A sequence model with its chosen readout against MR on one task."""
+
+    task: str
+    model: str
+    readout: str
+    score: float
+    mr: float
+    matched: int
+    ci: tuple[float, float] | None
+    """95% bootstrap interval of the paired (same seed) difference; None under two matched seeds."""
+
+    @property
+    def gap(self) -> float:
+        return self.score - self.mr
+
+    @property
+    def within(self) -> bool:
+        return abs(self.gap) <= MR_MARGIN
+
+
+@dataclass
+class ReadoutChoice:
+    """Which readout the data choose: the best mean IQL score over the sequence models and tasks that have every
+    readout (a balanced set, so a readout is not favoured by the tasks it happens to have run on), per model where
+    the models differ, and how far each model's chosen readout stays from MR."""
+
+    pairs: int
+    """(task, model) pairs that have every readout."""
+    means: dict[str, float]
+    best: str
+    models: list[ModelChoice]
+    mr_gaps: list[MRGap]
+
+
+def _seed_scores(rows: list[Row]) -> dict[int, float]:
+    return {r.seed: float(r.score) for r in rows if r.score is not None}
+
+
+def _paired(a: dict[int, float], b: dict[int, float]) -> np.ndarray:
+    return np.array([a[s] - b[s] for s in sorted(a.keys() & b.keys())], dtype=np.float64)
+
+
+def _interval(diffs: np.ndarray) -> tuple[float, float] | None:
+    return bootstrap_ci(diffs) if diffs.size > 1 else None
+
+
+def readout_choice(data: SweepData) -> ReadoutChoice | None:
+    """The readout choice of a readout sweep; None where no (task, sequence model) pair has every readout."""
+    groups = _groups(data)
+    cells = {key: _seed_scores(rows) for key, rows in groups.items()}
+    readouts = sorted({r for (_, _, r) in cells if r != NO_READOUT}, key=lambda r: (r != BASE_READOUT, r))
+    sequence = sorted({m for (_, m, r) in cells if r != NO_READOUT})
+    pairs = sorted({(t, m) for (t, m, r) in cells if r != NO_READOUT
+                    and all((t, m, other) in cells for other in readouts)})
+    if not readouts or not pairs:
+        return None
+
+    def mean_over(keys: list[tuple[str, str]], readout: str) -> float:
+        return float(np.mean([np.mean(list(cells[(t, m, readout)].values())) for t, m in keys]))
+
+    means = {r: mean_over(pairs, r) for r in readouts}
+    best = max(readouts, key=lambda r: means[r])
+    models = []
+    for model in sequence:
+        keys = [(t, m) for t, m in pairs if m == model]
+        if not keys:
+            continue
+        own = {r: mean_over(keys, r) for r in readouts}
+        choice = ModelChoice(model, len(keys), own, max(readouts, key=lambda r: own[r]))
+        choice.chosen = best
+        if choice.own_best != best:
+            diffs = np.concatenate([_paired(cells[(t, model, choice.own_best)], cells[(t, model, best)])
+                                    for t, _ in keys])
+            ci = _interval(diffs)
+            choice.against_best = (float(diffs.mean()), ci, int(diffs.size)) if diffs.size else None
+            if ci is not None and ci[0] > 0:
+                choice.chosen = choice.own_best
+        models.append(choice)
+    gaps = []
+    for task in data.tasks():
+        mr = cells.get((task, MARKOVIAN_REFERENCE, NO_READOUT))
+        if not mr:
+            continue
+        for choice in models:
+            mine = cells.get((task, choice.model, choice.chosen))
+            if mine:
+                diffs = _paired(mine, mr)
+                gaps.append(MRGap(task, choice.model, choice.chosen, float(np.mean(list(mine.values()))),
+                                  float(np.mean(list(mr.values()))), int(diffs.size), _interval(diffs)))
+    return ReadoutChoice(len(pairs), means, best, models, gaps)
+
+
+def _ci(ci: tuple[float, float] | None) -> str:
+    return "-" if ci is None else f"{ci[0]:+.1f} to {ci[1]:+.1f}"
+
+
+def readout_choice_markdown(choice: ReadoutChoice) -> list[str]:
+    readouts = list(choice.means)
+    ranking = ", ".join(f"`{r}` {choice.means[r]:.1f}" for r in sorted(readouts, key=lambda r: -choice.means[r]))
+    body = []
+    for m in choice.models:
+        against = "-" if m.against_best is None else f"{m.against_best[0]:+.1f} ({m.against_best[2]})"
+        body.append([m.model, str(m.tasks), *(f"{m.means[r]:.1f}" for r in readouts), m.own_best, against,
+                     _ci(None if m.against_best is None else m.against_best[1]), f"**{m.chosen}**"])
+    md = markdown_section(
+        "Readout choice",
+        f"The readout with the best mean IQL score over the {choice.pairs} (task, sequence model) pairs that have "
+        f"every readout (mean over seeds, then over pairs): {ranking}; the data choose **`{choice.best}`**. A model "
+        "keeps its own best readout only where it beats that one over matched (task, seed) runs with a 95% "
+        "bootstrap interval above 0 (the models differ); otherwise it takes the overall choice.",
+        ["model", "tasks", *(f"`{r}`" for r in readouts), "its best", "minus the overall best", "95% CI",
+         "chosen"], body)
+    if choice.mr_gaps:
+        md += markdown_section(
+            "Sequence models against MR",
+            f"Each sequence model relabeled with its chosen readout against MR (one reward per transition), per "
+            f"task: mean scores over seeds, the gap, the paired difference's 95% bootstrap interval over matched "
+            f"seeds, and whether the gap is within {MR_MARGIN:g} points.",
+            ["task", "model", "readout", "score", "MR", "gap", "matched", "95% CI", f"within {MR_MARGIN:g}"],
+            [[g.task, g.model, g.readout, f"{g.score:.1f}", f"{g.mr:.1f}", f"{g.gap:+.1f}", str(g.matched),
+              _ci(g.ci), "yes" if g.within else "no"] for g in choice.mr_gaps])
+    return md

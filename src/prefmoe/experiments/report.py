@@ -20,7 +20,7 @@ from prefmoe.experiments.annotator_report import annotator_markdown, annotator_r
 from prefmoe.experiments.findings import findings
 from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.published import PUBLISHED_CAVEAT
-from prefmoe.experiments.readouts import readout_markdown, readout_rows
+from prefmoe.experiments.readouts import readout_choice, readout_choice_markdown, readout_markdown, readout_rows
 from prefmoe.experiments.report_plots import plot_headroom, save_figure, write_plots
 from prefmoe.experiments.report_tables import (
     cells_csv,
@@ -111,6 +111,8 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     readouts = readout_rows(data)
     if readouts:
         md += readout_markdown(readouts)
+        if (choice := readout_choice(data)) is not None:
+            md += readout_choice_markdown(choice)
     annotators = annotator_rows(data)
     if annotators:
         md += annotator_markdown(annotators)
