@@ -145,6 +145,39 @@ def test_the_run_summary_of_an_annotator_aware_model_shows_its_memberships():
     assert "AMI(argmax membership, annotator type) 0.374" in text and "population mixture 63.8%" in text
 
 
+def test_a_cell_that_names_no_readout_takes_its_models_default_and_is_the_cell_that_names_it(monkeypatch):
+    from prefmoe.experiments.spec import cell_id, make_cell
+    from prefmoe.models.prefmmt import PrefMMT
+
+    base = PipelineConfig(task="button-press", model="prefmmt", seed=0)
+    last_id = cell_id(base)
+    assert base.readout is None and base.relabel_readout == "last" and "readout" not in base.to_dict()
+    assert last_id == cell_id(base.replace(readout="last"))  # what every cell left at `last` was before
+    monkeypatch.setattr(PrefMMT, "default_readout", "window")  # the data chose another readout for PrefMMT
+    assert base.relabel_readout == "window" and base.to_dict()["readout"] == "window"
+    assert cell_id(base) == cell_id(base.replace(readout="window")) != last_id  # the readout sweep's window cell
+    assert cell_id(base.replace(readout="last")) == last_id  # an explicit `last` keeps the earlier id
+    assert base.replace(model="pt").relabel_readout == "last"  # the new model's default, not PrefMMT's
+    assert base.replace(model="mr").relabel_readout == "last" and "readout" not in base.replace(model="mr").to_dict()
+    spec_cell = make_cell({"task": "button-press", "model": "prefmmt", "seed": 0})
+    assert spec_cell.cell_id == cell_id(base.replace(readout="window"))
+    with pytest.raises(PrefMoEError, match="relabel_stride"):  # a stride needs `last`, the default included
+        PipelineConfig(task="button-press", model="prefmmt", relabel_stride=10)
+
+
+def test_a_cell_folder_without_a_readout_was_read_with_last_whatever_the_models_default_is_now(monkeypatch,
+                                                                                              tmp_path):
+    from prefmoe.experiments.pipeline import CellFolder
+    from prefmoe.models.prefmmt import PrefMMT
+    from prefmoe.run_folder import setting_changes
+
+    stored = PipelineConfig(task="button-press", model="prefmmt").to_dict()  # written while the default was last
+    monkeypatch.setattr(PrefMMT, "default_readout", "window")
+    now = PipelineConfig(task="button-press", model="prefmmt").to_dict()
+    assert setting_changes(stored, now, CellFolder(tmp_path).defaults()) == ['readout "last" -> "window"']
+    assert setting_changes(stored, {**now, "readout": "last"}, CellFolder(tmp_path).defaults()) == []
+
+
 def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged():
     from prefmoe.experiments.spec import cell_id
 
@@ -153,7 +186,7 @@ def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged(
                "policy_steps": None, "pool_seed": 0, "preset": "cpu", "reward_epochs": None, "seed": 0,
                "segment_len": None, "stage": "all", "subsample": None, "task": "button-press", "threads": 1}
     config = PipelineConfig.from_dict(earlier)  # written by 0.1.0 before relabel_stride existed
-    assert config.relabel_stride == 1 and config.readout == "last" and config.to_dict() == earlier
+    assert config.relabel_stride == 1 and config.relabel_readout == "last" and config.to_dict() == earlier
     assert cell_id(config) == "button-press--oracle--s0--72d0406a4b"  # the id 0.1.0 gave this cell
     strided = config.replace(relabel_stride=20)
     assert strided.to_dict()["relabel_stride"] == 20 and cell_id(strided) != cell_id(config)

@@ -92,6 +92,18 @@ def test_relabel_dataset_records_the_readout(data) -> None:
     assert mr.metadata["relabel"]["readout"] == "markovian"
 
 
+def test_a_relabel_that_names_no_readout_reads_the_model_with_its_classs_default(data, monkeypatch) -> None:
+    from prefmoe.models.pt import PreferenceTransformer
+
+    net = tiny_model("pt", data)
+    assert relabel_dataset(net, {"model": "pt", "segment_len": H}, data).metadata["relabel"]["readout"] == "last"
+    monkeypatch.setattr(PreferenceTransformer, "default_readout", "window")
+    out = relabel_dataset(net, {"model": "pt", "segment_len": H}, data)
+    assert out.metadata["relabel"]["readout"] == "window"
+    np.testing.assert_array_equal(out.rewards, relabel_rewards(net, data, H, readout="window"))
+    np.testing.assert_array_equal(relabel_rewards(net, data, H), out.rewards)
+
+
 def test_segment_returns_sum_each_episodes_full_segments_and_leave_the_remainder_out() -> None:
     ds = make_dataset(n_episodes=2, length=14)
     r = np.arange(28, dtype=np.float64)

@@ -22,16 +22,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "(H = the run's segment length), read out by --readout. The true rewards go to "
                     "infos/true_reward; provenance and fidelity to the 'relabel' metadata.",
     )
-    from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS
+    from prefmoe.relabel.relabel import READOUTS
     p.add_argument("run", metavar="RUN", help="a reward-model run directory written by `reward train`")
     p.add_argument("--dataset", required=True, metavar="PATH|TASK", help="the dataset to relabel")
     p.add_argument("--out", required=True, metavar="PATH", help="the relabeled dataset file (HDF5) to write")
     p.add_argument("--batch-size", type=int, default=256, metavar="B", help="windows per forward pass (default 256)")
-    p.add_argument("--readout", default=DEFAULT_READOUT, choices=READOUTS,
+    p.add_argument("--readout", default=None, choices=READOUTS,
                    help="how a sequence model's window outputs become per-step rewards: last (the output at the "
                         "window's last position), tiled (training-length windows tiling each episode), window (the "
                         "window's score over its steps), covering (the mean over the windows covering a step); "
-                        f"default {DEFAULT_READOUT}")
+                        f"default: the model's own ({_readout_defaults()})")
     p.add_argument("--stride", type=int, default=1, metavar="S",
                    help="approximate, sequence models only: one window per S steps gives its last S rewards "
                         "(default 1 = exact)")
@@ -45,6 +45,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the relabel metadata as JSON")
     p.set_defaults(func=run_relabel)
+
+
+def _readout_defaults() -> str:
+    """The sequence models' default readouts in words: `last for every model`, or `pt last, prefmmt window, ...`."""
+    from prefmoe.models.registry import default_readouts
+
+    defaults = default_readouts()
+    if len(set(defaults.values())) == 1:
+        return f"{next(iter(defaults.values()))} for every model"
+    return ", ".join(f"{name} {readout}" for name, readout in sorted(defaults.items()))
 
 
 def _progress(total: int, quiet: bool) -> Any:

@@ -32,14 +32,14 @@ from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import held_lock
-from prefmoe.models.registry import model_names
+from prefmoe.models.registry import default_readout, is_markovian, model_names
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import ASSIGNMENTS, crowd_config, simulate_pool, subsample
 from prefmoe.prefs.crowd import PRESETS as CROWD_PRESETS
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.prefs.sampling import SEGMENT_LEN_PRESETS
 from prefmoe.prefs.stats import pool_stats
-from prefmoe.relabel.relabel import DEFAULT_READOUT, READOUTS, config_hash, relabel_dataset
+from prefmoe.relabel.relabel import READOUTS, config_hash, relabel_dataset
 from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
@@ -113,9 +113,10 @@ class PipelineConfig(ConfigDict):
     """Relabel stride: 1 (exact sliding window, the default); S > 1 gives each window's last S rewards, and S = the
     segment length tiles episodes into training-like segments (`prefmoe relabel --stride`)."""
 
-    readout: str = DEFAULT_READOUT
+    readout: str | None = None
     """How a sequence model's window outputs become per-step rewards: `last`, `tiled`, `window` or `covering` (see
-    prefmoe.relabel.relabel; Markovian models ignore it)."""
+    prefmoe.relabel.relabel; Markovian models ignore it). None: the model's own (its class's `default_readout`),
+    which `to_dict`, and so the cell id and the record, name as the readout it is."""
 
     # added after 0.1.0, with the value every earlier run used: earlier cell ids and run folders stay valid
     later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1, "readout": "last"}
@@ -126,6 +127,30 @@ class PipelineConfig(ConfigDict):
                                          "preset": IQL_PRESETS, "crowd": CROWD_PRESETS,
                                          "assignment": ASSIGNMENTS, "stage": ("all", "reward"), "readout": READOUTS}
 
+    @property
+    def relabel_readout(self) -> str:
+        """The readout the relabel uses: `readout`, else the model's default (`last` for a reference method, a
+        Markovian model and a name no model registers, whose own check reports it)."""
+        if self.readout is not None:
+            return self.readout
+        if self.model in REFERENCE_METHODS or self.model not in model_names() or is_markovian(self.model):
+            return "last"
+        return default_readout(self.model)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields, the readout resolved (`relabel_readout`): a cell that leaves it to the model and one that
+        names the same readout are the same run, with the same id."""
+        values = super().to_dict()
+        values.pop("readout", None)
+        readout = self.relabel_readout
+        return values if readout == self.later_fields["readout"] else {**values, "readout": readout}
+
+    def replace(self, **overrides: Any) -> PipelineConfig:
+        """ConfigDict.replace, a readout left to the model staying so (the new model's default, not the old one's)."""
+        out = super().replace(**overrides)
+        keep = self.readout is None and overrides.get("readout") is None
+        return dataclasses.replace(out, readout=None) if keep else out
+
     def validate(self) -> None:
         get_task(self.task)
         for name in ("pairs", "relabel_stride"):
@@ -135,7 +160,7 @@ class PipelineConfig(ConfigDict):
             self.require(value is None or value >= 1, name, "at least 1 (or None)")
         self.require(self.balance_coef is None or self.balance_coef >= 0, "balance_coef", "at least 0 (or None)")
         self.require(0.0 <= self.flip_rate <= 1.0, "flip_rate", "in [0, 1]")
-        self.require(self.relabel_stride == 1 or self.readout == "last", "relabel_stride",
+        self.require(self.relabel_stride == 1 or self.relabel_readout == "last", "relabel_stride",
                      "1 with this readout: a stride applies to the `last` readout only")
 
     def task_spec(self) -> TaskSpec:
@@ -319,7 +344,8 @@ class CellFolder(RunFolder):
     ignore = frozenset({"prefmoe_version"})
 
     def defaults(self) -> dict[str, Any]:
-        return dataclasses.asdict(PipelineConfig())
+        """A setting a stored config lacks means its default; a later field's, the value runs had before it."""
+        return {**dataclasses.asdict(PipelineConfig()), **PipelineConfig.later_fields}
 
 
 def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
@@ -411,7 +437,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
 
             model, model_config = load_reward_model(reward_dir, device=config.device)
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
-                                      stride=config.relabel_stride, readout=config.readout), relabeled)
+                                      stride=config.relabel_stride, readout=config.relabel_readout), relabeled)
 
         def relabel_outputs() -> OfflineDataset:
             data = load_dataset(relabeled)

@@ -65,6 +65,9 @@ class RewardModel(nn.Module):
     """
 
     markovian: ClassVar[bool] = False  # True when r_t depends on (s_t, a_t) only (relabel per transition)
+    default_readout: ClassVar[str] = "last"
+    """The relabel readout (prefmoe.relabel.relabel.READOUTS) this model's rewards are read with where a run names
+    none; chosen per model from the readout sweep (docs/results/readout-cpu/). A Markovian model has no readout."""
     uses_annotators: ClassVar[bool] = False
     """True when the likelihood of a label depends on its annotator: the run sizes `config.annotators` from the
     training pool and calls `fit_annotators` with its annotator ids."""

@@ -35,6 +35,18 @@ def build_model(name: str, config: ModelConfig, obs_dim: int, act_dim: int) -> R
     return MODELS[name](config, obs_dim, act_dim)
 
 
+def default_readout(name: str) -> str:
+    """The relabel readout the registered model `name` is read with where a run names none: its class's
+    `default_readout`."""
+    check_model(name)
+    return MODELS[name].default_readout
+
+
+def default_readouts() -> dict[str, str]:
+    """{name: default_readout} of every registered sequence model (a Markovian model has no readout)."""
+    return {name: MODELS[name].default_readout for name in model_names() if not MODELS[name].markovian}
+
+
 def is_markovian(name: str) -> bool:
     """Whether the registered model `name` scores each transition on its own (relabeled per transition, so a
     readout or relabel stride means nothing for it): its class's `markovian`."""

@@ -23,7 +23,8 @@ one position carries an offset the data never pinned down. The readouts (`READOU
 `stride` S > 1 (with `last` only) is an older opt-in approximation: one window every S steps supplies the rewards
 of its last S positions (S = H is `tiled`); its positions mix offsets, as `tiled` does.
 
-Which readout is the default is measured, not assumed: see docs/results/readout-cpu/.
+Which readout a model is read with where none is named is its class's `default_readout` (RewardModel), set per
+model from what the readout sweep measured, not assumed: see docs/results/readout-cpu/.
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ from prefmoe.relabel.windows import iter_windows, stride_targets
 
 TRUE_REWARD = "true_reward"  # infos key the relabeled file keeps the dataset's own rewards under
 READOUTS = ("last", "tiled", "window", "covering")
-DEFAULT_READOUT = "last"
 
 
 class Progress(Protocol):
@@ -66,6 +66,11 @@ def config_hash(config: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def model_readout(model: RewardModel, readout: str | None) -> str:
+    """`readout`, or where it is None the one the model's class is read with (`default_readout`)."""
+    return type(model).default_readout if readout is None else readout
+
+
 def check_dims(model: RewardModel, dataset: OfflineDataset) -> None:
     """Raise unless the dataset's observations and actions have the sizes the model was built for."""
     if model.obs_dim != dataset.obs_dim or model.act_dim != dataset.act_dim:
@@ -75,14 +80,16 @@ def check_dims(model: RewardModel, dataset: OfflineDataset) -> None:
 
 @torch.inference_mode()
 def relabel_rewards(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int = 256,
-                    stride: int = 1, progress: Progress | None = None, readout: str = DEFAULT_READOUT
+                    stride: int = 1, progress: Progress | None = None, readout: str | None = None
                     ) -> np.ndarray:
     """(N,) learned reward of every transition, in the dataset's order; `batch_size` windows per forward.
 
-    `readout` is one of READOUTS (module docstring); `stride` S > 1 applies to `last` only. A Markovian model is
-    scored per transition (its windows are one step; readout and stride do not apply).
+    `readout` is one of READOUTS (module docstring; None: the model's `default_readout`); `stride` S > 1 applies to
+    `last` only. A Markovian model is scored per transition (its windows are one step; readout and stride do not
+    apply).
     """
     check_dims(model, dataset)
+    readout = model_readout(model, readout)
     if horizon < 1:
         raise PrefMoEError(f"relabel horizon must be positive, got {horizon}")
     if readout not in READOUTS:
@@ -211,13 +218,14 @@ def _task_name(dataset: OfflineDataset) -> str | None:
 
 def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: OfflineDataset,
                     run_dir: str | Path | None = None, batch_size: int = 256, stride: int = 1,
-                    progress: Progress | None = None, readout: str = DEFAULT_READOUT) -> OfflineDataset:
-    """`dataset` with the learned rewards of `model` (config: its run's config.json) read out by `readout`, the true
-    rewards kept in `infos/true_reward`, and metadata `relabel` = provenance and fidelity (and `task`, where it can
-    be told).
+                    progress: Progress | None = None, readout: str | None = None) -> OfflineDataset:
+    """`dataset` with the learned rewards of `model` (config: its run's config.json) read out by `readout` (None:
+    the model's `default_readout`), the true rewards kept in `infos/true_reward`, and metadata `relabel` =
+    provenance (the readout used, by name) and fidelity (and `task`, where it can be told).
 
     A model that holds several rewards relabels with its chosen one (`model.choose_reward`), named in `reward`."""
     horizon = relabel_horizon(config)
+    readout = model_readout(model, readout)
     learned = relabel_rewards(model, dataset, horizon, batch_size=batch_size, stride=stride, progress=progress,
                               readout=readout)
     truth = dataset.infos.get(TRUE_REWARD, dataset.rewards)
