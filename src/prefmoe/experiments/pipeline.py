@@ -115,8 +115,8 @@ class PipelineConfig(ConfigDict):
 
     readout: str | None = None
     """How a sequence model's window outputs become per-step rewards: `last`, `tiled`, `window` or `covering` (see
-    prefmoe.relabel.relabel; Markovian models ignore it). None: the model's own (its class's `default_readout`),
-    which `to_dict`, and so the cell id and the record, name as the readout it is."""
+    prefmoe.relabel.relabel; Markovian models ignore it). Unset: the model's own (its class's `default_readout`);
+    the cell id and the record name the readout that was used either way."""
 
     # added after 0.1.0, with the value every earlier run used: earlier cell ids and run folders stay valid
     later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1, "readout": "last"}
