@@ -19,7 +19,8 @@ def test_headroom_is_the_oracle_minus_the_better_no_reward_method_with_a_verdict
     assert bp.behaviour == pytest.approx(43.0)
     assert rows["door-open"].headroom == pytest.approx(-2.0) and rows["door-open"].verdict.startswith("no headroom")
     hopper = rows["hopper-medium-replay"]
-    assert hopper.headroom == pytest.approx(8.0) and hopper.verdict.endswith("add seeds 1-2")
+    assert hopper.headroom == pytest.approx(8.0)
+    assert hopper.verdict == "within 10 of the threshold, seeds oracle 1, zero 1, bc 1: add seeds 1-2"
     assert (hopper.estimates["oracle"].lo, hopper.estimates["oracle"].hi) == (25.0, 35.0)  # the episodes' interval
     walker = rows["walker2d-medium-replay"]
     assert walker.headroom is None and "no dataset found" in walker.verdict

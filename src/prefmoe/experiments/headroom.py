@@ -104,7 +104,8 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
         row.separated = oracle.lo > best.hi
         seeds = min(e.seeds for e in [oracle, *floor])
         if abs(row.headroom - HEADROOM_THRESHOLD) < HEADROOM_MARGIN and seeds < SEEDS_TO_CALL:
-            row.verdict = f"within {HEADROOM_MARGIN:g} of the threshold on {seeds} seed(s): add seeds 1-2"
+            counts = ", ".join(f"{m} {e.seeds}" for m, e in row.estimates.items() if e is not None)
+            row.verdict = f"within {HEADROOM_MARGIN:g} of the threshold, seeds {counts}: add seeds 1-2"
         elif row.headroom >= HEADROOM_THRESHOLD:
             row.verdict = "ranks reward models" + ("" if row.separated else " (intervals overlap)")
         else:
