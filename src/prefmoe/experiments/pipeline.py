@@ -32,7 +32,7 @@ from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import held_lock
-from prefmoe.models.registry import default_readout, is_markovian, model_names
+from prefmoe.models.registry import default_readout, model_names
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import ASSIGNMENTS, crowd_config, simulate_pool, subsample
 from prefmoe.prefs.crowd import PRESETS as CROWD_PRESETS
@@ -129,13 +129,11 @@ class PipelineConfig(ConfigDict):
 
     @property
     def relabel_readout(self) -> str:
-        """The readout the relabel uses: `readout`, else the model's default (`last` for a reference method, a
-        Markovian model and a name no model registers, whose own check reports it)."""
+        """The readout the relabel uses: `readout`, else the registered model's default (`default_readout`; `last`
+        for a reference method, which no model registers, and for an unknown name, which its own check reports)."""
         if self.readout is not None:
             return self.readout
-        if self.model in REFERENCE_METHODS or self.model not in model_names() or is_markovian(self.model):
-            return "last"
-        return default_readout(self.model)
+        return default_readout(self.model) if self.model in model_names() else "last"
 
     def to_dict(self) -> dict[str, Any]:
         """The fields, the readout resolved (`relabel_readout`): a cell that leaves it to the model and one that

@@ -37,9 +37,9 @@ def build_model(name: str, config: ModelConfig, obs_dim: int, act_dim: int) -> R
 
 def default_readout(name: str) -> str:
     """The relabel readout the registered model `name` is read with where a run names none: its class's
-    `default_readout`."""
+    `default_readout`; `last` for a Markovian model, which has no readout (its relabel reads each transition)."""
     check_model(name)
-    return MODELS[name].default_readout
+    return "last" if MODELS[name].markovian else MODELS[name].default_readout
 
 
 def default_readouts() -> dict[str, str]:

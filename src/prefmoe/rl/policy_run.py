@@ -285,9 +285,10 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
                     writer.add_scalar(key if "/" in key else f"charts/{key}", value, row["step"])
             writer.flush()
 
-    def wall() -> float:
-        """The run's training clock: this process's seconds plus those of the sessions its checkpoint continues."""
-        return round(wall0 + time.perf_counter() - t0, 3)
+    def wall(now: float | None = None) -> float:
+        """The run's training clock at `now` (default: this moment): this process's seconds plus those of the
+        sessions its checkpoint continues."""
+        return round(wall0 + (time.perf_counter() if now is None else now) - t0, 3)
 
     def save_state() -> None:
         for i, run in enumerate(runs):
@@ -334,7 +335,7 @@ def _train(run_dirs: list[Path], configs: list[IQLConfig], dataset: OfflineDatas
                 now = time.perf_counter()
                 means = (acc / n_acc).tolist()
                 for i, member_means in enumerate(means):
-                    row = {"step": step, "kind": "train", "wall_s": round(wall0 + now - t0, 3),
+                    row = {"step": step, "kind": "train", "wall_s": wall(now),
                            "updates_per_s": round(n_acc / max(now - t_log, 1e-9), 1),
                            "charts/actor_lr": algo.optimizer.param_groups[-1]["lr"]}
                     row.update(dict(zip(metric_names, member_means, strict=True)))
