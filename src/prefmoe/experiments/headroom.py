@@ -5,7 +5,9 @@ needs no reward: IQL on a constant reward (`zero`: what the data's terminals and
 cloning (`bc`). Per task, headroom = oracle - max(zero, BC) in points of the task's metric. A task below
 HEADROOM_THRESHOLD ranks noise; one within HEADROOM_MARGIN of it on fewer than three seeds gets seeds 1-2 before
 it is called either way. Intervals: one seed gives its final evaluation's 95% interval (over episodes); several
-give a t interval over the seeds' scores.
+give a t interval over the seeds' scores. Seeds share more than their scores' spread shows (the data, the
+evaluation's starts), so the headroom is also paired by seed: oracle_s - max(zero_s, BC_s) on each seed that has all
+three, with its t interval over those seeds.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ class HeadroomRow:
     headroom: float | None = None
     separated: bool | None = None
     """The oracle's interval lies wholly above the best no-reward method's."""
+    paired: Estimate | None = None
+    """oracle_s - max(zero_s, BC_s) over the seeds that have all three methods (two or more), its t interval."""
     verdict: str = ""
 
 
@@ -65,9 +69,27 @@ def estimate(rows: list[Row]) -> Estimate | None:
     if len(done) == 1:
         ci = done[0].evaluation.get("ci95") or [scores[0], scores[0]]
         return Estimate(float(scores[0]), float(ci[0]), float(ci[1]), 1, episodes)
-    half = float(stats.t.ppf(0.975, len(done) - 1) * scores.std(ddof=1) / np.sqrt(len(done)))
-    mean = float(scores.mean())
-    return Estimate(mean, mean - half, mean + half, len(done), episodes)
+    return _t_estimate(scores, episodes)
+
+
+def _t_estimate(values: np.ndarray, episodes: int) -> Estimate:
+    half = float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values)))
+    mean = float(values.mean())
+    return Estimate(mean, mean - half, mean + half, len(values), episodes)
+
+
+def paired_headroom(methods: dict[str, list[Row]]) -> Estimate | None:
+    """The headroom per seed, oracle_s - max(zero_s, BC_s), over the seeds where every method present finished;
+    None under two such seeds. Each seed's own better floor makes it the stricter of the two readings."""
+    present = [m for m in METHODS if methods.get(m)]
+    scores = {m: {r.seed: r.score for r in methods[m] if r.score is not None} for m in present}
+    if ORACLE not in scores or len(present) < 2:
+        return None
+    seeds = sorted(set.intersection(*(set(s) for s in scores.values())))
+    if len(seeds) < 2:
+        return None
+    h = np.array([scores[ORACLE][s] - max(scores[m][s] for m in present if m != ORACLE) for s in seeds])
+    return _t_estimate(h, 0)
 
 
 def _behaviour(rows: list[Row]) -> float | None:
@@ -102,12 +124,15 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
         best = max(floor, key=lambda e: e.mean)
         row.headroom = oracle.mean - best.mean
         row.separated = oracle.lo > best.hi
+        row.paired = paired_headroom(methods)
         seeds = min(e.seeds for e in [oracle, *floor])
         if abs(row.headroom - HEADROOM_THRESHOLD) < HEADROOM_MARGIN and seeds < SEEDS_TO_CALL:
             counts = ", ".join(f"{m} {e.seeds}" for m, e in row.estimates.items() if e is not None)
             row.verdict = f"within {HEADROOM_MARGIN:g} of the threshold, seeds {counts}: add seeds 1-2"
         elif row.headroom >= HEADROOM_THRESHOLD:
-            row.verdict = "ranks reward models" + ("" if row.separated else " (intervals overlap)")
+            row.verdict = "ranks reward models" + (
+                "" if row.separated else " (paired by seed)" if row.paired is not None and row.paired.lo > 0
+                else " (intervals overlap)")
         else:
             row.verdict = "no headroom at this budget"
         out.append(row)
@@ -132,10 +157,13 @@ def headroom_markdown(rows: list[HeadroomRow]) -> list[str]:
         f"score elsewhere); a task needs {HEADROOM_THRESHOLD:g} points before its policy scores can rank reward "
         f"models. Each method: final score, 95% interval (one seed: over its evaluation episodes; several: a t "
         f"interval over seeds), seeds. 'separated': the oracle's interval lies above the better no-reward "
-        f"method's.",
-        ["task", "behaviour data", "oracle", "zero", "BC", "headroom", "separated", "verdict"],
+        f"method's. 'paired by seed': oracle - max(zero, BC) seed by seed, its mean and t interval over the seeds "
+        f"that have all three (where the oracle's interval overlaps, a paired interval above 0 still ranks).",
+        ["task", "behaviour data", "oracle", "zero", "BC", "headroom", "paired by seed", "separated", "verdict"],
         [[r.task, number(r.behaviour), *(cell(r.estimates.get(m)) for m in METHODS),
           "-" if r.headroom is None else f"**{r.headroom:+.1f}**",
+          "-" if r.paired is None else f"{r.paired.mean:+.1f} [{r.paired.lo:+.1f}, {r.paired.hi:+.1f}] "
+                                       f"({r.paired.seeds} s.)",
           "-" if r.separated is None else ("yes" if r.separated else "no"), r.verdict] for r in rows])
     more = [r.task for r in rows if r.verdict.endswith("add seeds 1-2")]
     ranked = [r.task for r in rows if r.verdict.startswith("ranks")]
