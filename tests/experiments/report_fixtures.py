@@ -53,6 +53,24 @@ def write_noise_sweep(root: Path) -> Path:
     return root
 
 
+def _scored_records(task: str, methods: dict[str, list[float]], half: float):
+    """(record, score) per method and seed (the seed is the position in its list): a final evaluation over 50
+    episodes with the interval score +- half."""
+    for model, values in methods.items():
+        for seed, score in enumerate(values):
+            rec = _record(task, model, seed, score)
+            rec["result"]["eval"].update({"ci95": [score - half, score + half], "episodes": 50})
+            yield rec, score
+
+
+def write_scores_sweep(root: Path, methods: dict[str, list[float]], task: str = "hopper-medium-replay") -> Path:
+    """One task's final scores per method and seed (intervals of +- 2), nothing else."""
+    for rec, _ in _scored_records(task, methods, half=2.0):
+        write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-headroom"})
+    return root
+
+
 def write_headroom_sweep(root: Path) -> Path:
     """oracle / zero / bc on three tasks: button-press with headroom (3 seeds), door-open without any (1 seed),
     hopper-medium-replay near the threshold (1 seed); walker2d missing its dataset."""
@@ -60,14 +78,12 @@ def write_headroom_sweep(root: Path) -> Path:
               "door-open": {"oracle": [80.0], "zero": [82.0], "bc": [70.0]},
               "hopper-medium-replay": {"oracle": [30.0], "zero": [22.0], "bc": [18.0]}}
     for task, methods in scores.items():
-        for model, values in methods.items():
-            for seed, score in enumerate(values):
-                rec = _record(task, model, seed, score)
-                rec["result"]["eval"].update({"ci95": [score - 5.0, score + 5.0], "episodes": 50, "evaluations": [
-                    {"step": 10, "score": score / 2, "episodes": 10}, {"step": 20, "score": score, "episodes": 10}]})
-                rec["result"]["dataset"] = ({"normalized_score_mean": 13.0} if task.startswith("hopper")
-                                            else {"success_rate": 0.43})
-                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+        for rec, score in _scored_records(task, methods, half=5.0):
+            rec["result"]["eval"]["evaluations"] = [{"step": 10, "score": score / 2, "episodes": 10},
+                                                    {"step": 20, "score": score, "episodes": 10}]
+            rec["result"]["dataset"] = ({"normalized_score_mean": 13.0} if task.startswith("hopper")
+                                        else {"success_rate": 0.43})
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     for model in ("oracle", "zero", "bc"):
         missing = _record("walker2d-medium-replay", model, 0, None, {"stage": "all"})
         write_json(root / "missing" / f"walker-{model}.json", {

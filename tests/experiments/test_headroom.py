@@ -7,7 +7,7 @@ import pytest
 from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.report import load_sweep, write_report
 from prefmoe.experiments.report_plots import score_limits
-from tests.experiments.report_fixtures import write_headroom_sweep, write_table_sweep
+from tests.experiments.report_fixtures import write_headroom_sweep, write_scores_sweep, write_table_sweep
 
 
 def test_headroom_is_the_oracle_minus_the_better_no_reward_method_with_a_verdict_per_task(tmp_path):
@@ -75,22 +75,9 @@ def test_score_axes_span_a_success_rate_and_keep_width_when_every_run_scores_the
     assert lo < 0.0 < 33.2 < hi < 40.0
 
 
-def _write_scores(root, scores: dict[str, list[float | None]], task: str = "hopper-medium-replay"):
-    from prefmoe.atomic import write_json
-    from tests.experiments.report_fixtures import _record
-
-    for model, values in scores.items():
-        for seed, score in enumerate(values):
-            rec = _record(task, model, seed, score)
-            rec["result"]["eval"].update({"ci95": [score - 2.0, score + 2.0], "episodes": 50})
-            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
-    write_json(root / "spec.json", {"name": "mini-headroom"})
-    return root
-
-
 def test_a_headroom_whose_seed_intervals_overlap_still_ranks_when_every_seed_agrees(tmp_path):
     # the oracle varies between seeds more than it trails zero and BC on any one seed
-    root = _write_scores(tmp_path, {"oracle": [39.4, 37.0, 48.2], "zero": [22.5, 14.6, 18.8],
+    root = write_scores_sweep(tmp_path, {"oracle": [39.4, 37.0, 48.2], "zero": [22.5, 14.6, 18.8],
                                     "bc": [19.4, 16.5, 15.7]})
     row = headroom_rows(load_sweep(root))[0]
     assert row.separated is False and row.headroom == pytest.approx(41.5333 - 18.6333, abs=1e-3)
@@ -101,7 +88,7 @@ def test_a_headroom_whose_seed_intervals_overlap_still_ranks_when_every_seed_agr
 
 
 def test_a_paired_headroom_uses_only_the_seeds_every_method_finished_and_can_still_overlap(tmp_path):
-    root = _write_scores(tmp_path, {"oracle": [60.0, 30.0, 80.0], "zero": [22.0, 30.0, 20.0], "bc": [18.0, 25.0]})
+    root = write_scores_sweep(tmp_path, {"oracle": [60.0, 30.0, 80.0], "zero": [22.0, 30.0, 20.0], "bc": [18.0, 25.0]})
     row = headroom_rows(load_sweep(root))[0]
     assert row.paired.seeds == 2 and row.paired.mean == pytest.approx((38.0 + 0.0) / 2)  # seed 2 has no BC
     assert row.paired.lo < 0 and row.verdict == "ranks reward models (intervals overlap)"

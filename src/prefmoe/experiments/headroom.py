@@ -92,6 +92,15 @@ def paired_headroom(methods: dict[str, list[Row]]) -> Estimate | None:
     return _t_estimate(h, 0)
 
 
+def _ranking_qualifier(row: HeadroomRow) -> str:
+    """How a task with headroom ranks: by separate intervals, by seed only, or with its intervals overlapping."""
+    if row.separated:
+        return ""
+    if row.paired is not None and row.paired.lo > 0:
+        return " (paired by seed)"
+    return " (intervals overlap)"
+
+
 def _behaviour(rows: list[Row]) -> float | None:
     for r in rows:
         if r.dataset.get("success_rate") is not None:
@@ -130,9 +139,7 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
             counts = ", ".join(f"{m} {e.seeds}" for m, e in row.estimates.items() if e is not None)
             row.verdict = f"within {HEADROOM_MARGIN:g} of the threshold, seeds {counts}: add seeds 1-2"
         elif row.headroom >= HEADROOM_THRESHOLD:
-            row.verdict = "ranks reward models" + (
-                "" if row.separated else " (paired by seed)" if row.paired is not None and row.paired.lo > 0
-                else " (intervals overlap)")
+            row.verdict = "ranks reward models" + _ranking_qualifier(row)
         else:
             row.verdict = "no headroom at this budget"
         out.append(row)
