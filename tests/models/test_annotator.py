@@ -103,3 +103,32 @@ def test_membership_logits_get_their_own_learning_rate_scale_and_no_weight_decay
     assert groups[1]["params"][0].shape == (3, TINY.experts)
     assert groups[1]["lr_scale"] == 30.0 and groups[1]["weight_decay"] == 0.0
     assert sum(p.numel() for g in groups for p in g["params"]) == _model().n_parameters()
+
+
+def test_rationality_scales_each_annotators_expert_log_odds_and_unknown_annotators_keep_beta_one() -> None:
+    model = _model(ANN.replace(annotator_rationality=True))
+    with torch.no_grad():
+        model.rationality_logits.copy_(torch.tensor([0.3, -0.8, 1.1]))
+    log_beta = model.log_rationalities().detach()
+    assert float((model.annotator_counts * log_beta).sum()) == pytest.approx(0.0, abs=1e-6)  # weighted mean 0
+    assert np.allclose(model.rationalities(), log_beta.exp().numpy())
+    out = model(*segments(batch=8, length=8))
+    annotators = torch.tensor([9, 4, 17, -1])
+    delta = (out.expert_scores[:, 4:] - out.expert_scores[:, :4]).T  # (4, K)
+    _, q, pi = model.memberships()
+    rows = [1, 0, 2]  # ids 4, 9, 17 are rows 0, 1, 2
+    beta = torch.cat([log_beta.exp()[rows], torch.ones(1)])  # the unknown annotator: beta 1, the population
+    weights = torch.cat([torch.as_tensor(q)[rows], torch.as_tensor(pi)[None]])
+    expected = (weights * torch.sigmoid(beta[:, None] * delta)).sum(dim=-1)
+    assert torch.allclose(torch.sigmoid(model.pair_logits(out, annotators)), expected, atol=1e-6)
+    assert not torch.allclose(model.pair_logits(out, annotators), _model().pair_logits(out, annotators))
+
+
+def test_rationality_is_learned_with_the_memberships_and_absent_from_models_without_it() -> None:
+    model = _model(ANN.replace(annotator_rationality=True, membership_lr_scale=30.0))
+    groups = model.optimizer_groups()
+    assert [p.shape for p in groups[1]["params"]] == [(3, TINY.experts), (3,)] and groups[1]["lr_scale"] == 30.0
+    assert sum(p.numel() for g in groups for p in g["params"]) == model.n_parameters()
+    plain = _model()
+    assert "rationality_logits" not in plain.state_dict() and plain.rationalities() is None  # old checkpoints load
+    assert "rationality_logits" in model.state_dict()

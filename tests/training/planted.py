@@ -96,16 +96,15 @@ def action_sum_pool(dataset: OfflineDataset, n_pairs: int = 200, seg: int = 10, 
                           p_second=np.where(gt == 0.5, np.nan, p_second).astype(np.float32))
 
 
-def two_groups(n_pairs: int = 600, seg: int = 10, n_annotators: int = 16, n_episodes: int = 60, length: int = 40,
-               beta: float = 4.0, seed: int = 0) -> tuple[OfflineDataset, PreferencePool]:
-    """Two annotator groups with opposite style criteria on the same content.
+def style_groups(styles: np.ndarray, group: np.ndarray, beta: np.ndarray, n_pairs: int = 600, seg: int = 10,
+                 n_episodes: int = 60, length: int = 40, seed: int = 0) -> tuple[OfflineDataset, PreferencePool]:
+    """Annotator groups that value the same task and different style criteria of the same content.
 
-    Every pair is drawn alike and labeled by one of `n_annotators` annotators (even ids: group 0, odd: group 1).
-    Both groups value the task, the segment's sum of obs[..., 0]; group 0 also values the sum of action[0] and
-    group 1 its opposite, each with twice the task's weight, so a reward of content alone cannot predict whether
-    a label prefers more or less action[0]. Labels are Boltzmann with P[second] = sigmoid(beta * dS) on the
-    standardized difference dS, recorded in `p_second` (the pool's Bayes ceiling); the task's own preference is
-    `gt_label`, the group `annotator_type`.
+    The task is the segment's sum of obs[..., 0], the two style criteria the sums of action[0] and action[1]. Every
+    pair is drawn alike and labeled by one annotator drawn uniformly; annotator a belongs to group `group[a]`, whose
+    criterion is d = dtask / std + styles[group] . dstyle / std (`styles` (G, 2)), and labels Boltzmann with
+    P[second] = sigmoid(beta[a] * d / std(d)), recorded in `p_second` (the pool's Bayes ceiling). The task's own
+    preference is `gt_label`, the group `annotator_type`.
     """
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(n_episodes, length, 4))
@@ -113,12 +112,25 @@ def two_groups(n_pairs: int = 600, seg: int = 10, n_annotators: int = 16, n_epis
     starts = ds.segment_starts(seg)
     s0, s1 = rng.choice(starts, n_pairs), rng.choice(starts, n_pairs)
     task = _segment_sums(ds.observations[:, 0], s1, seg) - _segment_sums(ds.observations[:, 0], s0, seg)
-    style = _segment_sums(ds.actions[:, 0], s1, seg) - _segment_sums(ds.actions[:, 0], s0, seg)
-    annotator = rng.integers(0, n_annotators, n_pairs)
-    group = annotator % 2
-    d = task / task.std() + 2.0 * np.where(group == 0, 1.0, -1.0) * style / style.std()
-    p_second = 1.0 / (1.0 + np.exp(-beta * d / d.std()))
+    style = np.stack([_segment_sums(ds.actions[:, j], s1, seg) - _segment_sums(ds.actions[:, j], s0, seg)
+                      for j in range(2)], axis=1)  # (P, 2)
+    annotator = rng.integers(0, len(group), n_pairs)
+    g = np.asarray(group)[annotator]
+    d = task / task.std() + (np.asarray(styles, dtype=np.float64)[g] * style / style.std(axis=0)).sum(axis=1)
+    p_second = 1.0 / (1.0 + np.exp(-np.asarray(beta, dtype=np.float64)[annotator] * d / d.std()))
     label = (rng.random(n_pairs) < p_second).astype(np.float32)
     return ds, PreferencePool(start0=s0, start1=s1, label=label, segment_len=seg, annotator=annotator,
                               pair_id=np.arange(n_pairs), gt_label=(task > 0).astype(np.float32),
-                              annotator_type=group, p_second=p_second.astype(np.float32))
+                              annotator_type=g, p_second=p_second.astype(np.float32))
+
+
+def two_groups(n_pairs: int = 600, seg: int = 10, n_annotators: int = 16, n_episodes: int = 60, length: int = 40,
+               beta: float = 4.0, seed: int = 0) -> tuple[OfflineDataset, PreferencePool]:
+    """Two annotator groups with opposite style criteria on the same content (`style_groups`).
+
+    Even ids are group 0, odd ids group 1. Both value the task; group 0 also values the sum of action[0] and group 1
+    its opposite, each with twice the task's weight, so a reward of content alone cannot predict whether a label
+    prefers more or less action[0]. Every annotator labels with the same `beta`.
+    """
+    return style_groups(np.array([[2.0, 0.0], [-2.0, 0.0]]), np.arange(n_annotators) % 2,
+                        np.full(n_annotators, beta), n_pairs, seg, n_episodes, length, seed)

@@ -18,6 +18,17 @@ than a content-only one (docs/results/annotator-cpu). Random initial logits (`me
 a different share of each annotator's labels from the first step; an entropy penalty (`membership_entropy`, off
 by default) pushes each annotator to one expert, but early, before the experts differ, it fixes a poor grouping.
 
+EM (`membership_em_start`, off by default): gradient steps leave the memberships soft and slow to follow the
+experts, so from that epoch on every epoch starts with an E-step that sets q_a to the posterior of a's training
+labels over the experts, with k-means' rule for an expert left empty (`em_step`, `training.membership_em`).
+
+Rationality (`annotator_rationality`, off by default): labels of one criterion can be sharp or noisy, and with
+only q_a an annotator's noise level can be fitted only by an expert of its own, whose scores are scaled down. On the
+`types` crowd that cost an expert: a noisy type-5 annotator (ties 22%, 48% of its label probabilities within
+0.2-0.8, against 4-14% for the others) took one, and the energy annotator had to share the posture expert. A
+learned beta_a per annotator, P = sum_k q_a(k) sigmoid(beta_a Delta_k), lets it join the expert of its criterion.
+The label-weighted mean of log beta_a is held at 0, since a common scale of beta and rho is not identified.
+
 Relabeling reads one reward (`choose_reward`): `population`, sum_k pi_k r^k_t (the default: the crowd's reward,
 the one a label of an unknown annotator is predicted with), or `expert-k`, r^k_t (the reward of one group).
 """
@@ -61,6 +72,8 @@ class AnnotatorMixture(RewardModel):
         self.membership_logits = nn.Parameter(torch.randn(a, k) * config.membership_init)  # (A, K) u_a
         self.register_buffer("annotator_ids", torch.arange(a, dtype=torch.long))  # (A,) sorted, from the pool
         self.register_buffer("annotator_counts", torch.ones(a))  # (A,) training labels n_a
+        if config.annotator_rationality:  # only then, so checkpoints without it load as they were saved
+            self.rationality_logits = nn.Parameter(torch.zeros(a))  # (A,) s_a, log beta_a before centring
         self.reward_choice = POPULATION
 
     # ----------------------------------------------------------------- annotators
@@ -90,16 +103,66 @@ class AnnotatorMixture(RewardModel):
         w = (self.annotator_counts / self.annotator_counts.sum()).log()  # (A,) log n_a / n
         return torch.logsumexp(w[:, None] + log_q, dim=0)  # (K,)
 
+    @torch.no_grad()
+    def em_step(self, log_lik: torch.Tensor) -> list[tuple[int, int]]:
+        """Set the memberships to their EM posterior; returns the (annotator id, expert) moves of the empty-expert rule.
+
+        `log_lik` (A, K) is the summed log-likelihood of each annotator's training labels under each expert alone
+        (`expert_log_likelihoods`). The posterior is q_a(k) ~ pi_k exp(log_lik[a, k]) with pi the current
+        population mixture. An expert that then holds no annotator (by argmax) takes the annotator whose labels its
+        own expert explains worst per label, among the annotators of experts that hold two or more: k-means' rule
+        for an empty cluster, without which an expert that loses its annotators early never gets a criterion.
+        """
+        log_q = self.membership_logits.float().log_softmax(dim=-1)
+        post = (self.log_population(log_q)[None] + log_lik.to(log_q)).log_softmax(dim=-1)  # (A, K)
+        post = post.clamp_min(-30.0)
+        choice = post.argmax(dim=-1)
+        per_label = log_lik.to(log_q).gather(1, choice[:, None])[:, 0] / self.annotator_counts.clamp_min(1.0)
+        moves = []
+        for k in range(post.shape[1]):
+            held = torch.bincount(choice, minlength=post.shape[1])
+            if held[k] > 0:
+                continue
+            movable = held[choice] >= 2
+            if not movable.any():
+                break
+            a = int(torch.where(movable, per_label, torch.inf).argmin())
+            post[a] = torch.full_like(post[a], -30.0)
+            post[a, k] = 0.0
+            choice[a] = k
+            moves.append((int(self.annotator_ids[a]), k))
+        self.membership_logits.copy_(post.to(self.membership_logits.dtype))
+        return moves
+
     def memberships(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with torch.no_grad():
             log_q = self.membership_logits.float().log_softmax(dim=-1)  # (A, K)
             pi = self.log_population(log_q).exp()
         return self.annotator_ids.cpu().numpy(), log_q.exp().cpu().numpy(), pi.cpu().numpy()
 
+    def log_rationalities(self) -> torch.Tensor | None:
+        """(A,) log beta_a, centred so that the label-weighted mean is 0; None without `annotator_rationality`."""
+        if not self.config.annotator_rationality:
+            return None
+        s = self.rationality_logits.float()
+        w = self.annotator_counts / self.annotator_counts.sum().clamp_min(1.0)
+        return s - (w * s).sum()
+
+    def rationalities(self) -> np.ndarray | None:
+        """(A,) beta_a of each annotator of `annotator_ids`; None without `annotator_rationality`."""
+        with torch.no_grad():
+            log_beta = self.log_rationalities()
+        return None if log_beta is None else log_beta.exp().cpu().numpy()
+
+    def per_annotator_parameters(self) -> tuple[str, ...]:
+        return ("membership_logits", "rationality_logits") if self.config.annotator_rationality \
+            else ("membership_logits",)
+
     def optimizer_groups(self) -> list[dict[str, object]]:
-        rest = [p for n, p in self.named_parameters() if n != "membership_logits"]
-        return [{"params": rest},
-                {"params": [self.membership_logits], "lr_scale": self.config.membership_lr_scale,
+        own = self.per_annotator_parameters()
+        params = dict(self.named_parameters())
+        return [{"params": [p for n, p in params.items() if n not in own]},
+                {"params": [params[n] for n in own], "lr_scale": self.config.membership_lr_scale,
                  "weight_decay": 0.0}]
 
     # ----------------------------------------------------------------- rewards
@@ -154,14 +217,33 @@ class AnnotatorMixture(RewardModel):
             return table[-1].expand(n, -1)
         return table[self.slots(annotators.to(self.annotator_ids.device))]  # (n, K)
 
-    def pair_logits(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
-        """(B,) log P / (1 - P) of the mixture P = sum_k q_a(k) sigmoid(Delta_k), in log-sum-exp form."""
+    def expert_log_odds(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, K) each expert's log-odds of the second segment for the label's annotator, beta_a Delta_k (beta = 1
+        without `annotator_rationality`, and for an unknown or unseen annotator)."""
         if not isinstance(output, AnnotatorOutput) or output.expert_scores is None:
-            raise TypeError("AnnotatorMixture.pair_logits needs the AnnotatorOutput of its forward")
+            raise TypeError("AnnotatorMixture needs the AnnotatorOutput of its forward")
         rho = output.expert_scores.float()  # (K, 2B)
         b = rho.shape[1] // 2
-        delta = (rho[:, b:] - rho[:, :b]).T  # (B, K) each expert's log-odds of the second segment
-        log_q = self.log_memberships(annotators, b)  # (B, K)
+        delta = (rho[:, b:] - rho[:, :b]).T  # (B, K)
+        log_beta = self.log_rationalities()
+        if log_beta is None:
+            return delta
+        table = torch.cat([log_beta, log_beta.new_zeros(1)])  # (A + 1,): row -1 is the population's beta = 1
+        slot = torch.full((b,), -1, dtype=torch.long, device=delta.device) if annotators is None \
+            else self.slots(annotators.to(self.annotator_ids.device))
+        return delta * table[slot].exp()[:, None]
+
+    def expert_log_likelihoods(self, output: RewardOutput, labels: torch.Tensor,
+                               annotators: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, K) log P_k(y | pair, a) of each (soft) label under each expert alone."""
+        z = self.expert_log_odds(output, annotators)
+        y = labels.float().to(z.device)[:, None]
+        return y * F.logsigmoid(z) + (1.0 - y) * F.logsigmoid(-z)
+
+    def pair_logits(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) log P / (1 - P) of the mixture P = sum_k q_a(k) sigmoid(beta_a Delta_k), in log-sum-exp form."""
+        delta = self.expert_log_odds(output, annotators)  # (B, K)
+        log_q = self.log_memberships(annotators, delta.shape[0])  # (B, K)
         log_p1 = torch.logsumexp(log_q + F.logsigmoid(delta), dim=-1)  # (B,) log P(y = 1)
         log_p0 = torch.logsumexp(log_q + F.logsigmoid(-delta), dim=-1)  # (B,) log P(y = 0)
         return log_p1 - log_p0

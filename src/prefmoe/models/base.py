@@ -170,6 +170,11 @@ class RewardModel(nn.Module):
         None for a model that ignores annotators."""
         return None
 
+    def rationalities(self) -> np.ndarray | None:
+        """(A,) each annotator's learned rationality beta_a (the order of `memberships`' ids); None for a model
+        that learns none."""
+        return None
+
     def reward_choices(self) -> tuple[str, ...]:
         """Names of the rewards this model can relabel with, its default first; () when it holds one reward."""
         return ()

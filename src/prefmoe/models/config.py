@@ -63,6 +63,14 @@ class ModelConfig(ConfigDict):
     membership_entropy: float = 0.0
     """Weight of the label-weighted mean entropy of the annotators' memberships in the aux loss
     (prefmoe-annotator): above 0 it pushes each annotator to one expert."""
+    annotator_rationality: bool = False
+    """Learn a rationality beta_a per annotator (prefmoe-annotator): P = sum_k q_a(k) sigmoid(beta_a Delta_k), with
+    the label-weighted mean of log beta_a held at 0 (beta = 1 for an unknown annotator). An annotator who holds a
+    group's criterion but labels more noisily then joins that group's expert instead of taking one of its own."""
+    membership_em_start: int = 0
+    """prefmoe-annotator: 0 learns the memberships by gradient only; E >= 1 also starts every epoch from the E-th
+    on with an EM step: q_a = the posterior of a's training labels over the experts (prior pi), an expert that no
+    annotator holds then taking the annotator its own expert explains worst (training.membership_em)."""
     router_input: str = "intra"
     """What PrefMoE's router pools into c(sigma): `intra` (the paper: the intra-modal features x~S + x~A),
     `embed` (the state and action embeddings without the timestep term) or `stats` (mean and std over the
@@ -81,7 +89,8 @@ class ModelConfig(ConfigDict):
     segment to one expert (with L_bal keeping the mean gate spread, that raises the routing mutual information)."""
 
     later_fields: ClassVar[dict[str, Any]] = {"annotators": 0, "membership_lr_scale": 100.0, "membership_init": 1.0,
-                                              "membership_entropy": 0.0, "router_input": "intra",
+                                              "membership_entropy": 0.0, "annotator_rationality": False,
+                                              "membership_em_start": 0, "router_input": "intra",
                                               "router_temperature": 1.0, "router_lr_scale": 1.0, "gate_noise": 0.0,
                                               "balance_form": "squared", "gate_entropy_coef": 0.0}
     """Added with prefmoe-annotator and the router variants: left out of `to_dict` at their defaults, so earlier
@@ -96,7 +105,7 @@ class ModelConfig(ConfigDict):
             self.require(getattr(self, name) >= 1, name, "at least 1")
         self.require(self.heads >= 1 and self.width % max(self.heads, 1) == 0, "heads", "at least 1, dividing width")
         for name in ("intra_layers", "inter_ffn_hidden", "balance_coef", "annotators", "membership_init",
-                     "membership_entropy", "gate_noise", "gate_entropy_coef"):
+                     "membership_entropy", "gate_noise", "gate_entropy_coef", "membership_em_start"):
             self.require(getattr(self, name) >= 0, name, "at least 0")
         for name in ("dropout", "attn_dropout"):
             value = getattr(self, name)

@@ -107,7 +107,8 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
         groups = None
         if whole.metadata.get("crowd"):  # a simulated pool: which of its types the labels can tell apart
             groups = identifiable_groups(type_agreement(whole, dataset))
-        report = membership_report(ids, q, pi, types, n_shuffles, seed, groups=groups)
+        report = membership_report(ids, q, pi, types, n_shuffles, seed, groups=groups,
+                                   rationality=model.rationalities())
         report["population_accuracy"] = _num(evaluate_pairs(model, bank.without_annotators(), labels,
                                                             batch_size).accuracy)
         report["by_type"] = accuracy_by_type(pe.logits, pool)

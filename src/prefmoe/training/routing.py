@@ -102,7 +102,7 @@ def annotator_types(ids: np.ndarray, annotator: np.ndarray | None, annotator_typ
 
 def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.ndarray, types: np.ndarray,
                       n_shuffles: int = 200, seed: int = 0, confident: float = CONFIDENT,
-                      groups: np.ndarray | None = None) -> dict[str, Any]:
+                      groups: np.ndarray | None = None, rationality: np.ndarray | None = None) -> dict[str, Any]:
     """How an annotator-aware model spreads the annotators over its experts, and whether that follows their types.
 
     `memberships` (A, K) is q_a of each annotator id of `ids` (A,), `population` (K,) pi, `types` (A,) each
@@ -110,7 +110,7 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
     type over the annotators of known type (one row per annotator, not per label), with its permutation null;
     `confident_share` the share of annotators whose largest membership is at least `confident`;
     `expert_annotators` the annotators per argmax expert (an expert no annotator holds is unused);
-    `annotators` each one's id, type, argmax expert and its weight.
+    `annotators` each one's id, type, argmax expert and its weight, and with `rationality` (A,) its learned beta_a.
 
     With `groups` (a group id per latent type: the types the pool's labels can tell apart, `prefs.crowd.
     identifiable_groups`), also `ami_type_ceiling`, the AMI with the types of a model that recovers every group
@@ -140,6 +140,7 @@ def membership_report(ids: np.ndarray, memberships: np.ndarray, population: np.n
         "confident_share": float(np.mean(q.max(axis=1) >= confident)) if q.size else None,
         **ami_fields("type", stats),
         **grouped,
-        "annotators": [{"id": int(a), "type": int(t[i]), "expert": int(choice[i]), "weight": float(q[i].max())}
+        "annotators": [{"id": int(a), "type": int(t[i]), "expert": int(choice[i]), "weight": float(q[i].max()),
+                        **({} if rationality is None else {"rationality": float(rationality[i])})}
                        for i, a in enumerate(np.asarray(ids).tolist())],
     }

@@ -22,6 +22,7 @@ from prefmoe.models.registry import build_model, check_model
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.config import TrainConfig, train_preset
+from prefmoe.training.membership_em import membership_hooks
 from prefmoe.training.rime import RimeConfig, label_filter_hooks, model_train_config
 from prefmoe.training.run_dir import RunDir
 from prefmoe.training.scalar_log import WandbRun, open_scalar_writer
@@ -198,7 +199,9 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     net.fit_annotators(train_pool.annotators())  # the annotator index map, kept in the state dict
     net.to(dev)
     # A model that asks for a label filter (RIME's ensemble: `label_filter = "rime"`) gets its per-epoch hook.
-    hooks = (*hooks, *label_filter_hooks(net, train_pool, config=filter_config, given=tuple(hooks)))
+    # An annotator-aware model with `membership_em_start` gets its EM hook.
+    hooks = (*hooks, *label_filter_hooks(net, train_pool, config=filter_config, given=tuple(hooks)),
+             *membership_hooks(net, given=tuple(hooks)))
     writer = open_scalar_writer(run.path, tensorboard, wandb)
     trainer = Trainer(
         net, tcfg, SegmentBank(ds, train_pool, dev), torch.as_tensor(train_pool.label),
