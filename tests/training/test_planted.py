@@ -76,7 +76,8 @@ def test_other_sequence_models_learn_smoothness_preferences(tmp_path: Path, mode
 
 def test_annotator_memberships_separate_two_groups_with_opposite_criteria_and_approach_the_ceiling(
         tmp_path: Path) -> None:
-    # Seeds 0-2 all give AMI 1.0 and accuracy 0.84-0.87 (ceiling 0.885); PrefMMT on the same labels: 0.58.
+    # The model's defaults (EM steps, rationality): seeds 0-2 all give AMI 1.0, every annotator confident, accuracy
+    # 0.86-0.87 (ceiling 0.885); gradient memberships alone gave 0.84-0.87; PrefMMT on the same labels: 0.58.
     m = _train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2)
     a = m["annotators"]
     assert a["ami_type"] == pytest.approx(1.0) and a["ami_type_null"]["p_value"] <= 0.05
@@ -86,10 +87,12 @@ def test_annotator_memberships_separate_two_groups_with_opposite_criteria_and_ap
 
 
 def test_annotator_memberships_collapse_to_uniform_without_their_learning_rate_scale(tmp_path: Path) -> None:
-    # At the network's learning rate the logits move ~lr per step: they stay where they start (here uniform), the
-    # model is the uniform mixture and predicts like a content-only model (0.58; PrefMMT 0.58; scale 100: 0.86).
+    # Gradient memberships only (no EM steps): at the network's learning rate the logits move ~lr per step, they
+    # stay where they start (here uniform), the model is the uniform mixture and predicts like a content-only model
+    # (0.58; PrefMMT 0.58; scale 100: 0.86).
     m = _train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2,
-                        membership_lr_scale=1.0, membership_init=0.0)
+                        membership_lr_scale=1.0, membership_init=0.0, membership_em_start=0,
+                        annotator_rationality=False)
     a = m["annotators"]
     assert a["membership_entropy"] > 0.99 * np.log(2) and a["confident_share"] == 0.0
     assert m["val_accuracy"] < a["population_accuracy"] + 0.03

@@ -18,22 +18,30 @@ than a content-only one (docs/results/annotator-cpu). Random initial logits (`me
 a different share of each annotator's labels from the first step; an entropy penalty (`membership_entropy`, off
 by default) pushes each annotator to one expert, but early, before the experts differ, it fixes a poor grouping.
 
-EM (`membership_em_start`, off by default): gradient steps leave the memberships soft and slow to follow the
-experts, so from that epoch on every epoch starts with an E-step that sets q_a to the posterior of a's training
+EM (`membership_em_start`, the model's default 3): gradient steps leave the memberships soft and slow to follow
+the experts, so from that epoch on every epoch starts with an E-step that sets q_a to the posterior of a's training
 labels over the experts, with k-means' rule for an expert left empty (`em_step`, `training.membership_em`).
 
-Rationality (`annotator_rationality`, off by default): labels of one criterion can be sharp or noisy, and with
-only q_a an annotator's noise level can be fitted only by an expert of its own, whose scores are scaled down. On the
-`types` crowd that cost an expert: a noisy type-5 annotator (ties 22%, 48% of its label probabilities within
-0.2-0.8, against 4-14% for the others) took one, and the energy annotator had to share the posture expert. A
-learned beta_a per annotator, P = sum_k q_a(k) sigmoid(beta_a Delta_k), lets it join the expert of its criterion.
-The label-weighted mean of log beta_a is held at 0, since a common scale of beta and rho is not identified.
+Rationality (`annotator_rationality`, the model's default on): labels of one criterion can be sharp or noisy, and
+with only q_a an annotator's noise level can be fitted only by an expert of its own, whose scores are scaled down.
+A learned beta_a per annotator, P = sum_k q_a(k) sigmoid(beta_a Delta_k), lets a noisy annotator join the expert
+of its criterion. The label-weighted mean of log beta_a is held at 0, since a common scale of beta and rho is not
+identified.
+
+Why both are the defaults (`model_defaults`; `types` crowd, 10 annotators, cpu preset, docs/results/annotator-cpu):
+with gradient memberships alone the energy annotator shared the posture expert in 3 of 3 seeds and a noisy type-5
+annotator (ties 22%, 48% of its label probabilities within 0.2-0.8, against 4-14% for the others) held an expert
+of its own; rationality alone left that grouping as it was (seed 2: the energy annotator got beta 0.28 on the
+posture expert instead); EM alone separated energy but put the noisy annotator with the smoothness annotator
+(seeds 0 and 2); both together recovered every group the labels can tell apart in 3 of 3 seeds.
 
 Relabeling reads one reward (`choose_reward`): `population`, sum_k pi_k r^k_t (the default: the crowd's reward,
 the one a label of an unknown annotator is predicted with), or `expert-k`, r^k_t (the reward of one group).
 """
 
 from __future__ import annotations
+
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -63,6 +71,7 @@ class AnnotatorMixture(RewardModel):
     """A mixture of K Bradley-Terry experts whose weights are the labeling annotator's membership q_a."""
 
     uses_annotators = True
+    model_defaults: ClassVar[dict[str, Any]] = {"membership_em_start": 3, "annotator_rationality": True}
 
     def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__(config, obs_dim, act_dim)
