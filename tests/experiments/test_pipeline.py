@@ -59,7 +59,8 @@ def test_a_dataset_replaced_in_place_retrains_the_reward_model_instead_of_reusin
     data = tmp_path / "bp.hdf5"
     shutil.copy(button_press, data)
     config = _config(data, model="mr", stage="reward")
-    run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
+    first = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
+    assert set(first["stages"]) == {"pool", "reward"} and first["stages"]["reward"]["seconds"] > 0  # for --list
     old = load_dataset(data)
     save_hdf5(old.with_rewards(-old.rewards), data)  # same path, same config: only the content says it changed
     messages: list[str] = []

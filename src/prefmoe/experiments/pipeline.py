@@ -426,6 +426,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             if shared:
                 stages.done.update({f"shared {k}": v for k, v in reward_stages.done.items()})
         if config.stage == "reward":
+            result["stages"] = stages.done  # the sweep's records carry it: `--list` estimates from it
             write_json(root / "result.json", result)
             return result
         relabeled = root / "relabeled.hdf5"
