@@ -9,6 +9,9 @@ import torch
 from prefmoe.models.annotator import AnnotatorMixture
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.membership_em import MembershipEM, annotator_log_likelihoods, membership_hooks
+from prefmoe.training.metrics import evaluate_reward_model
+from prefmoe.training.run import train_reward_model
+from prefmoe.training.run_dir import RunDir
 from tests.models.model_fixtures import TINY
 from tests.training.planted import two_groups
 
@@ -74,20 +77,14 @@ def test_only_an_annotator_model_that_asks_for_em_gets_the_hook() -> None:
     assert membership_hooks(_model(config=CONFIG.replace(membership_em_start=2)), given=hooks) == ()
 
 
-@pytest.mark.parametrize("seed", [0])
-def test_em_memberships_separate_the_planted_groups(tmp_path, seed: int) -> None:
-    from prefmoe.training.metrics import evaluate_reward_model
-    from prefmoe.training.run import train_reward_model
-
+def test_em_memberships_separate_the_planted_groups(tmp_path) -> None:
     torch.set_num_threads(1)
     ds, pool = two_groups(n_pairs=1200)
     train, test = pool.select(np.arange(600)), pool.select(np.arange(600, 1200))
-    run = train_reward_model(ds, train, model="prefmoe-annotator", preset="smoke", out=tmp_path / "r", seed=seed,
+    run = train_reward_model(ds, train, model="prefmoe-annotator", preset="smoke", out=tmp_path / "r", seed=0,
                              device="cpu", model_overrides={"experts": 2, "membership_em_start": 2},
                              train_overrides={"epochs": 10, "lr": 2e-3})
-    rows = run.path.joinpath("metrics.csv").read_text().splitlines()
-    header = rows[0].split(",")
-    changed = [r.split(",")[header.index("em/changed")] for r in rows[1:]]
+    changed = [row["em/changed"] for row in RunDir(run.path).metrics_rows()]
     assert changed[0] == "" or changed[0] == "nan"  # no E-step before epoch 2
     m = evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=100)
     a = m["annotators"]

@@ -123,10 +123,10 @@ class AnnotatorMixture(RewardModel):
         for an empty cluster, without which an expert that loses its annotators early never gets a criterion.
         """
         log_q = self.membership_logits.float().log_softmax(dim=-1)
-        post = (self.log_population(log_q)[None] + log_lik.to(log_q)).log_softmax(dim=-1)  # (A, K)
-        post = post.clamp_min(-30.0)
+        log_lik = log_lik.to(log_q)
+        post = (self.log_population(log_q)[None] + log_lik).log_softmax(dim=-1).clamp_min(-30.0)  # (A, K)
         choice = post.argmax(dim=-1)
-        per_label = log_lik.to(log_q).gather(1, choice[:, None])[:, 0] / self.annotator_counts.clamp_min(1.0)
+        per_label = log_lik.gather(1, choice[:, None])[:, 0] / self.annotator_counts.clamp_min(1.0)
         moves = []
         for k in range(post.shape[1]):
             held = torch.bincount(choice, minlength=post.shape[1])
@@ -235,12 +235,10 @@ class AnnotatorMixture(RewardModel):
         b = rho.shape[1] // 2
         delta = (rho[:, b:] - rho[:, :b]).T  # (B, K)
         log_beta = self.log_rationalities()
-        if log_beta is None:
+        if log_beta is None or annotators is None:  # no annotator: the population's beta = 1
             return delta
         table = torch.cat([log_beta, log_beta.new_zeros(1)])  # (A + 1,): row -1 is the population's beta = 1
-        slot = torch.full((b,), -1, dtype=torch.long, device=delta.device) if annotators is None \
-            else self.slots(annotators.to(self.annotator_ids.device))
-        return delta * table[slot].exp()[:, None]
+        return delta * table[self.slots(annotators.to(self.annotator_ids.device))].exp()[:, None]
 
     def expert_log_likelihoods(self, output: RewardOutput, labels: torch.Tensor,
                                annotators: torch.Tensor | None = None) -> torch.Tensor:

@@ -16,7 +16,7 @@ import torch
 
 from prefmoe.models.base import RewardModel
 from prefmoe.training.batches import SegmentBank
-from prefmoe.training.trainer import Trainer, TrainerHook
+from prefmoe.training.trainer import Trainer, TrainerHook, pair_outputs
 
 
 @torch.no_grad()
@@ -24,18 +24,11 @@ def annotator_log_likelihoods(model: RewardModel, bank: SegmentBank, labels: tor
                               batch_size: int = 512) -> torch.Tensor:
     """(A, K) the summed log-likelihood of each membership row's labels under each expert alone (eval mode);
     labels of an annotator outside the table are left out."""
-    was_training = model.training
-    model.eval()
-    k = model.config.experts
-    total = torch.zeros(model.annotator_ids.numel() + 1, k, device=bank.device)  # last row: outside the table
-    for i in range(0, labels.shape[0], batch_size):
-        rows = torch.arange(i, min(i + batch_size, labels.shape[0]))
-        b = bank.pairs(rows)
-        out = model(b.observations, b.actions, b.timesteps, b.mask)
+    total = torch.zeros(model.annotator_ids.numel() + 1, model.config.experts, device=bank.device)  # last: outside
+    for rows, b, out in pair_outputs(model, bank, torch.arange(labels.shape[0]), batch_size):
         slot = model.slots(b.annotators)
         total.index_add_(0, torch.where(slot >= 0, slot, total.shape[0] - 1),
                          model.expert_log_likelihoods(out, labels[rows.to(labels.device)], b.annotators))
-    model.train(was_training)
     return total[:-1]
 
 
@@ -59,7 +52,7 @@ class MembershipEM(TrainerHook):
         model = trainer.model
         log_lik = annotator_log_likelihoods(model, trainer.train_bank, trainer.train_labels,
                                             trainer.config.eval_batch_size)
-        before = model.membership_logits.argmax(dim=-1).clone()
+        before = model.membership_logits.argmax(dim=-1)
         moves = model.em_step(log_lik)
         after = model.membership_logits.argmax(dim=-1)
         n = max(1, trainer.train_labels.shape[0])
@@ -73,7 +66,7 @@ class MembershipEM(TrainerHook):
 
 def membership_hooks(model: RewardModel, given: tuple[TrainerHook, ...] = ()) -> tuple[TrainerHook, ...]:
     """The EM hook of a model that asks for it (`membership_em_start` >= 1), unless the caller's hooks hold one."""
-    start = getattr(model.config, "membership_em_start", 0)
+    start = model.config.membership_em_start
     if not model.uses_annotators or start < 1 or any(isinstance(h, MembershipEM) for h in given):
         return ()
     return (MembershipEM(start),)

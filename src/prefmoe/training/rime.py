@@ -45,7 +45,7 @@ from prefmoe.models.ensemble import EnsembleOutput
 from prefmoe.prefs.pool import PreferencePool
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.config import TrainConfig
-from prefmoe.training.trainer import Trainer, TrainerHook
+from prefmoe.training.trainer import Trainer, TrainerHook, pair_outputs
 
 UNCERTAINTIES = ("variance", "std")
 ANNOTATORS_FILE = "rime_annotators.json"
@@ -166,18 +166,13 @@ class RimeFilter(TrainerHook):
     def divergences(self, model: RewardModel, bank: SegmentBank, labels: torch.Tensor, batch_size: int = 512
                     ) -> torch.Tensor:
         """(N,) l_i of every labeled pair of `bank` under the current model (a single model acts as M = 1)."""
-        was_training = model.training
-        model.eval()
         scale = self.config.reference_len / bank.segment_len
         logits = []
-        for i in range(0, labels.shape[0], batch_size):
-            b = bank.pairs(torch.arange(i, min(i + batch_size, labels.shape[0])))
-            out = model(b.observations, b.actions, b.timesteps, b.mask)
+        for _, _, out in pair_outputs(model, bank, torch.arange(labels.shape[0]), batch_size):
             scores = out.member_scores if isinstance(out, EnsembleOutput) else None
             scores = out.score[None] if scores is None else scores  # (M, 2B)
             half = scores.shape[1] // 2
             logits.append((scores[:, half:] - scores[:, :half]).float().cpu() * scale)  # (M, B)
-        model.train(was_training)
         if not logits:
             return torch.zeros(0)
         return divergence(ensemble_log_probs(torch.cat(logits, dim=1)), labels.float().cpu())

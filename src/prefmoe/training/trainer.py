@@ -17,7 +17,7 @@ import functools
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,19 +119,30 @@ def training_step(forward: Callable[..., RewardOutput], optimizer: torch.optim.O
     return out, loss
 
 
+def pair_outputs(model: RewardModel, bank: SegmentBank, rows: torch.Tensor, batch_size: int = 512
+                 ) -> Iterator[tuple[torch.Tensor, SegmentBatch, RewardOutput]]:
+    """(rows, pairs, output) of the labeled pairs `rows` of `bank`, `batch_size` at a time, the model in eval mode;
+    its training mode is restored once the batches are done. Gradient mode is the caller's."""
+    was_training = model.training
+    model.eval()
+    try:
+        for i in range(0, rows.shape[0], batch_size):
+            take = rows[i:i + batch_size]
+            b = bank.pairs(take)
+            yield take, b, model(b.observations, b.actions, b.timesteps, b.mask)
+    finally:
+        model.train(was_training)
+
+
 @torch.no_grad()
 def evaluate_pairs(model: RewardModel, bank: SegmentBank, labels: torch.Tensor, batch_size: int = 512,
                    rows: torch.Tensor | None = None) -> PairEval:
     """BT loss (without auxiliary terms) and non-tie accuracy of `model` on the labels at `rows` of `bank`,
     each label predicted with its annotator (the pair_logits of the model)."""
-    was_training = model.training
-    model.eval()
     rows = torch.arange(labels.shape[0]) if rows is None else rows
     logits, score_logits = [], []
     per_pair: dict[str, list[torch.Tensor]] = {"gates": [], "expert_scores": [], "contexts": []}
-    for i in range(0, rows.shape[0], batch_size):
-        b = bank.pairs(rows[i:i + batch_size])
-        out = model(b.observations, b.actions, b.timesteps, b.mask)
+    for _, b, out in pair_outputs(model, bank, rows, batch_size):
         logits.append(model.pair_logits(out, b.annotators).float().cpu())
         score_logits.append(pair_logits(out.score).float().cpu())
         if out.gates is not None:
@@ -141,7 +152,6 @@ def evaluate_pairs(model: RewardModel, bank: SegmentBank, labels: torch.Tensor, 
                 if x is not None:
                     n = x.shape[0] // 2
                     per_pair[key].append(torch.stack([x[:n], x[n:]], dim=1).float().cpu())
-    model.train(was_training)
     stacked = {k: torch.cat(v).numpy() if v else None for k, v in per_pair.items()}
     z = torch.cat(logits) if logits else torch.zeros(0)
     zs = torch.cat(score_logits).numpy() if score_logits else np.zeros(0, np.float32)
