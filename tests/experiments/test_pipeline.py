@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -236,6 +237,21 @@ def test_cells_differing_only_in_post_reward_fields_share_one_reward_model(butto
     with pytest.raises(PrefMoEError, match="other settings"):
         run_pipeline(last.replace(pairs=61), tmp_path / "c", local_locator(tmp_path), log=lambda _m: None,
                      progress=False, reward_root=shared)
+
+
+def test_a_shared_reward_folder_without_its_checkpoints_trains_again_and_sets_nothing_aside(button_press, tmp_path):
+    from prefmoe.experiments.spec import reward_id
+
+    last, window = _config(button_press, model="pt"), _config(button_press, model="pt", readout="window")
+    shared, logs = tmp_path / "rewards" / reward_id(last), []
+    first = run_pipeline(last, tmp_path / "a", local_locator(tmp_path), log=lambda _m: None, progress=False,
+                         reward_root=shared)
+    shutil.rmtree(shared / "reward" / "checkpoints")  # what a clone of a committed results folder holds
+    second = run_pipeline(window, tmp_path / "b", local_locator(tmp_path), log=logs.append, progress=False,
+                          reward_root=shared)
+    assert any(line.startswith("[reward] not reused:") and "no checkpoint" in line for line in logs)
+    assert first["reward"] == second["reward"]  # the same seed trains the same model again
+    assert not list(shared.rglob("*.corrupt")) and (shared / "reward" / "checkpoints").is_dir()
 
 
 def test_the_record_says_what_the_reward_model_trained_with_and_matches_the_presets(button_press, tmp_path):

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -123,6 +124,16 @@ def test_rerunning_a_finished_run_trains_nothing_and_a_different_seed_is_refused
         _train(data, tmp_path / "run", seed=1)
     with pytest.raises(PrefMoEError, match="train_config.epochs 4 -> 5"):
         _train(data, tmp_path / "run", epochs=5)
+
+
+def test_a_finished_run_without_its_checkpoints_trains_again_to_the_same_numbers(data, tmp_path) -> None:
+    first = _train(data, tmp_path / "run")
+    before = [row["val/loss"] for row in RunDir(first.path).read_metrics()]
+    shutil.rmtree(tmp_path / "run" / "checkpoints")  # a results folder keeps config, metrics and summary only
+    again = _train(data, tmp_path / "run")
+    assert not again.already_finished and RunDir(again.path).has_best()
+    assert again.summary["best_val_loss"] == first.summary["best_val_loss"]
+    assert [row["val/loss"] for row in RunDir(again.path).read_metrics()] == before  # rows replaced, not appended
 
 
 def test_early_stopping_ends_the_run_after_patience_epochs_without_improvement(tmp_path) -> None:

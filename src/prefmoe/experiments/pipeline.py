@@ -275,10 +275,16 @@ def free_name(target: Path) -> Path:
     return free
 
 
+class OutputsNotKept(PrefMoEError):
+    """A finished stage whose large outputs are not here (checkpoints, which results folders do not commit): the
+    stage runs again from the same seed, with nothing set aside."""
+
+
 class Stages:
     """Runs named stages once. A stage is reused when stages.json records it, its marker file exists and `load`
     reads its outputs back (checksums included); an output that does not load is set aside as `<marker>.corrupt`
-    and the stage runs again. Timings go to stages.json; an unreadable stages.json leaves every stage to `load`."""
+    and the stage runs again (`OutputsNotKept`: runs again, nothing set aside). Timings go to stages.json; an
+    unreadable stages.json leaves every stage to `load`."""
 
     def __init__(self, root: Path, log: Callable[[str], None]) -> None:
         self.root = root
@@ -301,6 +307,8 @@ class Stages:
         if marker.exists() and (name in self.done or self.trust_markers):
             try:
                 value = load()
+            except OutputsNotKept as exc:
+                self.log(f"[{name}] not reused: {exc}; running the stage again")
             except PrefMoEError as exc:
                 aside = marker.with_name(marker.name + ".corrupt")
                 marker.replace(aside)
@@ -415,6 +423,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                     run.path.replace(free_name(run.path.with_name(run.path.name + ".stale")))
                     raise PrefMoEError(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside, "
                                        "training again")
+                if not run.has_best():
+                    raise OutputsNotKept(f"{reward_dir}: no checkpoint (its small files only, as a results folder "
+                                         "keeps them)")
                 run.load_best()  # the checkpoint relabel reads: it must verify too
                 return read_json(metrics_path)
 

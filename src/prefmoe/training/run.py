@@ -147,7 +147,8 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
                        train_overrides: dict[str, Any] | None = None, device: str = "auto", progress: bool = False,
                        hooks: tuple[TrainerHook, ...] = (), tensorboard: bool = False,
                        filter_overrides: dict[str, Any] | None = None, wandb: WandbRun | None = None) -> RunResult:
-    """Train reward model `model` on `pool` into run directory `out`; rerunning resumes or returns the finished run.
+    """Train reward model `model` on `pool` into run directory `out`; rerunning resumes or returns the finished run
+    (a finished run whose checkpoints are gone, as in a results folder that keeps only small files, trains again).
 
     `model_overrides` / `train_overrides` replace ModelConfig / TrainConfig fields of the preset, e.g.
     {"experts": 2} or {"epochs": 10}. `tensorboard` also logs every epoch's metrics to `out/tensorboard`, `wandb`
@@ -188,9 +189,11 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
     run = RunDir(out)
     if run.config_path.exists():
         run.check_same_run(config)
-        if run.is_finished():
+        if run.is_finished() and run.has_best():
             net, _ = load_reward_model(run.path, device=str(dev))
             return RunResult(run.path, run.read_config(), run.read_summary(), net, False, True)
+        if run.is_finished():  # its small files without its weights (a clone of a results folder): train again,
+            run.summary_path.unlink()  # from the same seed, and the summary is written anew
     run.write_config(config)
 
     torch.manual_seed(seed)
