@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from prefmoe.atomic import write_json
-from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows
+from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows, expert_names
 from prefmoe.experiments.report import load_sweep, write_report
 from tests.experiments.report_fixtures import _record
 
@@ -49,10 +49,10 @@ def test_ami_counts_only_the_seeds_above_the_permutation_null(tmp_path):
     row = next(r for r in annotator_rows(load_sweep(_write(tmp_path / "sw"))) if r.aware)
     assert row.ami_type == [0.6, 0.3, 0.55] and row.ami_above_null == 2
     assert abs(row.confident_share - 0.2) < 1e-9
-    assert row.reward_gt_accuracy == pytest.approx({"population": 0.95, "expert-0": 0.5})
+    assert row.reward_gt_accuracy == pytest.approx({"population": 0.95, "rank 1": 0.5})
     md = "\n".join(annotator_markdown([row]))
     assert row.ami_ceiling == pytest.approx(0.52)
-    assert ("| 83.0 | 94.0 | 66% | 63.0 | 0.60, 0.30, 0.55 | 0.52 | 2 of 3 | 20.0 | population 95.0; expert-0 50.0 |"
+    assert ("| 83.0 | 94.0 | 66% | 63.0 | 0.60, 0.30, 0.55 | 0.52 | 2 of 3 | 20.0 | population 95.0; rank 1 50.0 |"
             in md)
 
 
@@ -62,3 +62,31 @@ def test_a_sweep_without_annotator_aware_cells_has_no_such_section(tmp_path):
     write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     assert annotator_rows(load_sweep(root)) == []
     assert "Annotator-aware models" not in write_report(root, plots=False)["report.md"].read_text()
+
+
+def test_experts_are_averaged_under_the_types_they_hold_not_their_index(tmp_path):
+    root = tmp_path / "sw"
+    # seed 0 puts types 0+1 on expert 0 and type 2 on expert 1; seed 1 the other way round; seed 2 leaves type 2
+    # with the others and expert 1 empty
+    layouts = {0: ([0, 0, 1], {"expert-0": 0.9, "expert-1": 0.3}), 1: ([1, 1, 0], {"expert-0": 0.4, "expert-1": 0.8}),
+               2: ([0, 0, 0], {"expert-0": 0.7, "expert-1": 0.5})}
+    for seed, (experts, gt) in layouts.items():
+        annotators = [{"id": i, "type": i, "expert": e} for i, e in enumerate(experts)]  # annotator i has type i
+        block = {"annotators": annotators, "population": [0.6, 0.4],
+                 "rewards": {"population": {"gt_accuracy": 0.9}, **{k: {"gt_accuracy": v} for k, v in gt.items()}}}
+        rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, reward=_reward(0.8, 0.9, block))
+        write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    (row,) = annotator_rows(load_sweep(root))
+    assert row.reward_gt_accuracy == pytest.approx({"population": 0.9, "no annotator": 0.5, "types 0+1": 0.85,
+                                                    "types 0+1+2": 0.7, "types 2": 0.35})
+    assert row.reward_seeds == {"population": 3, "no annotator": 1, "types 0+1": 2, "types 0+1+2": 1, "types 2": 2}
+    assert "types 0+1 85.0 (2 of 3 seeds)" in "\n".join(annotator_markdown([row]))
+
+
+def test_without_types_experts_are_named_by_their_population_rank():
+    block = {"population": [0.1, 0.7, 0.2], "annotators": [{"id": 0, "expert": 1}],
+             "rewards": {"population": {}, "expert-0": {}, "expert-1": {}, "expert-2": {}}}
+    assert expert_names(block) == {"expert-1": "rank 1", "expert-2": "rank 2", "expert-0": "rank 3"}
+    typed = {"annotators": [{"id": 0, "type": 3, "expert": 2}], "rewards": {"expert-0": {}, "expert-1": {},
+                                                                          "expert-2": {}}}
+    assert expert_names(typed) == {"expert-0": "no annotator", "expert-1": "no annotator #2", "expert-2": "types 3"}

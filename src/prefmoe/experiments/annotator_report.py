@@ -9,6 +9,10 @@ model over its seeds:
   annotator), the AMI between each annotator's argmax membership and its latent type with the number of seeds above
   the permutation null's 95th percentile, the share of confident annotators, and the task-reward accuracy of each
   relabeling reward (population mixture, each expert).
+
+An expert's index means nothing across seeds (any permutation of the experts is the same model), so experts are
+averaged under a name that does: the latent types of the annotators it holds (`types 0+4+5`, on a simulated crowd),
+else its rank by population weight (`rank 1` the largest). A name held in fewer seeds than the row's says so.
 """
 
 from __future__ import annotations
@@ -49,7 +53,9 @@ class AnnotatorRow:
     """Seeds whose AMI exceeds its permutation null's 95th percentile."""
     confident_share: float | None = None
     reward_gt_accuracy: dict[str, float] = field(default_factory=dict)
-    """Per relabeling reward: task-reward accuracy, mean over seeds."""
+    """Per relabeling reward (`population`, experts by `expert_names`): task-reward accuracy, mean over seeds."""
+    reward_seeds: dict[str, int] = field(default_factory=dict)
+    """Per relabeling reward: the seeds it is averaged over."""
 
 
 def annotator_rows(data: SweepData) -> list[AnnotatorRow]:
@@ -82,7 +88,9 @@ def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
         ami = ", ".join(f"{a:.2f}" for a in r.ami_type) or "-"
         above = f"{r.ami_above_null} of {len(r.ami_type)}" if r.ami_type else "-"
         ceiling = "-" if r.ami_ceiling is None else f"{r.ami_ceiling:.2f}"
-        rewards = "; ".join(f"{k} {pct(v)}" for k, v in r.reward_gt_accuracy.items()) or pct(r.gt_accuracy)
+        rewards = "; ".join(f"{k} {pct(v)}" + ("" if r.reward_seeds.get(k, r.seeds) == r.seeds else
+                                                 f" ({r.reward_seeds[k]} of {r.seeds} seeds)")
+                            for k, v in r.reward_gt_accuracy.items()) or pct(r.gt_accuracy)
         body.append([r.task, r.setting or "-", r.model, str(r.seeds), pct(r.val_accuracy), pct(r.bayes_ceiling),
                      gap, pct(r.population_accuracy), ami, ceiling, above, pct(r.confident_share), rewards])
     return markdown_section(
@@ -94,7 +102,9 @@ def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
         "seeds above the permutation null's 95th percentile) and the most it can reach on the pool (the AMI of "
         "a model that recovers exactly the groups of types whose noiseless criteria prefer alike on 98% of the "
         "pairs or more: types the labels cannot tell apart), the share of annotators with a membership of "
-        "0.9 or more, and the task-reward accuracy of each relabeling reward. Means over seeds, in %.",
+        "0.9 or more, and the task-reward accuracy of each relabeling reward (an expert named by the latent types "
+        "of the annotators it holds, or by its rank in population weight: its index differs between seeds). "
+        "Means over seeds, in %.",
         ["task", "setting", "model", "seeds", "val accuracy", "Bayes ceiling", "gap closed", "population mixture",
          "AMI with type", "AMI ceiling", "above null", "confident", "task-reward accuracy"], body)
 
@@ -116,12 +126,43 @@ def _entry(task: str, setting: str, model: str, rows: list[Row]) -> AnnotatorRow
         null = b.get("ami_type_null") or {}
         if null.get("null_p95") is not None and b["ami_type"] > null["null_p95"]:
             entry.ami_above_null += 1
-    names = {name for b in blocks for name in b.get("rewards", {})}
-    for name in sorted(names, key=lambda n: (n.startswith("expert"), n)):  # shared rewards first, then experts
-        value = _mean(b.get("rewards", {}).get(name, {}).get("gt_accuracy") for b in blocks)
-        if value is not None:
-            entry.reward_gt_accuracy[name] = value
+    values: dict[str, list[float]] = defaultdict(list)
+    for b in blocks:
+        names = expert_names(b)
+        for name, reward in b.get("rewards", {}).items():
+            if reward.get("gt_accuracy") is not None:
+                values[names.get(name, name)].append(float(reward["gt_accuracy"]))
+    for name in sorted(values, key=lambda n: (n.startswith(_EXPERT_KINDS), n)):
+        entry.reward_gt_accuracy[name] = float(np.mean(values[name]))  # shared rewards first, then experts
+        entry.reward_seeds[name] = len(values[name])
     return entry
+
+
+_EXPERT_KINDS = ("types ", "rank ", "no annotator")
+
+
+def expert_names(block: dict[str, Any]) -> dict[str, str]:
+    """`expert-k` -> a name meaning the same expert in every seed: the latent types of the annotators whose argmax
+    membership it is (`types 0+4+5`; `no annotator` for one that holds none), or without types its rank by
+    population weight (`rank 1` is the largest). A name two experts of one seed share gets `#2`, `#3`, ..."""
+    experts = sorted((k for k in block.get("rewards", {}) if k.startswith("expert-")), key=lambda k: int(k[7:]))
+    annotators = block.get("annotators") or []
+    typed = bool(annotators) and all(a.get("type") is not None for a in annotators)
+    names: dict[str, str] = {}
+    if typed:
+        for key in experts:
+            types = sorted({int(a["type"]) for a in annotators if a.get("expert") == int(key[7:])})
+            names[key] = "types " + "+".join(map(str, types)) if types else "no annotator"
+    else:
+        weights = block.get("population") or []
+        order = sorted(experts, key=lambda k: -weights[int(k[7:])] if int(k[7:]) < len(weights) else 0.0)
+        names = {key: f"rank {i + 1}" for i, key in enumerate(order)}
+    seen: dict[str, int] = defaultdict(int)
+    for key in experts:
+        seen[names[key]] += 1
+        if seen[names[key]] > 1:
+            names[key] = f"{names[key]} #{seen[names[key]]}"
+    return names
 
 
 def _mean(values: Any) -> float | None:
