@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from prefmoe.cli.main import main
@@ -132,7 +133,9 @@ def test_annotator_model_eval_json_reports_memberships_and_each_relabeling_rewar
     a = m["annotators"]
     assert m["routing"] is None and a["n_annotators"] == 4 and len(a["population"]) == 2
     assert {"ami_type", "ami_type_null", "confident_share", "membership_entropy", "population_accuracy"} <= set(a)
-    assert set(a["rewards"]) == {"population", "expert-0", "expert-1"}
+    assert set(a["rewards"]) == {"population", "majority", "expert-0", "expert-1"}
     assert a["rewards"]["population"]["gt_accuracy"] == m["gt_accuracy"]
+    largest = f"expert-{int(np.argmax(a['population']))}"
+    assert a["rewards"]["majority"] == a["rewards"][largest]
     assert main(["reward", "eval", str(run), "--labels", str(pool), "--shuffles", "10"]) == 0
     assert "AMI(argmax membership, type)" in capsys.readouterr().out

@@ -254,6 +254,24 @@ def test_a_shared_reward_folder_without_its_checkpoints_trains_again_and_sets_no
     assert not list(shared.rglob("*.corrupt")) and (shared / "reward" / "checkpoints").is_dir()
 
 
+def test_the_relabel_reward_of_an_annotator_model_is_a_post_reward_choice(button_press, tmp_path):
+    from prefmoe.experiments.spec import cell_id, reward_id
+
+    default = _config(button_press, model="prefmoe-annotator")
+    majority = default.replace(relabel_reward="majority")
+    assert cell_id(default.replace(relabel_reward="population")) == cell_id(default)  # the default, named
+    assert cell_id(majority) != cell_id(default) and reward_id(majority) == reward_id(default)
+    shared, logs = tmp_path / "rewards" / reward_id(default), []
+    for name, config in (("a", default), ("b", majority)):
+        run_pipeline(config, tmp_path / name, local_locator(tmp_path), log=logs.append, progress=False,
+                     reward_root=shared)
+    assert "[reward] reused reward_metrics.json" in logs  # one reward model for both
+    rewards = [load_dataset(tmp_path / c / "relabeled.hdf5").metadata["relabel"]["reward"] for c in "ab"]
+    assert rewards == ["population", "majority"]
+    with pytest.raises(PrefMoEError, match="relabel_reward.*pt holds a single reward"):
+        _config(button_press, model="pt", relabel_reward="majority").validate()
+
+
 def test_the_record_says_what_the_reward_model_trained_with_and_matches_the_presets(button_press, tmp_path):
     config = _config(button_press, model="pt", stage="reward")
     result = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)

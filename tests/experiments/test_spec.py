@@ -7,7 +7,7 @@ import json
 import pytest
 
 from prefmoe.errors import PrefMoEError
-from prefmoe.experiments.spec import load_spec, parse_assignment, parse_spec, resolve_cells, spec_names
+from prefmoe.experiments.spec import load_spec, parse_assignment, parse_spec, resolve_cells, reward_id, spec_names
 
 
 def test_packaged_specs_are_table1_experts_noise_and_annotators():
@@ -114,8 +114,12 @@ def test_annotator_spec_crosses_five_models_two_crowd_sizes_two_assignments_and_
     assert {(c.config.annotators, c.config.assignment) for c in reward} == {
         (10, "random"), (10, "by-content"), (100, "random"), (100, "by-content")}
     iql = [c for c in cells if c.config.stage == "all"]
-    assert {c.config.task for c in iql} == {"button-press"} and len(iql) == 3 * 3
+    assert {c.config.task for c in iql} == {"button-press"} and len(iql) == 4 * 3
     assert {c.config.model for c in iql} == {"mr", "prefmoe", "prefmoe-annotator"}
+    majority = [c for c in iql if c.config.relabel_reward == "majority"]
+    assert {c.config.model for c in majority} == {"prefmoe-annotator"} and len(majority) == 3
+    assert {reward_id(c.config) for c in majority} == {reward_id(c.config) for c in iql
+                                                      if c.config.model == "prefmoe-annotator"}
     assert {c.config.crowd for c in cells} == {"types"}
 
 

@@ -66,13 +66,30 @@ def test_the_default_reward_is_the_population_mixture_and_an_expert_can_be_chose
     batch = segments(batch=3, length=8, pad_left=1)
     out = model(*batch)
     _, _, pi = model.memberships()
-    assert model.reward_choices() == ("population", "expert-0", "expert-1", "expert-2")
+    assert model.reward_choices() == ("population", "majority", "expert-0", "expert-1", "expert-2")
     assert torch.allclose(out.score, torch.as_tensor(pi) @ out.expert_scores, atol=1e-5)
     model.choose_reward("expert-2")
     assert torch.allclose(model(*batch).score, out.expert_scores[2], atol=1e-5)
+    model.choose_reward("expert-0")
+    assert torch.allclose(model(*batch).score, out.expert_scores[0], atol=1e-5)
     assert torch.allclose(model.last_step_rewards(*batch), model(*batch).rewards[:, -1], atol=1e-5)
     with pytest.raises(PrefMoEError, match="expert-7"):
         model.choose_reward("expert-7")
+
+
+def test_the_majority_reward_is_the_expert_of_the_largest_population_weight() -> None:
+    model = _model(ids=(4, 9, 17))
+    with torch.no_grad():  # annotators 4 and 9 on expert 1, 17 on expert 2; 9 holds the most labels
+        model.membership_logits.copy_(torch.tensor([[0.0, 9.0, 0.0], [0.0, 9.0, 0.0], [0.0, 0.0, 9.0]]))
+        model.annotator_counts.copy_(torch.tensor([10.0, 30.0, 25.0]))
+    batch = segments(batch=3, length=8, pad_left=1)
+    out = model(*batch)
+    model.choose_reward("majority")
+    assert int(np.argmax(model.memberships()[2])) == 1
+    assert torch.allclose(model(*batch).score, out.expert_scores[1], atol=1e-5)
+    with torch.no_grad():
+        model.annotator_counts.copy_(torch.tensor([10.0, 10.0, 25.0]))  # now expert 2's annotator holds the most
+    assert torch.allclose(model(*batch).score, out.expert_scores[2], atol=1e-5)
 
 
 def test_the_annotator_index_map_is_part_of_the_state_dict() -> None:

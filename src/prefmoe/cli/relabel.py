@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default 1 = exact)")
     p.add_argument("--reward", metavar="NAME",
                    help="for a model that holds several rewards, which to relabel with (prefmoe-annotator: "
-                        "population, the default, or expert-K)")
+                        "population, the default; majority, the expert of the largest group; or expert-K)")
     p.add_argument("--expert", type=int, metavar="K", help="relabel with expert K's reward (= --reward expert-K)")
     p.add_argument("--checkpoint", default="best", choices=("best", "last"), help="which checkpoint (default best)")
     p.add_argument("--device", default="auto", help="auto (cuda when available), cpu or cuda")

@@ -32,7 +32,7 @@ from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import held_lock
-from prefmoe.models.registry import default_readout, model_names
+from prefmoe.models.registry import default_readout, default_reward, model_names
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import ASSIGNMENTS, crowd_config, simulate_pool, subsample
 from prefmoe.prefs.crowd import PRESETS as CROWD_PRESETS
@@ -118,9 +118,15 @@ class PipelineConfig(ConfigDict):
     prefmoe.relabel.relabel; Markovian models ignore it). Unset: the model's own (its class's `default_readout`);
     the cell id and the record name the readout that was used either way."""
 
+    relabel_reward: str | None = None
+    """Which reward of a model that holds several relabels the data (prefmoe-annotator: `population`, `majority`,
+    `expert-k`; `prefmoe relabel --reward`). Unset: the model's default (its class's `default_reward`), which a
+    cell naming it runs the same as."""
+
     # added after 0.1.0, with the value every earlier run used: earlier cell ids and run folders stay valid
-    later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1, "readout": "last"}
-    post_reward_fields: ClassVar[tuple[str, ...]] = ("stage", "readout", "relabel_stride", "policy_steps")
+    later_fields: ClassVar[dict[str, Any]] = {"relabel_stride": 1, "readout": "last", "relabel_reward": None}
+    post_reward_fields: ClassVar[tuple[str, ...]] = ("stage", "readout", "relabel_stride", "policy_steps",
+                                                     "relabel_reward")
     """Fields that act after the reward model's metrics: cells differing only in them share one reward model."""
 
     choices: ClassVar[dict[str, Any]] = {"model": lambda: [*model_names(), *REFERENCE_METHODS],
@@ -140,6 +146,9 @@ class PipelineConfig(ConfigDict):
         names the same readout are the same run, with the same id."""
         values = super().to_dict()
         values.pop("readout", None)
+        if self.relabel_reward is not None and self.model in model_names() \
+                and self.relabel_reward == default_reward(self.model):
+            values.pop("relabel_reward")  # the default named: the same run as the default left unset
         readout = self.relabel_readout
         return values if readout == self.later_fields["readout"] else {**values, "readout": readout}
 
@@ -160,6 +169,9 @@ class PipelineConfig(ConfigDict):
         self.require(0.0 <= self.flip_rate <= 1.0, "flip_rate", "in [0, 1]")
         self.require(self.relabel_stride == 1 or self.relabel_readout == "last", "relabel_stride",
                      "1 with this readout: a stride applies to the `last` readout only")
+        if self.relabel_reward is not None:
+            self.require(self.model in model_names() and default_reward(self.model) is not None, "relabel_reward",
+                         f"unset: {self.model} holds a single reward")
 
     def task_spec(self) -> TaskSpec:
         """The registry's entry for `task`."""
@@ -446,6 +458,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             from prefmoe.training.run import load_reward_model
 
             model, model_config = load_reward_model(reward_dir, device=config.device)
+            if config.relabel_reward is not None:
+                model.choose_reward(config.relabel_reward)
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
                                       stride=config.relabel_stride, readout=config.relabel_readout), relabeled)
 

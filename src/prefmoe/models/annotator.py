@@ -36,7 +36,9 @@ posture expert instead); EM alone separated energy but put the noisy annotator w
 (seeds 0 and 2); both together recovered every group the labels can tell apart in 3 of 3 seeds.
 
 Relabeling reads one reward (`choose_reward`): `population`, sum_k pi_k r^k_t (the default: the crowd's reward,
-the one a label of an unknown annotator is predicted with), or `expert-k`, r^k_t (the reward of one group).
+the one a label of an unknown annotator is predicted with), `majority`, r^k_t of the expert with the largest pi_k
+(the criterion of the group most labels come from; unlike an index, it names the same group in every seed), or
+`expert-k`, r^k_t (the reward of one group).
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ from prefmoe.models.config import ModelConfig
 from prefmoe.models.intermodal import InterModalEncoder
 
 POPULATION = "population"
+MAJORITY = "majority"
 
 
 def expert_reward_name(k: int) -> str:
@@ -72,6 +75,7 @@ class AnnotatorMixture(RewardModel):
 
     uses_annotators = True
     model_defaults: ClassVar[dict[str, Any]] = {"membership_em_start": 3, "annotator_rationality": True}
+    default_reward: ClassVar[str | None] = POPULATION
 
     def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__(config, obs_dim, act_dim)
@@ -83,7 +87,7 @@ class AnnotatorMixture(RewardModel):
         self.register_buffer("annotator_counts", torch.ones(a))  # (A,) training labels n_a
         if config.annotator_rationality:  # only then, so checkpoints without it load as they were saved
             self.rationality_logits = nn.Parameter(torch.zeros(a))  # (A,) s_a, log beta_a before centring
-        self.reward_choice = POPULATION
+        self.reward_choice = self.default_reward
 
     # ----------------------------------------------------------------- annotators
     def fit_annotators(self, annotators: np.ndarray) -> None:
@@ -176,14 +180,18 @@ class AnnotatorMixture(RewardModel):
 
     # ----------------------------------------------------------------- rewards
     def reward_choices(self) -> tuple[str, ...]:
-        return (POPULATION, *(expert_reward_name(k) for k in range(self.config.experts)))
+        return (POPULATION, MAJORITY, *(expert_reward_name(k) for k in range(self.config.experts)))
 
     def reward_weights(self) -> torch.Tensor:
-        """(K,) the weights of the chosen reward over the experts: pi, or one expert's indicator."""
+        """(K,) the weights of the chosen reward over the experts: pi, or one expert's indicator (the majority's:
+        the largest pi_k, the lowest index on a tie)."""
+        pi = self.log_population(self.membership_logits.log_softmax(dim=-1)).exp()
         if self.reward_choice == POPULATION:
-            return self.log_population(self.membership_logits.log_softmax(dim=-1)).exp()
+            return pi
+        k = int(pi.argmax()) if self.reward_choice == MAJORITY else \
+            self.reward_choices().index(str(self.reward_choice)) - 2
         w = self.annotator_counts.new_zeros(self.config.experts)
-        w[self.reward_choices().index(str(self.reward_choice)) - 1] = 1.0
+        w[k] = 1.0
         return w
 
     def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,

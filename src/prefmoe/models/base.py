@@ -79,6 +79,9 @@ class RewardModel(nn.Module):
     (`training.rime.model_train_config`)."""
     label_filter: ClassVar[str | None] = None
     """Name of the per-epoch label filter of prefmoe.training.rime that chooses the training pairs (None: all)."""
+    default_reward: ClassVar[str | None] = None
+    """The reward a model that holds several relabels with where a run names none (`reward_choices()[0]`); None
+    for a model that holds one."""
     reward_choice: str | None = None
     """The reward `rewards`, `score` and relabeling read, among `reward_choices()` (None: the model's only one)."""
 

@@ -47,6 +47,13 @@ def default_readouts() -> dict[str, str]:
     return {name: MODELS[name].default_readout for name in model_names() if not MODELS[name].markovian}
 
 
+def default_reward(name: str) -> str | None:
+    """The reward the registered model `name` relabels with where a run names none (its class's
+    `default_reward`); None for a model that holds a single reward."""
+    check_model(name)
+    return MODELS[name].default_reward
+
+
 def is_markovian(name: str) -> bool:
     """Whether the registered model `name` scores each transition on its own (relabeled per transition, so a
     readout or relabel stride means nothing for it): its class's `markovian`."""
