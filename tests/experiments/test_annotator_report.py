@@ -84,9 +84,30 @@ def test_experts_are_averaged_under_the_types_they_hold_not_their_index(tmp_path
 
 
 def test_without_types_experts_are_named_by_their_population_rank():
-    block = {"population": [0.1, 0.7, 0.2], "annotators": [{"id": 0, "expert": 1}],
-             "rewards": {"population": {}, "expert-0": {}, "expert-1": {}, "expert-2": {}}}
+    import numpy as np
+
+    from prefmoe.training.routing import membership_report
+
+    memberships = np.array([[0.1, 0.8, 0.1], [0.2, 0.6, 0.2], [0.1, 0.1, 0.8]])
+    block = membership_report(np.array([3, 5, 8]), memberships, np.array([0.1, 0.7, 0.2]),
+                              types=np.full(3, -1), n_shuffles=5)  # a crowd file: no latent types
+    block["rewards"] = {"population": {}, "expert-0": {}, "expert-1": {}, "expert-2": {}}
     assert expert_names(block) == {"expert-1": "rank 1", "expert-2": "rank 2", "expert-0": "rank 3"}
     typed = {"annotators": [{"id": 0, "type": 3, "expert": 2}], "rewards": {"expert-0": {}, "expert-1": {},
                                                                           "expert-2": {}}}
     assert expert_names(typed) == {"expert-0": "no annotator", "expert-1": "no annotator #2", "expert-2": "types 3"}
+
+
+def test_cells_sharing_a_reward_model_count_once_and_shared_rewards_come_first(tmp_path):
+    root = tmp_path / "sw"
+    for seed in range(2):
+        block = {"population": [0.7, 0.3], "rewards": {"population": {"gt_accuracy": 0.8},
+                                                       "majority": {"gt_accuracy": 0.9},
+                                                       "expert-0": {"gt_accuracy": 0.9}}}
+        for reward in (None, "majority"):  # two IQL cells of one reward model
+            rec = _record("button-press", "prefmoe-annotator", seed, None,
+                          {} if reward is None else {"relabel_reward": reward}, reward=_reward(0.8, 0.8, block))
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    (row,) = annotator_rows(load_sweep(root))
+    assert row.seeds == 2 and row.setting == ""
+    assert list(row.reward_gt_accuracy) == ["population", "majority", "rank 1"]

@@ -7,6 +7,7 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from prefmoe.cli.main import main
@@ -266,10 +267,15 @@ def test_the_relabel_reward_of_an_annotator_model_is_a_post_reward_choice(button
         run_pipeline(config, tmp_path / name, local_locator(tmp_path), log=logs.append, progress=False,
                      reward_root=shared)
     assert "[reward] reused reward_metrics.json" in logs  # one reward model for both
-    rewards = [load_dataset(tmp_path / c / "relabeled.hdf5").metadata["relabel"]["reward"] for c in "ab"]
-    assert rewards == ["population", "majority"]
-    with pytest.raises(PrefMoEError, match="relabel_reward.*pt holds a single reward"):
-        _config(button_press, model="pt", relabel_reward="majority").validate()
+    meta = [load_dataset(tmp_path / c / "relabeled.hdf5").metadata["relabel"] for c in "ab"]
+    assert [m["reward"] for m in meta] == ["population", "majority"]
+    pi = json.loads((shared / "reward_metrics.json").read_text())["annotators"]["population"]
+    assert meta[0]["reward_weights"] == pytest.approx(pi, abs=1e-5)
+    assert meta[1]["reward_weights"] == [1.0 if k == int(np.argmax(pi)) else 0.0 for k in range(len(pi))]
+    with pytest.raises(PrefMoEError, match="relabel_reward must be unset or a reward pt holds"):
+        _config(button_press, model="pt", relabel_reward="majority")
+    with pytest.raises(PrefMoEError, match="choose from population, majority or expert-k, k < 2"):
+        _config(button_press, model="prefmoe-annotator", relabel_reward="expert-2", experts=2)
 
 
 def test_the_record_says_what_the_reward_model_trained_with_and_matches_the_presets(button_press, tmp_path):

@@ -123,6 +123,13 @@ def test_annotator_spec_crosses_five_models_two_crowd_sizes_two_assignments_and_
     assert {c.config.crowd for c in cells} == {"types"}
 
 
+def test_a_relabel_reward_set_on_a_whole_spec_applies_to_the_models_that_hold_several_rewards():
+    cells = resolve_cells(load_spec("annotator"), {"threads": 1, "relabel_reward": "majority"})
+    assert {c.config.model for c in cells if c.config.relabel_reward == "majority"} == {"prefmoe-annotator"}
+    plain = {c.cell_id for c in resolve_cells(load_spec("annotator"), {"threads": 1})}
+    assert {c.cell_id for c in cells if c.config.model == "mr"} <= plain  # MR's cells are the same cells
+
+
 def test_router_spec_crosses_the_router_variants_and_references_with_three_crowds_and_three_seeds():
     from prefmoe.models.router_variants import ROUTER_VARIANTS
 

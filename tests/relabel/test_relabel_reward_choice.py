@@ -1,4 +1,5 @@
-"""Relabeling with one of the rewards a model holds (prefmoe-annotator: the population mixture or one expert)."""
+"""Relabeling with one of the rewards a model holds (prefmoe-annotator: the population mixture, the majority's
+expert or one expert)."""
 
 from __future__ import annotations
 

@@ -134,6 +134,10 @@ def test_a_finished_run_without_its_checkpoints_trains_again_to_the_same_numbers
     assert not again.already_finished and RunDir(again.path).has_best()
     assert again.summary["best_val_loss"] == first.summary["best_val_loss"]
     assert [row["val/loss"] for row in RunDir(again.path).read_metrics()] == before  # rows replaced, not appended
+    for suffix in (".safetensors", ".json"):  # only `last` kept: it is the finished state, not a start
+        RunDir(again.path).best_path.with_suffix(suffix).unlink()
+    third = _train(data, tmp_path / "run")
+    assert RunDir(third.path).has_best() and third.summary["best_val_loss"] == first.summary["best_val_loss"]
 
 
 def test_early_stopping_ends_the_run_after_patience_epochs_without_improvement(tmp_path) -> None:

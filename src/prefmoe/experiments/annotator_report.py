@@ -8,7 +8,10 @@ model over its seeds:
 - for annotator-aware models: the accuracy with every label predicted by the population mixture (as for an unknown
   annotator), the AMI between each annotator's argmax membership and its latent type with the number of seeds above
   the permutation null's 95th percentile, the share of confident annotators, and the task-reward accuracy of each
-  relabeling reward (population mixture, each expert).
+  relabeling reward (population mixture, majority expert, each expert).
+
+A row is one reward model per seed: cells that differ only after the reward model (`relabel_reward`, the readout,
+the stage) train the same one, so they count once and their settings are not part of the row's.
 
 An expert's index means nothing across seeds (any permutation of the experts is the same model), so experts are
 averaged under a name that does: the latent types of the annotators it holds (`types 0+4+5`, on a simulated crowd),
@@ -24,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from prefmoe.experiments.pipeline import PipelineConfig
 from prefmoe.experiments.report_tables import markdown_section, number
 
 if TYPE_CHECKING:
@@ -53,23 +57,24 @@ class AnnotatorRow:
     """Seeds whose AMI exceeds its permutation null's 95th percentile."""
     confident_share: float | None = None
     reward_gt_accuracy: dict[str, float] = field(default_factory=dict)
-    """Per relabeling reward (`population`, experts by `expert_names`): task-reward accuracy, mean over seeds."""
+    """Per relabeling reward (`population`, `majority`, experts by `expert_names`): task-reward accuracy, mean over
+    seeds."""
     reward_seeds: dict[str, int] = field(default_factory=dict)
     """Per relabeling reward: the seeds it is averaged over."""
 
 
 def annotator_rows(data: SweepData) -> list[AnnotatorRow]:
     """Rows for every (task, setting) in which some finished cell is annotator-aware; [] when none is."""
-    groups: dict[tuple[str, str], dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
+    groups: dict[tuple[str, str], dict[str, dict[int, Row]]] = defaultdict(lambda: defaultdict(dict))
     for row in data.rows:
         if row.status == "done" and row.reward:
-            setting = ", ".join(f"{k} {v}" for k, v in row.context)
-            groups[(row.task, setting)][row.model].append(row)
+            setting = ", ".join(f"{k} {v}" for k, v in row.context if k not in PipelineConfig.post_reward_fields)
+            groups[(row.task, setting)][row.model].setdefault(row.seed, row)  # one reward model per seed
     out: list[AnnotatorRow] = []
     for (task, setting), models in groups.items():
-        if not any(r.reward.get("annotators") for rows in models.values() for r in rows):
+        if not any(r.reward.get("annotators") for seeds in models.values() for r in seeds.values()):
             continue
-        entries = [_entry(task, setting, model, rows) for model, rows in models.items()]
+        entries = [_entry(task, setting, model, list(seeds.values())) for model, seeds in models.items()]
         content = [e.val_accuracy for e in entries if not e.aware and e.val_accuracy is not None]
         best = max(content) if content else None
         for e in entries:
@@ -132,22 +137,28 @@ def _entry(task: str, setting: str, model: str, rows: list[Row]) -> AnnotatorRow
         for name, reward in b.get("rewards", {}).items():
             if reward.get("gt_accuracy") is not None:
                 values[names.get(name, name)].append(float(reward["gt_accuracy"]))
-    for name in sorted(values, key=lambda n: (n.startswith(_EXPERT_KINDS), n)):
-        entry.reward_gt_accuracy[name] = float(np.mean(values[name]))  # shared rewards first, then experts
+    for name in sorted(values, key=_reward_order):
+        entry.reward_gt_accuracy[name] = float(np.mean(values[name]))
         entry.reward_seeds[name] = len(values[name])
     return entry
 
 
-_EXPERT_KINDS = ("types ", "rank ", "no annotator")
+SHARED_REWARDS = ("population", "majority")
+
+
+def _reward_order(name: str) -> tuple[int, str]:
+    """The rewards every annotator's criterion enters first (population, majority), then the experts by name."""
+    return (SHARED_REWARDS.index(name) if name in SHARED_REWARDS else len(SHARED_REWARDS), name)
 
 
 def expert_names(block: dict[str, Any]) -> dict[str, str]:
     """`expert-k` -> a name meaning the same expert in every seed: the latent types of the annotators whose argmax
-    membership it is (`types 0+4+5`; `no annotator` for one that holds none), or without types its rank by
-    population weight (`rank 1` is the largest). A name two experts of one seed share gets `#2`, `#3`, ..."""
+    membership it is (`types 0+4+5`; `no annotator` for one that holds none), or where some annotator's type is
+    unknown (-1: a crowd file) its rank by population weight (`rank 1` is the largest). A name two experts of one
+    seed share gets `#2`, `#3`, ..."""
     experts = sorted((k for k in block.get("rewards", {}) if k.startswith("expert-")), key=lambda k: int(k[7:]))
     annotators = block.get("annotators") or []
-    typed = bool(annotators) and all(a.get("type") is not None for a in annotators)
+    typed = bool(annotators) and all(a.get("type", -1) >= 0 for a in annotators)  # -1: no latent type known
     names: dict[str, str] = {}
     if typed:
         for key in experts:

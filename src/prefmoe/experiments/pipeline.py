@@ -32,7 +32,7 @@ from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import held_lock
-from prefmoe.models.registry import default_readout, default_reward, model_names
+from prefmoe.models.registry import default_readout, default_reward, model_names, reward_name_problem
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.crowd import ASSIGNMENTS, crowd_config, simulate_pool, subsample
 from prefmoe.prefs.crowd import PRESETS as CROWD_PRESETS
@@ -169,9 +169,9 @@ class PipelineConfig(ConfigDict):
         self.require(0.0 <= self.flip_rate <= 1.0, "flip_rate", "in [0, 1]")
         self.require(self.relabel_stride == 1 or self.relabel_readout == "last", "relabel_stride",
                      "1 with this readout: a stride applies to the `last` readout only")
-        if self.relabel_reward is not None:
-            self.require(self.model in model_names() and default_reward(self.model) is not None, "relabel_reward",
-                         f"unset: {self.model} holds a single reward")
+        if self.relabel_reward is not None and self.model in model_names():  # (an unknown model: its own check)
+            problem = reward_name_problem(self.model, self.relabel_reward, self.experts)
+            self.require(problem is None, "relabel_reward", f"unset or a reward {self.model} holds ({problem})")
 
     def task_spec(self) -> TaskSpec:
         """The registry's entry for `task`."""

@@ -21,7 +21,7 @@ from typing import Any
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
-from prefmoe.models.registry import is_markovian
+from prefmoe.models.registry import default_reward, is_markovian, model_names
 
 SPEC_KEYS = ("name", "description", "defaults", "grids", "seeds", "vary", "notes")
 READOUT_FIELDS = ("readout", "relabel_stride")
@@ -166,6 +166,10 @@ def resolve_cells(spec: Spec, overrides: dict[str, Any] | None = None, tasks: li
 
 def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
     """The cell of one set of PipelineConfig values (checked: unknown task, model, preset or stage raise)."""
+    model = values.get("model")
+    if values.get("relabel_reward") is not None and (model in REFERENCE_METHODS or (
+            model in model_names() and default_reward(model) is None)):
+        values = {**values, "relabel_reward": None}  # (`--set relabel_reward=...` names the models that hold several)
     try:
         config = PipelineConfig.from_dict(values)
     except TypeError as exc:
@@ -186,7 +190,7 @@ def cell_id(config: PipelineConfig) -> str:
 
 def reward_id(config: PipelineConfig) -> str:
     """The id of the cell's pool and reward model: a hash of every field but the post-reward ones (readout, relabel
-    stride, policy steps, stage), so cells that differ only in those share one reward model."""
+    stride, relabeling reward, policy steps, stage), so cells that differ only in those share one reward model."""
     return f"{config.task}--{config.model}--s{config.seed}--{digest(config.reward_config())}"
 
 

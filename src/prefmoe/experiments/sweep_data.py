@@ -15,7 +15,7 @@ from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
 from prefmoe.experiments.spec import READOUT_FIELDS
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
-from prefmoe.models.registry import is_markovian
+from prefmoe.models.registry import default_reward, is_markovian
 
 DOMAINS = (LOCOMOTION, ANTMAZE, METAWORLD)
 DOMAIN_NAMES = {LOCOMOTION: "D4RL Locomotion", ANTMAZE: "AntMaze", METAWORLD: "MetaWorld"}
@@ -46,11 +46,13 @@ def is_reference(column: str) -> bool:
 
 def meaningless(setting: str, model: str) -> bool:
     """Whether `setting` means nothing for `model`'s cells, so their column label leaves it out: PrefMoE's
-    architecture fields for a reference method, the relabel readout for a reference method or a Markovian model
-    (the sweep resets both, `spec.make_cell`)."""
+    architecture fields for a reference method, the relabel readout for a reference method or a Markovian model,
+    the relabeling reward for a model that holds one (the sweep resets them, `spec.make_cell`)."""
     reference = model in REFERENCE_METHODS
     if setting in MODEL_FIELDS:
         return reference
+    if setting == "relabel_reward":
+        return reference or default_reward(model) is None
     return setting in READOUT_FIELDS and (reference or is_markovian(model))
 
 

@@ -43,6 +43,7 @@ the one a label of an unknown annotator is predicted with), `majority`, r^k_t of
 
 from __future__ import annotations
 
+import re
 from typing import Any, ClassVar
 
 import numpy as np
@@ -181,6 +182,13 @@ class AnnotatorMixture(RewardModel):
     # ----------------------------------------------------------------- rewards
     def reward_choices(self) -> tuple[str, ...]:
         return (POPULATION, MAJORITY, *(expert_reward_name(k) for k in range(self.config.experts)))
+
+    @classmethod
+    def reward_name_problem(cls, name: str, experts: int | None = None) -> str | None:
+        match = re.fullmatch(r"expert-(\d+)", name)
+        if name in (POPULATION, MAJORITY) or (match and (experts is None or int(match[1]) < experts)):
+            return None
+        return f"choose from {POPULATION}, {MAJORITY} or expert-k, k < {'K' if experts is None else experts}"
 
     def reward_weights(self) -> torch.Tensor:
         """(K,) the weights of the chosen reward over the experts: pi, or one expert's indicator (the majority's:

@@ -182,6 +182,17 @@ class RewardModel(nn.Module):
         """Names of the rewards this model can relabel with, its default first; () when it holds one reward."""
         return ()
 
+    @classmethod
+    def reward_name_problem(cls, name: str, experts: int | None = None) -> str | None:
+        """Why `name` cannot be one of this model's `reward_choices()` (with `experts` experts, where known), or
+        None when it can: a run's `relabel_reward` is checked before its reward model trains."""
+        return "it holds a single reward"
+
+    def reward_weights(self) -> torch.Tensor | None:
+        """(K,) the chosen reward's weights over the model's experts, for a model whose relabeling rewards mix its
+        experts (relabeling records them); None otherwise."""
+        return None
+
     def choose_reward(self, name: str) -> None:
         """Make `rewards`, `score` and relabeling read reward `name` (one of `reward_choices()`)."""
         choices = self.reward_choices()

@@ -54,6 +54,13 @@ def default_reward(name: str) -> str | None:
     return MODELS[name].default_reward
 
 
+def reward_name_problem(name: str, reward: str, experts: int | None = None) -> str | None:
+    """Why the registered model `name` (with `experts` experts, where known) cannot relabel with a reward called
+    `reward`, or None when it can (its class's `reward_name_problem`)."""
+    check_model(name)
+    return MODELS[name].reward_name_problem(reward, experts)
+
+
 def is_markovian(name: str) -> bool:
     """Whether the registered model `name` scores each transition on its own (relabeled per transition, so a
     readout or relabel stride means nothing for it): its class's `markovian`."""

@@ -223,7 +223,8 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
     the model's `default_readout`), the true rewards kept in `infos/true_reward`, and metadata `relabel` =
     provenance (the readout used, by name) and fidelity (and `task`, where it can be told).
 
-    A model that holds several rewards relabels with its chosen one (`model.choose_reward`), named in `reward`."""
+    A model that holds several rewards relabels with its chosen one (`model.choose_reward`), named in `reward`, its
+    weights over the model's experts in `reward_weights`."""
     horizon = relabel_horizon(config)
     readout = model_readout(model, readout)
     learned = relabel_rewards(model, dataset, horizon, batch_size=batch_size, stride=stride, progress=progress,
@@ -245,6 +246,9 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
     }
     if model.reward_choice is not None:
         provenance["reward"] = model.reward_choice
+    weights = model.reward_weights()
+    if weights is not None:  # which experts the chosen reward reads (the majority's one-hot, say)
+        provenance["reward_weights"] = [round(float(w), 6) for w in weights.detach().cpu()]
     metadata: dict[str, Any] = {"relabel": provenance}
     task = _task_name(dataset)
     if task is not None:

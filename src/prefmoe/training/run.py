@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -192,8 +193,9 @@ def train_reward_model(dataset: OfflineDataset | str | os.PathLike[str], pool: P
         if run.is_finished() and run.has_best():
             net, _ = load_reward_model(run.path, device=str(dev))
             return RunResult(run.path, run.read_config(), run.read_summary(), net, False, True)
-        if run.is_finished():  # its small files without its weights (a clone of a results folder): train again,
-            run.summary_path.unlink()  # from the same seed, and the summary is written anew
+        if run.is_finished():  # its small files without its weights (a clone of a results folder): train again
+            run.summary_path.unlink()  # from the start (a `last` alone is the finished state) with the same seed
+            shutil.rmtree(run.last_path.parent, ignore_errors=True)
     run.write_config(config)
 
     torch.manual_seed(seed)
