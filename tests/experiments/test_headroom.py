@@ -92,3 +92,16 @@ def test_a_paired_headroom_uses_only_the_seeds_every_method_finished_and_can_sti
     row = headroom_rows(load_sweep(root))[0]
     assert row.paired.seeds == 2 and row.paired.mean == pytest.approx((38.0 + 0.0) / 2)  # seed 2 has no BC
     assert row.paired.lo < 0 and row.verdict == "ranks reward models (intervals overlap)"
+
+
+def test_a_method_that_only_failed_is_left_out_of_the_paired_headroom_as_of_the_floor(tmp_path):
+    from prefmoe.atomic import write_json
+    from tests.experiments.report_fixtures import _record
+
+    root = write_scores_sweep(tmp_path, {"oracle": [60.0, 50.0, 80.0], "zero": [22.0, 30.0, 20.0]})
+    failed = _record("hopper-medium-replay", "bc", 0, None, {"stage": "all"})
+    write_json(root / "failures" / "bc.json", {"cell_id": failed["cell_id"], "status": "failed",
+                                                 "config": failed["config"], "error": "PrefMoEError: boom"})
+    row = headroom_rows(load_sweep(root))[0]
+    assert row.estimates["bc"] is None and row.headroom == pytest.approx(190.0 / 3 - 24.0)
+    assert row.paired is not None and row.paired.seeds == 3 and row.paired.mean == pytest.approx(row.headroom)

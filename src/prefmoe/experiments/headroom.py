@@ -79,10 +79,12 @@ def _t_estimate(values: np.ndarray, episodes: int) -> Estimate:
 
 
 def paired_headroom(methods: dict[str, list[Row]]) -> Estimate | None:
-    """The headroom per seed, oracle_s - max(zero_s, BC_s), over the seeds where every method present finished;
-    None under two such seeds. Each seed's own better floor makes it the stricter of the two readings."""
-    present = [m for m in METHODS if methods.get(m)]
-    scores = {m: {r.seed: r.score for r in methods[m] if r.score is not None} for m in present}
+    """The headroom per seed, oracle_s - max(zero_s, BC_s), over the seeds where every method with a finished run
+    finished (a method that only failed is left out, as the unpaired floor leaves it); None under two such seeds.
+    Each seed's own better floor makes it the stricter of the two readings."""
+    scores = {m: {r.seed: r.score for r in methods.get(m, []) if r.score is not None} for m in METHODS}
+    scores = {m: by_seed for m, by_seed in scores.items() if by_seed}
+    present = list(scores)
     if ORACLE not in scores or len(present) < 2:
         return None
     seeds = sorted(set.intersection(*(set(s) for s in scores.values())))
