@@ -67,3 +67,18 @@ def test_a_sweep_without_router_diagnostics_has_no_router_section(tmp_path):
     from tests.experiments.report_fixtures import write_table_sweep
 
     assert router_rows(load_sweep(write_table_sweep(tmp_path / "t"))) == []
+
+
+def test_a_reward_model_shared_by_readout_cells_counts_once_and_other_k_stays_apart(tmp_path):
+    root = tmp_path / "sw"
+    for seed in range(2):
+        for extra in ({"readout": "last"}, {"readout": "window"}, {"experts": 2}):
+            reward = {"val_accuracy": 0.8, "gt_accuracy": 0.7, "bayes_ceiling": 0.9,
+                      "routing": _routing(0.002 if "readout" in extra else 0.2, 0.0, 0.01)}
+            rec = _record("button-press", "prefmoe", seed, None, {"crowd": "mixed", "assignment": "random", **extra},
+                          reward=reward)
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    rows = {r.model: r for r in router_rows(load_sweep(root))}
+    assert set(rows) == {"prefmoe K=default", "prefmoe K=2"}
+    assert rows["prefmoe K=default"].seeds == 2 and rows["prefmoe K=2"].seeds == 2  # not 4: one model per seed
+    assert rows["prefmoe K=2"].means["mutual_information"] == pytest.approx(0.2)

@@ -27,8 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from prefmoe.experiments.pipeline import PipelineConfig
 from prefmoe.experiments.report_tables import markdown_section, number
+from prefmoe.experiments.sweep_data import meaningless, reward_models
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -65,11 +65,10 @@ class AnnotatorRow:
 
 def annotator_rows(data: SweepData) -> list[AnnotatorRow]:
     """Rows for every (task, setting) in which some finished cell is annotator-aware; [] when none is."""
-    groups: dict[tuple[str, str], dict[str, dict[int, Row]]] = defaultdict(lambda: defaultdict(dict))
-    for row in data.rows:
-        if row.status == "done" and row.reward:
-            setting = ", ".join(f"{k} {v}" for k, v in row.context if k not in PipelineConfig.post_reward_fields)
-            groups[(row.task, setting)][row.model].setdefault(row.seed, row)  # one reward model per seed
+    groups: dict[tuple[str, str], dict[str, dict[int, Row]]] = defaultdict(dict)
+    for (task, reward_setting, model), seeds in reward_models(data).items():
+        setting = ", ".join(f"{k} {v}" for k, v in reward_setting if not meaningless(k, model))
+        groups[(task, setting)][model] = seeds
     out: list[AnnotatorRow] = []
     for (task, setting), models in groups.items():
         if not any(r.reward.get("annotators") for seeds in models.values() for r in seeds.values()):

@@ -1,12 +1,13 @@
 """The router section of a report (issue 19): does a router variant route, and what does it cost in accuracy.
 
-Per task, crowd (preset and assignment) and model, over seeds: validation accuracy against the pool's Bayes
-ceiling, task-reward accuracy, routing mutual information, the AMI of the pair's argmax expert with the latent type
-and with the annotator (and in how many seeds it exceeds its permutation null's 95th percentile), and the router
-diagnostics of the reward eval JSON (prefmoe.training.router_diagnostics): context spread, gate entropy, expert
-correlation and spread, and the router's gradient norm over the experts'. A model counts as routing on a crowd
-when its routing MI is at least ROUTES_MI in every seed and its AMI with the type beats the null's 95th percentile
-in every seed.
+Per task, crowd (preset and assignment) and model (with the other settings that decide its reward model, such as
+K), over seeds, each reward model once (cells that differ only after it, such as readouts, share it): validation
+accuracy against the pool's Bayes ceiling, task-reward accuracy, routing mutual information, the AMI of the pair's
+argmax expert with the latent type and with the annotator (and in how many seeds it exceeds its permutation null's
+95th percentile), and the router diagnostics of the reward eval JSON (prefmoe.training.router_diagnostics):
+context spread, gate entropy, expert correlation and spread, and the router's gradient norm over the experts'. A
+model counts as routing on a crowd when its routing MI is at least ROUTES_MI in every seed and its AMI with the
+type beats the null's 95th percentile in every seed.
 """
 
 from __future__ import annotations
@@ -18,12 +19,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from prefmoe.experiments.report_tables import markdown_section, number
+from prefmoe.experiments.sweep_data import SHORT_NAMES, fmt_value, meaningless, reward_models
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
 
 ROUTES_MI = 0.1
 """Routing mutual information (nats) a variant needs in every seed to count as routing (issue 19's bar)."""
+CROWD_FIELDS = ("crowd", "assignment")
+"""The settings the crowd column names; the model column names the others that decide the reward model (K, say)."""
 DIAGNOSTICS = ("context_spread", "gate_entropy", "mean_gate_entropy", "expert_correlation", "expert_spread")
 
 
@@ -66,10 +70,12 @@ def router_rows(data: SweepData) -> list[RouterRow]:
     if not any("expert_correlation" in (r.reward.get("routing") or {}) for r in data.rows if r.reward):
         return []
     groups: dict[tuple[str, str, str], list[Row]] = defaultdict(list)
-    for row in data.rows:
-        if row.status == "done" and row.reward:
-            crowd = f"{row.config.get('crowd')} / {row.config.get('assignment')}"
-            groups[(row.task, crowd, row.model)].append(row)
+    for (task, setting, model), seeds in reward_models(data).items():  # one reward model per seed
+        row = next(iter(seeds.values()))
+        crowd = f"{row.config.get('crowd')} / {row.config.get('assignment')}"
+        label = " ".join([model] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in setting
+                                    if k not in CROWD_FIELDS and not meaningless(k, model)])
+        groups[(task, crowd, label)] += seeds.values()
     task_order = {t: i for i, t in enumerate(data.tasks())}
     out = []
     for (task, crowd, model), rows in sorted(groups.items(), key=lambda kv: (task_order[kv[0][0]], kv[0][1])):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,23 @@ class SweepData:
     def tasks(self) -> list[str]:
         order = {t: i for i, t in enumerate(dict.fromkeys(r.task for r in self.rows))}
         return sorted(order, key=lambda t: (DOMAINS.index(get_task(t).domain), order[t]))
+
+
+RewardKey = tuple[str, tuple[tuple[str, Any], ...], str]
+"""(task, the varying settings that decide the reward model as (field, value) pairs, model)."""
+
+
+def reward_models(data: SweepData) -> dict[RewardKey, dict[int, Row]]:
+    """The finished rows with reward metrics, one per reward model: by (task, reward settings, model), then by
+    seed. Cells that differ only after the reward model (`PipelineConfig.post_reward_fields`: the readout, the
+    relabeling reward, the stage) train one and the same, so it counts once, not once per cell."""
+    groups: dict[RewardKey, dict[int, Row]] = defaultdict(dict)
+    for row in data.rows:
+        if row.status == "done" and row.reward:
+            setting = tuple((k, row.config.get(k)) for k in data.varying
+                            if k not in PipelineConfig.post_reward_fields)
+            groups[(row.task, setting, row.model)].setdefault(row.seed, row)
+    return groups
 
 
 def load_sweep(root: str | Path) -> SweepData:
