@@ -84,13 +84,12 @@ def paired_headroom(methods: dict[str, list[Row]]) -> Estimate | None:
     Each seed's own better floor makes it the stricter of the two readings."""
     scores = {m: {r.seed: r.score for r in methods.get(m, []) if r.score is not None} for m in METHODS}
     scores = {m: by_seed for m, by_seed in scores.items() if by_seed}
-    present = list(scores)
-    if ORACLE not in scores or len(present) < 2:
+    if ORACLE not in scores or len(scores) < 2:
         return None
     seeds = sorted(set.intersection(*(set(s) for s in scores.values())))
     if len(seeds) < 2:
         return None
-    h = np.array([scores[ORACLE][s] - max(scores[m][s] for m in present if m != ORACLE) for s in seeds])
+    h = np.array([scores[ORACLE][s] - max(scores[m][s] for m in scores if m != ORACLE) for s in seeds])
     return _t_estimate(h, 0)
 
 

@@ -164,11 +164,15 @@ def resolve_cells(spec: Spec, overrides: dict[str, Any] | None = None, tasks: li
     return cells
 
 
+def holds_several_rewards(model: str) -> bool:
+    """Whether the cells of `model` can name a `relabel_reward` (a registered model with a `default_reward`; not
+    a reference method)."""
+    return model not in REFERENCE_METHODS and model in model_names() and default_reward(model) is not None
+
+
 def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
     """The cell of one set of PipelineConfig values (checked: unknown task, model, preset or stage raise)."""
-    model = values.get("model")
-    if values.get("relabel_reward") is not None and (model in REFERENCE_METHODS or (
-            model in model_names() and default_reward(model) is None)):
+    if values.get("relabel_reward") is not None and not holds_several_rewards(str(values.get("model"))):
         values = {**values, "relabel_reward": None}  # (`--set relabel_reward=...` names the models that hold several)
     try:
         config = PipelineConfig.from_dict(values)

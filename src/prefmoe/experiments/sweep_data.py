@@ -14,9 +14,9 @@ from prefmoe.atomic import read_json
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
-from prefmoe.experiments.spec import READOUT_FIELDS
+from prefmoe.experiments.spec import READOUT_FIELDS, holds_several_rewards
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
-from prefmoe.models.registry import default_reward, is_markovian
+from prefmoe.models.registry import is_markovian
 
 DOMAINS = (LOCOMOTION, ANTMAZE, METAWORLD)
 DOMAIN_NAMES = {LOCOMOTION: "D4RL Locomotion", ANTMAZE: "AntMaze", METAWORLD: "MetaWorld"}
@@ -53,7 +53,7 @@ def meaningless(setting: str, model: str) -> bool:
     if setting in MODEL_FIELDS:
         return reference
     if setting == "relabel_reward":
-        return reference or default_reward(model) is None
+        return not holds_several_rewards(model)
     return setting in READOUT_FIELDS and (reference or is_markovian(model))
 
 

@@ -60,10 +60,12 @@ from prefmoe.models.intermodal import InterModalEncoder
 
 POPULATION = "population"
 MAJORITY = "majority"
+EXPERT = "expert-"
+"""The prefix of one expert's reward name, `expert-k`."""
 
 
 def expert_reward_name(k: int) -> str:
-    return f"expert-{k}"
+    return f"{EXPERT}{k}"
 
 
 class AnnotatorOutput(RewardOutput):
@@ -185,7 +187,7 @@ class AnnotatorMixture(RewardModel):
 
     @classmethod
     def reward_name_problem(cls, name: str, experts: int | None = None) -> str | None:
-        match = re.fullmatch(r"expert-(\d+)", name)
+        match = re.fullmatch(rf"{EXPERT}(\d+)", name)
         if name in (POPULATION, MAJORITY) or (match and (experts is None or int(match[1]) < experts)):
             return None
         return f"choose from {POPULATION}, {MAJORITY} or expert-k, k < {'K' if experts is None else experts}"
@@ -193,11 +195,14 @@ class AnnotatorMixture(RewardModel):
     def reward_weights(self) -> torch.Tensor:
         """(K,) the weights of the chosen reward over the experts: pi, or one expert's indicator (the majority's:
         the largest pi_k, the lowest index on a tie)."""
-        pi = self.log_population(self.membership_logits.log_softmax(dim=-1)).exp()
-        if self.reward_choice == POPULATION:
-            return pi
-        k = int(pi.argmax()) if self.reward_choice == MAJORITY else \
-            self.reward_choices().index(str(self.reward_choice)) - 2
+        choice = str(self.reward_choice)
+        if choice in (POPULATION, MAJORITY):
+            pi = self.log_population(self.membership_logits.log_softmax(dim=-1)).exp()
+            if choice == POPULATION:
+                return pi
+            k = int(pi.argmax())
+        else:  # `expert-k` (choose_reward checked the name)
+            k = int(choice.removeprefix(EXPERT))
         w = self.annotator_counts.new_zeros(self.config.experts)
         w[k] = 1.0
         return w
