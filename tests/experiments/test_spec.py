@@ -91,6 +91,14 @@ def test_cell_labels_name_the_settings_that_tell_cells_apart():
     assert all("seed=" not in label and "threads=" not in label for label in labels.values())
 
 
+def test_cell_labels_leave_out_a_setting_a_cell_leaves_unset():
+    from prefmoe.experiments.spec import cell_labels, load_spec, resolve_cells
+
+    labels = cell_labels(resolve_cells(load_spec("annotator"), {"threads": 1, "device": "cpu"}))
+    assert any("relabel_reward=majority" in label for label in labels.values())
+    assert not any("=None" in label for label in labels.values())
+
+
 @pytest.mark.parametrize(("spec", "missing"), [
     ({"name": "x"}, "no task and no model"),
     ({"defaults": {"task": "door-open"}}, "no model"),

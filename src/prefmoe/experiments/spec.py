@@ -206,8 +206,9 @@ def digest(values: dict[str, Any]) -> str:
 
 def cell_labels(cells: list[Cell]) -> dict[str, str]:
     """cell id -> the settings (besides task, model and seed, which the id names) that vary across `cells`, as
-    `field=value` words: what tells two cells of one task, model and seed apart (`experts=2`, `readout=window`)."""
+    `field=value` words: what tells two cells of one task, model and seed apart (`experts=2`, `readout=window`).
+    A field a cell leaves unset (None: the model's or the preset's own choice) gets no word in its label."""
     dicts = {c.cell_id: c.config.to_dict() for c in cells}
     keys = sorted({k for d in dicts.values() for k in d} - {"task", "model", "seed"})
     varying = [k for k in keys if len({json.dumps(d.get(k), sort_keys=True) for d in dicts.values()}) > 1]
-    return {cid: " ".join(f"{k}={d.get(k)}" for k in varying) for cid, d in dicts.items()}
+    return {cid: " ".join(f"{k}={d[k]}" for k in varying if d.get(k) is not None) for cid, d in dicts.items()}
