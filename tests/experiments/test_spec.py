@@ -128,6 +128,9 @@ def test_annotator_spec_crosses_five_models_two_crowd_sizes_two_assignments_and_
     assert {c.config.model for c in majority} == {"prefmoe-annotator"} and len(majority) == 3
     assert {reward_id(c.config) for c in majority} == {reward_id(c.config) for c in iql
                                                       if c.config.model == "prefmoe-annotator"}
+    # the sequence models' IQL cells name the window readout; MR, which reads no window, keeps the default
+    assert {(c.config.model, c.config.readout) for c in iql} == {
+        ("mr", "last"), ("prefmoe", "window"), ("prefmoe-annotator", "window")}
     assert {c.config.crowd for c in cells} == {"types"}
 
 
