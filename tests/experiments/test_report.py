@@ -45,7 +45,7 @@ def test_missing_cells_are_marked_with_their_reason(tmp_path):
 
 def test_paired_comparison_of_prefmoe_against_a_baseline_matches_seeds_and_tasks(tmp_path):
     paired = paired_comparisons(load_sweep(write_table_sweep(tmp_path)))
-    assert [(p["prefmoe"], p["baseline"]) for p in paired] == [("prefmoe", "mr")]
+    assert [(p["model"], p["baseline"]) for p in paired] == [("prefmoe", "mr")]
     p = paired[0]
     assert p["n_pairs"] == 6 and p["mean_diff"] == 10.0 and p["tasks_won"] == 2
     assert p["ci95"] == [10.0, 10.0]
@@ -125,7 +125,7 @@ def test_experts_sweep_pairs_each_k_with_the_controls_and_plots_score_against_k(
             write_json(tmp_path / "sw" / "results" / f"{rec['cell_id']}.json", rec)
     data = load_sweep(tmp_path / "sw")
     assert data.columns() == ["prefmmt-wide K=4", "prefmoe-uniform K=4", "prefmoe K=1", "prefmoe K=2", "prefmoe K=4"]
-    pairs = {(p["prefmoe"], p["baseline"]): p["mean_diff"] for p in paired_comparisons(data)}
+    pairs = {(p["model"], p["baseline"]): p["mean_diff"] for p in paired_comparisons(data)}
     assert pairs[("prefmoe K=1", "prefmmt-wide K=4")] == -3.0 and len(pairs) == 6
     assert "plots/score_vs_experts.png" in write_report(tmp_path / "sw")
 
@@ -154,3 +154,24 @@ def test_routing_table_reports_mutual_information_and_the_largest_expert_load_pe
     assert "## Routing" in text and "| button-press | prefmoe | 3 |" in text
     header = written["cells.csv"].read_text().splitlines()[0].split(",")
     assert {"mutual_information", "max_load", "ami_annotator"} <= set(header)
+
+
+def test_the_annotator_aware_model_is_paired_with_prefmoe_and_every_readout_with_the_markovian_baseline(tmp_path):
+    from prefmoe.atomic import write_json
+
+    cells = [("mr", {"readout": "last"}, 90.0), ("pt", {"readout": "last"}, 80.0), ("pt", {"readout": "window"}, 85.0),
+             ("prefmoe", {"readout": "last"}, 10.0), ("prefmoe", {"readout": "window"}, 95.0),
+             ("prefmoe-annotator", {"readout": "window"}, 97.0),
+             ("prefmoe-annotator", {"readout": "window", "relabel_reward": "majority"}, 99.0),
+             ("oracle", {"readout": "last"}, 100.0)]
+    for model, extra, score in cells:
+        for seed in range(2):
+            rec = _record("button-press", model, seed, score + seed, extra)
+            write_json(tmp_path / "results" / f"{rec['cell_id']}.json", rec)
+    pairs = {(p["model"], p["baseline"]): p["mean_diff"] for p in paired_comparisons(load_sweep(tmp_path))}
+    annotator, majority = (f"prefmoe-annotator readout=window relabel_reward={r}" for r in ("default", "majority"))
+    assert pairs == {
+        ("prefmoe readout=last", "mr"): -80.0, ("prefmoe readout=last", "pt readout=last"): -70.0,
+        ("prefmoe readout=window", "mr"): 5.0, ("prefmoe readout=window", "pt readout=window"): 10.0,
+        (annotator, "mr"): 7.0, (annotator, "pt readout=window"): 12.0, (annotator, "prefmoe readout=window"): 2.0,
+        (majority, "mr"): 9.0, (majority, "pt readout=window"): 14.0, (majority, "prefmoe readout=window"): 4.0}

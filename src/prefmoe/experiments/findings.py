@@ -48,7 +48,7 @@ def findings(data: SweepData, table: MainTable, paired: list[dict[str, Any]]) ->
         else:
             verdict = "the interval includes 0, so this sweep does not separate them"
         interval = "no interval" if math.isnan(lo) else f"95% bootstrap CI {lo:+.1f} to {hi:+.1f}"
-        out.append(f"{p['prefmoe']} minus {p['baseline']}: {p['mean_diff']:+.1f} ({interval}) over {p['n_pairs']} "
+        out.append(f"{p['model']} minus {p['baseline']}: {p['mean_diff']:+.1f} ({interval}) over {p['n_pairs']} "
                    f"matched runs; higher on {p['tasks_won']} of {p['n_tasks']} tasks; {verdict}.")
     return out
 

@@ -78,10 +78,11 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     if paired:
         md += markdown_section(
             "Paired comparisons",
-            "Differences in the main metric between PrefMoE and each baseline over runs matched by task, seed and "
-            "every other setting; 95% percentile bootstrap over the matched runs.",
-            ["PrefMoE", "baseline", "mean difference", "95% CI", "matched runs", "tasks higher"],
-            [[p["prefmoe"], p["baseline"], f"{p['mean_diff']:+.2f}", _ci_text(p["ci95"]), str(p["n_pairs"]),
+            "Differences in the main metric between PrefMoE (and the annotator-aware model, where the sweep has it) "
+            "and each baseline over runs matched by task, seed and every other setting that means something for both "
+            "(a Markovian model's cells hold for every readout); 95% percentile bootstrap over the matched runs.",
+            ["model", "baseline", "mean difference", "95% CI", "matched runs", "tasks higher"],
+            [[p["model"], p["baseline"], f"{p['mean_diff']:+.2f}", _ci_text(p["ci95"]), str(p["n_pairs"]),
               f"{p['tasks_won']} / {p['n_tasks']}"] for p in paired])
     if reward_rows:
         md += markdown_section(

@@ -283,9 +283,9 @@ def cells_csv(data: SweepData) -> str:
 def paired_csv(paired: list[dict[str, Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["prefmoe", "baseline", "mean_diff", "ci95_low", "ci95_high", "n_pairs", "n_tasks", "tasks_won"])
+    w.writerow(["model", "baseline", "mean_diff", "ci95_low", "ci95_high", "n_pairs", "n_tasks", "tasks_won"])
     for p in paired:
-        w.writerow([p["prefmoe"], p["baseline"], f"{p['mean_diff']:.4f}", f"{p['ci95'][0]:.4f}",
+        w.writerow([p["model"], p["baseline"], f"{p['mean_diff']:.4f}", f"{p['ci95'][0]:.4f}",
                     f"{p['ci95'][1]:.4f}", p["n_pairs"], p["n_tasks"], p["tasks_won"]])
     return buf.getvalue()
 

@@ -31,6 +31,9 @@ MODEL_FIELDS = {"experts", "balance_coef"}
 PLOTTED_FIELDS = ("experts", "flip_rate", "subsample")
 """The ablated settings whose trend the report plots and states."""
 PREFMOE = "prefmoe"
+PROPOSED = (PREFMOE, "prefmoe-annotator")
+"""The models whose paired differences a report gives: PrefMoE against every baseline, then the annotator-aware
+model against those and PrefMoE (`statistics.paired_comparisons`)."""
 MODEL_ORDER = ("mr", "pt", "rime", "mr-ensemble", "prefmmt", "prefmmt-wide", "prefmoe-uniform", PREFMOE,
                *REFERENCE_METHODS)
 
