@@ -52,9 +52,9 @@ class AnnotatorRow:
     ami_type: list[float] = field(default_factory=list)
     """Per seed: AMI between argmax membership and latent type (annotator level)."""
     ami_above_null: int = 0
+    """Seeds whose AMI exceeds its permutation null's 95th percentile."""
     ami_ceiling: float | None = None
     """The AMI with the type of a model that recovers exactly the types the pool's labels can tell apart."""
-    """Seeds whose AMI exceeds its permutation null's 95th percentile."""
     confident_share: float | None = None
     reward_gt_accuracy: dict[str, float] = field(default_factory=dict)
     """Per relabeling reward (`population`, `majority`, experts by `expert_names`): task-reward accuracy, mean over
