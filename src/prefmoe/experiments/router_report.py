@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from prefmoe.experiments.report_tables import markdown_section, number
-from prefmoe.experiments.sweep_data import SHORT_NAMES, fmt_value, meaningless, reward_models
+from prefmoe.experiments.sweep_data import column_label, reward_models
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -73,8 +73,7 @@ def router_rows(data: SweepData) -> list[RouterRow]:
     for (task, setting, model), seeds in reward_models(data).items():  # one reward model per seed
         row = next(iter(seeds.values()))
         crowd = f"{row.config.get('crowd')} / {row.config.get('assignment')}"
-        label = " ".join([model] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in setting
-                                    if k not in CROWD_FIELDS and not meaningless(k, model)])
+        label = column_label(model, tuple((k, v) for k, v in setting if k not in CROWD_FIELDS))
         groups[(task, crowd, label)] += seeds.values()
     task_order = {t: i for i, t in enumerate(data.tasks())}
     out = []

@@ -41,9 +41,9 @@ def paired_comparisons(data: SweepData) -> list[dict[str, Any]]:
     for p_col, (p_model, p_ctx) in columns.items():
         if p_model not in PROPOSED:
             continue
+        not_baselines = (*PROPOSED[PROPOSED.index(p_model):], *REFERENCE_METHODS)
         for b_col, (b_model, b_ctx) in columns.items():
-            if b_model in (*PROPOSED[PROPOSED.index(p_model):], *REFERENCE_METHODS) \
-                    or not _same_setting(p_model, p_ctx, b_model, b_ctx):
+            if b_model in not_baselines or not _same_setting(p_model, p_ctx, b_model, b_ctx):
                 continue
             pairs = [(task, seed, score, by_key[(b_col, b_ctx, task, seed)])
                      for (col, _ctx, task, seed), score in by_key.items()

@@ -65,6 +65,13 @@ def fmt_value(v: Any) -> str:
     return "default" if v is None else (f"{v:g}" if isinstance(v, float) else str(v))
 
 
+def column_label(model: str, settings: tuple[tuple[str, Any], ...]) -> str:
+    """`model` and its `settings` as `short=value` words (`prefmoe K=2 readout=window`), less the settings that
+    mean nothing for the model."""
+    return " ".join([model] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in settings
+                               if not meaningless(k, model)])
+
+
 @dataclass
 class Row:
     """One cell of the sweep, flattened."""
@@ -173,9 +180,8 @@ def load_sweep(root: str | Path) -> SweepData:
         # a later field left out of a config holds its earlier meaning (`readout` absent: `last`), not "default"
         cfg = {**{k: v for k, v in PipelineConfig.later_fields.items() if k in varying}, **rec["config"]}
         context = tuple((k, cfg.get(k)) for k in varying)
-        label = " ".join([cfg["model"]] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in context
-                                           if not meaningless(k, cfg["model"])])
-        row = Row(cell_id=rec["cell_id"], status=rec.get("status", "done"), config=cfg, column=label,
+        row = Row(cell_id=rec["cell_id"], status=rec.get("status", "done"), config=cfg,
+                  column=column_label(cfg["model"], context),
                   context=tuple((k, v) for k, v in context if k not in MODEL_FIELDS),
                   reason=rec.get("reason") or rec.get("error") or "")
         result = rec.get("result") or {}
