@@ -21,6 +21,7 @@ from prefmoe.experiments.report import (
     write_report,
 )
 from prefmoe.experiments.report_plots import plot_versus
+from prefmoe.experiments.statistics import paired
 from tests.experiments.report_fixtures import _record, write_noise_sweep, write_table_sweep
 
 
@@ -58,6 +59,16 @@ def test_bootstrap_interval_covers_the_mean_and_narrows_with_more_pairs():
     lo_l, hi_l = bootstrap_ci(large)
     assert lo_s < small.mean() < hi_s and lo_l < large.mean() < hi_l
     assert hi_l - lo_l < hi_s - lo_s
+
+
+def test_a_paired_difference_uses_only_the_runs_both_sides_have_in_key_order_and_no_interval_from_one():
+    diff = paired({("b", 1): 5.0, ("a", 2): 3.0, ("a", 0): 4.0, ("c", 0): 9.0}, {("a", 0): 1.0, ("b", 1): 1.0,
+                                                                                 ("a", 2): 2.0, ("d", 0): 0.0})
+    assert diff.keys == (("a", 0), ("a", 2), ("b", 1)) and diff.diffs.tolist() == [3.0, 1.0, 4.0]
+    assert (diff.n, diff.mean) == (3, 8.0 / 3) and diff.ci is not None and diff.ci[0] < diff.mean < diff.ci[1]
+    one = paired({0: 2.0, 1: 7.0}, {1: 1.0})
+    assert (one.n, one.mean, one.ci) == (1, 6.0, None)
+    assert paired({0: 1.0}, {1: 1.0}).n == 0
 
 
 def test_latex_table_bolds_the_best_and_carries_the_reference_column(tmp_path):

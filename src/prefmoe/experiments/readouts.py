@@ -17,7 +17,7 @@ import numpy as np
 
 from prefmoe.experiments.headroom import Estimate, estimate
 from prefmoe.experiments.report_tables import markdown_section, number
-from prefmoe.experiments.statistics import bootstrap_ci
+from prefmoe.experiments.statistics import paired
 from prefmoe.experiments.sweep_data import meaningless
 
 if TYPE_CHECKING:
@@ -52,6 +52,10 @@ def _groups(data: SweepData) -> dict[tuple[str, str, str], list[Row]]:
     return groups
 
 
+def _seed_scores(rows: list[Row]) -> dict[int, float]:
+    return {r.seed: float(r.score) for r in rows if r.score is not None}
+
+
 def readout_rows(data: SweepData) -> list[ReadoutRow]:
     """Rows for a sweep whose cells vary `readout`; [] otherwise."""
     if "readout" not in data.varying:
@@ -65,12 +69,10 @@ def readout_rows(data: SweepData) -> list[ReadoutRow]:
         for key in FIDELITY_KEYS:
             vals = [float(r.relabel[key]) for r in rows if r.relabel.get(key) is not None]
             entry.fidelity[key] = float(np.mean(vals)) if vals else None
-        base = {r.seed: r.score for r in groups.get((task, model, BASE_READOUT), [])}
-        if readout != BASE_READOUT and base:
-            diffs = np.array([r.score - base[r.seed] for r in rows if r.seed in base], dtype=np.float64)
-            if diffs.size:
-                entry.diff, entry.matched = float(diffs.mean()), int(diffs.size)
-                entry.diff_ci = bootstrap_ci(diffs) if diffs.size > 1 else None
+        if readout != BASE_READOUT:
+            diff = paired(_seed_scores(rows), _seed_scores(groups.get((task, model, BASE_READOUT), [])))
+            if diff.n:
+                entry.diff, entry.matched, entry.diff_ci = diff.mean, diff.n, diff.ci
         out.append(entry)
     return out
 
@@ -153,18 +155,6 @@ class ReadoutChoice:
     mr_gaps: list[MRGap]
 
 
-def _seed_scores(rows: list[Row]) -> dict[int, float]:
-    return {r.seed: float(r.score) for r in rows if r.score is not None}
-
-
-def _paired(a: dict[int, float], b: dict[int, float]) -> np.ndarray:
-    return np.array([a[s] - b[s] for s in sorted(a.keys() & b.keys())], dtype=np.float64)
-
-
-def _interval(diffs: np.ndarray) -> tuple[float, float] | None:
-    return bootstrap_ci(diffs) if diffs.size > 1 else None
-
-
 def readout_choice(data: SweepData) -> ReadoutChoice | None:
     """The readout choice of a readout sweep; None where no (task, sequence model) pair has every readout."""
     groups = _groups(data)
@@ -190,10 +180,10 @@ def readout_choice(data: SweepData) -> ReadoutChoice | None:
         choice = ModelChoice(model, len(keys), own, max(readouts, key=lambda r: own[r]))
         choice.chosen = best
         if choice.own_best != best:
-            diffs = np.concatenate([_paired(cells[(t, model, choice.own_best)], cells[(t, model, best)])
-                                    for t, _ in keys])
-            ci = _interval(diffs)
-            choice.against_best = (float(diffs.mean()), ci, int(diffs.size)) if diffs.size else None
+            diff = paired({(t, s): v for t, _ in keys for s, v in cells[(t, model, choice.own_best)].items()},
+                          {(t, s): v for t, _ in keys for s, v in cells[(t, model, best)].items()})
+            ci = diff.ci
+            choice.against_best = (diff.mean, ci, diff.n) if diff.n else None
             if ci is not None and ci[0] > 0:
                 choice.chosen = choice.own_best
         models.append(choice)
@@ -205,9 +195,9 @@ def readout_choice(data: SweepData) -> ReadoutChoice | None:
         for choice in models:
             mine = cells.get((task, choice.model, choice.chosen))
             if mine:
-                diffs = _paired(mine, mr)
+                diff = paired(mine, mr)
                 gaps.append(MRGap(task, choice.model, choice.chosen, float(np.mean(list(mine.values()))),
-                                  float(np.mean(list(mr.values()))), int(diffs.size), _interval(diffs)))
+                                  float(np.mean(list(mr.values()))), diff.n, diff.ci))
     return ReadoutChoice(len(pairs), means, best, models, gaps)
 
 

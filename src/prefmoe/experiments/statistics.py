@@ -3,6 +3,9 @@ runs, and the paired comparisons of the proposed models (PrefMoE, the annotator-
 
 from __future__ import annotations
 
+from collections import defaultdict
+from collections.abc import Hashable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,6 +22,33 @@ def bootstrap_ci(diffs: np.ndarray, n_resamples: int = 5000, seed: int = 0) -> t
     return float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 
+@dataclass(frozen=True)
+class Paired:
+    """The differences a - b over matched runs: the keys both sides have, in sorted order, and their differences."""
+
+    keys: tuple[Hashable, ...]
+    diffs: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.diffs.size)
+
+    @property
+    def mean(self) -> float:
+        return float(self.diffs.mean())
+
+    @property
+    def ci(self) -> tuple[float, float] | None:
+        """The mean's 95% bootstrap interval; None under two matched runs."""
+        return bootstrap_ci(self.diffs) if self.n > 1 else None
+
+
+def paired(a: Mapping[Hashable, float], b: Mapping[Hashable, float]) -> Paired:
+    """a - b over the keys both have (a seed, or a (task, seed)): the one pairing of runs every report uses."""
+    keys = tuple(sorted(a.keys() & b.keys()))
+    return Paired(keys, np.array([a[k] - b[k] for k in keys], dtype=np.float64))
+
+
 def mean_std(values: list[float]) -> tuple[float, float]:
     """Mean and sample std (ddof 1; 0 for one value)."""
     a = np.asarray(values, dtype=np.float64)
@@ -31,10 +61,10 @@ def paired_comparisons(data: SweepData) -> list[dict[str, Any]]:
     the proposed models after it (PrefMoE's exclude the annotator-aware model, whose own include PrefMoE). A setting
     that means nothing for one of the two models need not match (`meaningless`): MR's cells are the same cells
     whatever readout a sequence model is read with, so every readout of PrefMoE is paired with them."""
-    by_key: dict[tuple[str, tuple, str, int], float] = {}
+    scores: dict[tuple[str, tuple], dict[tuple[str, int], float]] = defaultdict(dict)
     for row in data.rows:
         if row.score is not None:
-            by_key[(row.column, row.context, row.task, row.seed)] = row.score
+            scores[(row.column, row.context)][(row.task, row.seed)] = row.score
     contexts = {r.column: (r.model, r.context) for r in data.rows}
     columns = {c: contexts[c] for c in data.columns()}
     out = []
@@ -45,17 +75,16 @@ def paired_comparisons(data: SweepData) -> list[dict[str, Any]]:
         for b_col, (b_model, b_ctx) in columns.items():
             if b_model in not_baselines or not _same_setting(p_model, p_ctx, b_model, b_ctx):
                 continue
-            pairs = [(task, seed, score, by_key[(b_col, b_ctx, task, seed)])
-                     for (col, _ctx, task, seed), score in by_key.items()
-                     if col == p_col and (b_col, b_ctx, task, seed) in by_key]
-            if not pairs:
+            diff = paired(scores[(p_col, p_ctx)], scores[(b_col, b_ctx)])
+            if not diff.n:
                 continue
-            diffs = np.array([p - b for _, _, p, b in pairs])
-            lo, hi = bootstrap_ci(diffs) if diffs.size > 1 else (float("nan"), float("nan"))
-            tasks = sorted({t for t, *_ in pairs})
-            wins = sum(np.mean([p - b for t2, _, p, b in pairs if t2 == t]) > 0 for t in tasks)
-            out.append({"model": p_col, "baseline": b_col, "n_pairs": int(diffs.size), "n_tasks": len(tasks),
-                        "mean_diff": float(diffs.mean()), "ci95": [lo, hi], "tasks_won": int(wins)})
+            lo, hi = diff.ci or (float("nan"), float("nan"))
+            by_task = defaultdict(list)
+            for (task, _seed), d in zip(diff.keys, diff.diffs, strict=True):
+                by_task[task].append(d)
+            wins = sum(np.mean(ds) > 0 for ds in by_task.values())
+            out.append({"model": p_col, "baseline": b_col, "n_pairs": diff.n, "n_tasks": len(by_task),
+                        "mean_diff": diff.mean, "ci95": [lo, hi], "tasks_won": int(wins)})
     return out
 
 
