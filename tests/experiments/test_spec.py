@@ -81,22 +81,30 @@ def test_reward_stage_leaves_out_oracle_zero_and_bc_which_train_no_reward_model(
 
 
 def test_cell_labels_name_the_settings_that_tell_cells_apart():
-    from prefmoe.experiments.spec import cell_labels, load_spec, resolve_cells
+    from prefmoe.experiments.spec import load_spec, resolve_cells
+    from prefmoe.experiments.sweep_data import cell_labels
 
     cells = resolve_cells(load_spec("experts"), {"threads": 1, "device": "cpu"})
     labels = cell_labels(cells)
     prefmoe = sorted(labels[c.cell_id] for c in cells if c.config.model == "prefmoe" and c.config.seed == 0)
     assert len(set(prefmoe)) == len(prefmoe)  # K = 1, 2, 4 (and the others) read differently
-    assert any("experts=2" in label for label in prefmoe)
+    assert any("K=2" in label.split() for label in prefmoe)  # the report's word for the setting
     assert all("seed=" not in label and "threads=" not in label for label in labels.values())
 
 
-def test_cell_labels_leave_out_a_setting_a_cell_leaves_unset():
-    from prefmoe.experiments.spec import cell_labels, load_spec, resolve_cells
+def test_cell_labels_use_the_report_columns_words_and_leave_out_what_means_nothing_for_the_model():
+    from prefmoe.experiments.spec import load_spec, resolve_cells
+    from prefmoe.experiments.sweep_data import cell_labels
 
-    labels = cell_labels(resolve_cells(load_spec("annotator"), {"threads": 1, "device": "cpu"}))
-    assert any("relabel_reward=majority" in label for label in labels.values())
-    assert not any("=None" in label for label in labels.values())
+    cells = resolve_cells(load_spec("annotator"), {"threads": 1, "device": "cpu"})
+    labels = cell_labels(cells)
+    assert not any("=None" in label or "annotators=" in label for label in labels.values())
+    words = {c.config.model: set() for c in cells}
+    for c in cells:
+        words[c.config.model] |= set(labels[c.cell_id].split())
+    assert {"crowd=10", "crowd=100", "readout=window"} <= words["prefmoe"]
+    assert {"relabel_reward=majority", "relabel_reward=default"} <= words["prefmoe-annotator"]
+    assert not any(w.startswith(("readout=", "relabel_reward=")) for w in words["mr"])  # MR reads no window
 
 
 @pytest.mark.parametrize(("spec", "missing"), [

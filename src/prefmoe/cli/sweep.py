@@ -88,8 +88,9 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
     (experiments.cost)."""
     from prefmoe.experiments.cost import StageTimes, cell_cost, hours
     from prefmoe.experiments.pipeline import REWARD_METRICS
-    from prefmoe.experiments.spec import cell_labels, reward_id
+    from prefmoe.experiments.spec import reward_id
     from prefmoe.experiments.sweep import cell_state, load_records, reusable_record
+    from prefmoe.experiments.sweep_data import cell_labels
 
     labels = cell_labels(cells)
     times = StageTimes.from_records(record for folder in (layout.root, *map(Path, reuse))

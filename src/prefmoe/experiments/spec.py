@@ -202,13 +202,3 @@ def digest(values: dict[str, Any]) -> str:
     """A 10-hex-digit hash of JSON-able `values` (key order does not matter): cell ids, reward ids, stale tags."""
     blob = json.dumps(values, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:10]
-
-
-def cell_labels(cells: list[Cell]) -> dict[str, str]:
-    """cell id -> the settings (besides task, model and seed, which the id names) that vary across `cells`, as
-    `field=value` words: what tells two cells of one task, model and seed apart (`experts=2`, `readout=window`).
-    A field a cell leaves unset (None: the model's or the preset's own choice) gets no word in its label."""
-    dicts = {c.cell_id: c.config.to_dict() for c in cells}
-    keys = sorted({k for d in dicts.values() for k in d} - {"task", "model", "seed"})
-    varying = [k for k in keys if len({json.dumps(d.get(k), sort_keys=True) for d in dicts.values()}) > 1]
-    return {cid: " ".join(f"{k}={d[k]}" for k in varying if d.get(k) is not None) for cid, d in dicts.items()}

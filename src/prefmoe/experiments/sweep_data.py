@@ -6,9 +6,10 @@ from __future__ import annotations
 import json
 import re
 from collections import defaultdict
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from prefmoe.atomic import read_json
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
@@ -18,12 +19,17 @@ from prefmoe.experiments.spec import READOUT_FIELDS, holds_several_rewards
 from prefmoe.experiments.sweep import FAILURES, MISSING, RESULTS, load_records
 from prefmoe.models.registry import is_markovian
 
+if TYPE_CHECKING:
+    from prefmoe.experiments.spec import Cell
+
 DOMAINS = (LOCOMOTION, ANTMAZE, METAWORLD)
 DOMAIN_NAMES = {LOCOMOTION: "D4RL Locomotion", ANTMAZE: "AntMaze", METAWORLD: "MetaWorld"}
 DOMAIN_METRICS = {LOCOMOTION: "normalized score", ANTMAZE: "normalized score", METAWORLD: "success rate, %"}
 # Settings that never name a column: they identify the cell. Anything else that varies (the thread count or the
 # device too: results depend on them) becomes part of the column's name.
 NOT_COLUMNS = {"task", "seed", "model", "dataset", "labels"}
+ID_FIELDS = ("task", "model", "seed")
+"""The settings a cell id names (`task--model--sN--hash`): every other setting that varies labels the cell."""
 SHORT_NAMES = {"experts": "K", "flip_rate": "flip", "subsample": "N", "annotators": "crowd", "balance_coef": "lambda"}
 """A setting's short name in column labels."""
 # Fields that belong to one model's architecture: ignored when matching PrefMoE with a baseline.
@@ -65,11 +71,34 @@ def fmt_value(v: Any) -> str:
     return "default" if v is None else (f"{v:g}" if isinstance(v, float) else str(v))
 
 
-def column_label(model: str, settings: tuple[tuple[str, Any], ...]) -> str:
-    """`model` and its `settings` as `short=value` words (`prefmoe K=2 readout=window`), less the settings that
-    mean nothing for the model."""
-    return " ".join([model] + [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in settings
-                               if not meaningless(k, model)])
+def setting_words(model: str, settings: Sequence[tuple[str, Any]]) -> list[str]:
+    """`settings` as `short=value` words (`K=2`, `crowd=100`, `readout=default`), less the settings that mean nothing
+    for `model`, and the settings that act after the reward model in a cell that stops at it (`stage=reward`): how
+    a report's column and `prefmoe bench --list` both name what sets a cell apart."""
+    unused = set(PipelineConfig.post_reward_fields) - {"stage"} if dict(settings).get("stage") == "reward" else set()
+    return [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in settings
+            if not meaningless(k, model) and k not in unused]
+
+
+def column_label(model: str, settings: Sequence[tuple[str, Any]]) -> str:
+    """`model` and its `settings`' words: a report's column (`prefmoe K=2 readout=window`)."""
+    return " ".join([model, *setting_words(model, settings)])
+
+
+def varying_settings(configs: Sequence[dict[str, Any]], fixed: Collection[str]) -> list[str]:
+    """The fields, sorted, whose value is not the same in every one of `configs`, less `fixed` (a field a config
+    leaves out counts as None)."""
+    keys = {k for c in configs for k in c} - set(fixed)
+    return sorted(k for k in keys if len({json.dumps(c.get(k), sort_keys=True) for c in configs}) > 1)
+
+
+def cell_labels(cells: list[Cell]) -> dict[str, str]:
+    """cell id -> the words of the settings besides task, model and seed (which the id names) that vary across
+    `cells`: what tells two cells of one task, model and seed apart in `--list` (`K=2`, `readout=window`), in the
+    words of the report's columns."""
+    configs = {c.cell_id: c.config.to_dict() for c in cells}
+    varying = varying_settings(list(configs.values()), ID_FIELDS)
+    return {cid: " ".join(setting_words(d["model"], [(k, d.get(k)) for k in varying])) for cid, d in configs.items()}
 
 
 @dataclass
@@ -172,9 +201,7 @@ def load_sweep(root: str | Path) -> SweepData:
     if not records:
         raise PrefMoEError(f"{root}: the sweep folder holds no records yet")
     # every record's keys: a later field at its default is left out of the configs that predate it or keep it
-    keys = {k for r in records for k in r["config"]}
-    varying = sorted(k for k in keys
-                     if k not in NOT_COLUMNS and len({json.dumps(r["config"].get(k)) for r in records}) > 1)
+    varying = varying_settings([r["config"] for r in records], NOT_COLUMNS)
     rows = []
     for rec in records:
         # a later field left out of a config holds its earlier meaning (`readout` absent: `last`), not "default"
