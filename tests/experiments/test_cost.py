@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from prefmoe.cli.sweep import run_spec_command
-from prefmoe.experiments.cost import StageTimes, cell_cost, hours
+from prefmoe.experiments.cost import StageEstimate, StageTimes, cell_cost, hours
 from prefmoe.experiments.pipeline import PipelineConfig
 from prefmoe.experiments.spec import resolve_cells
 from prefmoe.experiments.sweep import run_sweep
@@ -36,12 +36,13 @@ def test_stage_times_take_medians_scale_by_updates_and_fall_back_to_the_model_on
         _record("window-close", "prefmoe", 0, {"reward": 900.0}, algo=None),
     ])
     assert times.records == 8 and times.machines == {"AMD EPYC, 2 cores"}
-    assert times.policy_seconds("button-press", "iql", 100_000) == 2200.0  # median of 1000, 3000, 2600, 2000, 2200
-    assert times.policy_seconds("button-press", "bc", 100_000) == 500.0
-    assert times.policy_seconds("button-press", "iql", 300_000) == 3 * 2200.0  # scaled by the updates
-    assert times.policy_seconds("window-close", "iql", 100_000) is None
-    assert times.reward_seconds("button-press", "pt") == 270.0  # seed 0's model counted once: median of 240, 300
-    assert times.reward_seconds("button-press", "prefmoe") == 900.0  # the model on another task
+    assert times.policy_seconds("button-press", "iql", 100_000) == StageEstimate(2200.0)  # median of 5 records
+    assert times.policy_seconds("button-press", "bc", 100_000) == StageEstimate(500.0)
+    assert times.policy_seconds("button-press", "iql", 300_000) == StageEstimate(3 * 2200.0)  # scaled by updates
+    assert times.policy_seconds("window-close", "iql", 50_000) == StageEstimate(1100.0, other_tasks=True)
+    assert times.policy_seconds("window-close", "awac", 100_000) is None
+    assert times.reward_seconds("button-press", "pt") == StageEstimate(270.0)  # seed 0's model once: 240, 300
+    assert times.reward_seconds("button-press", "prefmoe") == StageEstimate(900.0, other_tasks=True)
     assert times.reward_seconds("button-press", "mr") is None
 
 
@@ -55,8 +56,11 @@ def test_cell_cost_counts_the_reward_model_once_and_names_the_stages_without_an_
     assert cell_cost(reward_only, times, reward_pending=True).seconds == 240.0
     oracle = PipelineConfig(task="button-press", model="oracle", preset="cpu", seed=2)
     assert cell_cost(oracle, times, reward_pending=True).seconds == 1800.0  # a reference method has no reward model
-    unknown = cell_cost(PipelineConfig(task="window-close", model="mr", preset="cpu"), times, reward_pending=True)
-    assert (unknown.seconds, unknown.unknown) == (0.0, ("reward", "policy"))
+    borrowed = cell_cost(PipelineConfig(task="window-close", model="mr", preset="cpu"), times, reward_pending=True)
+    assert (borrowed.seconds, borrowed.unknown, borrowed.other_tasks) == (1800.0, ("reward",), ("policy",))
+    assert borrowed.words() == "~30 min (policy: other tasks) + reward ?"
+    nothing = cell_cost(PipelineConfig(task="window-close", model="mr", preset="cpu"), StageTimes(), True)
+    assert (nothing.seconds, nothing.unknown, nothing.words()) == (0.0, ("reward", "policy"), "reward ? + policy ?")
     assert (hours(2100), hours(7200 * 1.05)) == ("35 min", "2.1 h")
 
 

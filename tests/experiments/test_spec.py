@@ -105,6 +105,10 @@ def test_cell_labels_use_the_report_columns_words_and_leave_out_what_means_nothi
     assert {"crowd=10", "crowd=100", "readout=window"} <= words["prefmoe"]
     assert {"relabel_reward=majority", "relabel_reward=default"} <= words["prefmoe-annotator"]
     assert not any(w.startswith(("readout=", "relabel_reward=")) for w in words["mr"])  # MR reads no window
+    readout = resolve_cells(load_spec("readout"), {"threads": 1, "device": "cpu"})
+    readout_labels = cell_labels(readout)
+    pt = {readout_labels[c.cell_id] for c in readout if c.config.model == "pt"}
+    assert pt == {"readout=last", "readout=tiled", "readout=window"}  # `last` left out of the id, not "default"
 
 
 @pytest.mark.parametrize(("spec", "missing"), [

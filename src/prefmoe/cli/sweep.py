@@ -96,7 +96,7 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
     times = StageTimes.from_records(record for folder in (layout.root, *map(Path, reuse))
                                     for record in load_records(folder, skip_damaged=True))
     counted: set[str] = set()  # reward models already in some cell's estimate
-    left, unknown, running, total = 0, 0, 0, 0.0
+    left, unknown, borrowed, running, total = 0, 0, 0, 0, 0.0
     for cell in cells:
         state, estimate = cell_state(layout, cell, locator), ""
         running += state == "running"
@@ -109,13 +109,14 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
             cost = cell_cost(cell.config, times, pending)
             left, total = left + 1, total + cost.seconds
             unknown += bool(cost.unknown)
-            estimate = "  " + " + ".join(([f"~{hours(cost.seconds)}"] if cost.seconds or not cost.unknown else [])
-                                         + [f"{part} ?" for part in cost.unknown])
+            borrowed += bool(cost.other_tasks)
+            estimate = "  " + cost.words()
         print(f"{state:7s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip() + estimate)
     if left:
         where = f" on {', '.join(sorted(times.machines))}" if times.machines else ""
         print(f"{left} cells to run: about {hours(total)} of one-thread cells"
               + (f", plus the stages without an estimate (`?`) of {unknown} of them" if unknown else "")
+              + (f"; {borrowed} of them estimated from other tasks' records" if borrowed else "")
               + f" (median stage times of {times.records} finished records here and in --reuse folders{where})"
               + (f"; {running} running now, not counted" if running else ""), file=sys.stderr)
 

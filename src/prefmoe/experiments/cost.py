@@ -6,11 +6,13 @@ is the sum of the stages it would still run:
 
 - its reward model (cells of a reward model, unless the shared reward folder already holds a trained one, and only
   once among the cells that share it): the median `reward` / `shared reward` seconds of the records of the same
-  model on the same task, else of that model on any task;
+  model on the same task, else of that model on the other tasks;
 - its policy (stage `all`): the median `policy` seconds of the records with the same task, algorithm (IQL or BC)
-  and number of updates, else the same task and algorithm scaled by the updates.
+  and number of updates, else the same task and algorithm scaled by the updates, else the same algorithm on the
+  other tasks scaled by the updates (the networks have one width on every task; the evaluation episodes differ).
 
-Relabeling and pools take seconds and are left out. Record times were measured under whatever load their runners
+An estimate taken from other tasks is named so (`--list` prints `policy: other tasks`). Relabeling and pools take
+seconds and are left out. Record times were measured under whatever load their runners
 had (their `timings.machine` names the machine), so an estimate is a planning number, not a benchmark.
 """
 
@@ -25,6 +27,14 @@ from typing import Any
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, policy_config
 
 REWARD_STAGES = ("reward", "shared reward")
+
+
+@dataclass(frozen=True)
+class StageEstimate:
+    """One stage's estimated seconds, and whether they come from records of other tasks only."""
+
+    seconds: float
+    other_tasks: bool = False
 
 
 @dataclass
@@ -63,22 +73,25 @@ class StageTimes:
                         times.reward[(task, model)].append(seconds)
         return times
 
-    def policy_seconds(self, task: str, algo: str, steps: int) -> float | None:
+    def policy_seconds(self, task: str, algo: str, steps: int) -> StageEstimate | None:
         """Median policy seconds of this task, algorithm and updates; else of this task and algorithm, scaled by
-        the updates; None without either."""
+        the updates; else of this algorithm on the other tasks, scaled by the updates; None without any."""
         exact = self.policy.get((task, algo, steps))
         if exact:
-            return statistics.median(exact)
+            return StageEstimate(statistics.median(exact))
         scaled = [s * steps / n for (t, a, n), secs in self.policy.items() if (t, a) == (task, algo) for s in secs]
-        return statistics.median(scaled) if scaled else None
+        if scaled:
+            return StageEstimate(statistics.median(scaled))
+        other = [s * steps / n for (_, a, n), secs in self.policy.items() if a == algo for s in secs]
+        return StageEstimate(statistics.median(other), other_tasks=True) if other else None
 
-    def reward_seconds(self, task: str, model: str) -> float | None:
-        """Median reward-model seconds of this model on this task, else on any task; None without either."""
+    def reward_seconds(self, task: str, model: str) -> StageEstimate | None:
+        """Median reward-model seconds of this model on this task, else on the other tasks; None without either."""
         exact = self.reward.get((task, model))
         if exact:
-            return statistics.median(exact)
-        anywhere = [s for (_, m), secs in self.reward.items() if m == model for s in secs]
-        return statistics.median(anywhere) if anywhere else None
+            return StageEstimate(statistics.median(exact))
+        other = [s for (_, m), secs in self.reward.items() if m == model for s in secs]
+        return StageEstimate(statistics.median(other), other_tasks=True) if other else None
 
 
 @dataclass(frozen=True)
@@ -89,19 +102,28 @@ class CellCost:
     """The sum over the stages with an estimate."""
     unknown: tuple[str, ...] = ()
     """Stages the cell runs without an estimate (`reward`, `policy`): no record of that model or task yet."""
+    other_tasks: tuple[str, ...] = ()
+    """Stages whose estimate comes from records of other tasks only."""
+
+    def words(self) -> str:
+        """The estimate as `--list` prints it: `~37 min (policy: other tasks)`, `~4 min + policy ?`."""
+        known = [f"~{hours(self.seconds)}"] if self.seconds or not self.unknown else []
+        note = f" ({', '.join(self.other_tasks)}: other tasks)" if self.other_tasks else ""
+        return " + ".join([*(k + note for k in known), *(f"{part} ?" for part in self.unknown)])
 
 
 def cell_cost(config: PipelineConfig, times: StageTimes, reward_pending: bool) -> CellCost:
     """What `config` would still run: its reward model when `reward_pending` (not trained yet, and not counted for
     another cell that shares it), its policy when its stage is `all`."""
-    parts: dict[str, float | None] = {}
+    parts: dict[str, StageEstimate | None] = {}
     if config.model not in REFERENCE_METHODS and reward_pending:
         parts["reward"] = times.reward_seconds(config.task, config.model)
     if config.stage == "all":
         policy = policy_config(config, config.task_spec())
         parts["policy"] = times.policy_seconds(config.task, policy.algo, policy.steps)
-    return CellCost(sum(s for s in parts.values() if s is not None),
-                    tuple(name for name, s in parts.items() if s is None))
+    return CellCost(sum(s.seconds for s in parts.values() if s is not None),
+                    tuple(name for name, s in parts.items() if s is None),
+                    tuple(name for name, s in parts.items() if s is not None and s.other_tasks))
 
 
 def hours(seconds: float) -> str:

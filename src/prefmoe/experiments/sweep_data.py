@@ -98,7 +98,14 @@ def cell_labels(cells: list[Cell]) -> dict[str, str]:
     words of the report's columns."""
     configs = {c.cell_id: c.config.to_dict() for c in cells}
     varying = varying_settings(list(configs.values()), ID_FIELDS)
-    return {cid: " ".join(setting_words(d["model"], [(k, d.get(k)) for k in varying])) for cid, d in configs.items()}
+    return {cid: " ".join(setting_words(d["model"], [(k, d.get(k)) for k in varying]))
+            for cid, d in ((cid, with_later_fields(d, varying)) for cid, d in configs.items())}
+
+
+def with_later_fields(config: dict[str, Any], fields: Collection[str]) -> dict[str, Any]:
+    """`config` with each of `fields` that is a later field it leaves out at the value it held before the field
+    existed (`readout` absent: `last`; `PipelineConfig.later_fields`), not at "default"."""
+    return {**{k: v for k, v in PipelineConfig.later_fields.items() if k in fields}, **config}
 
 
 @dataclass
@@ -204,8 +211,7 @@ def load_sweep(root: str | Path) -> SweepData:
     varying = varying_settings([r["config"] for r in records], NOT_COLUMNS)
     rows = []
     for rec in records:
-        # a later field left out of a config holds its earlier meaning (`readout` absent: `last`), not "default"
-        cfg = {**{k: v for k, v in PipelineConfig.later_fields.items() if k in varying}, **rec["config"]}
+        cfg = with_later_fields(rec["config"], varying)
         context = tuple((k, cfg.get(k)) for k in varying)
         row = Row(cell_id=rec["cell_id"], status=rec.get("status", "done"), config=cfg,
                   column=column_label(cfg["model"], context),
