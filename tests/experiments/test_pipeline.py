@@ -168,6 +168,21 @@ def test_a_cell_that_names_no_readout_takes_its_models_default_and_is_the_cell_t
         PipelineConfig(task="button-press", model="prefmmt", relabel_stride=10)
 
 
+def test_a_cell_that_stops_at_the_reward_model_keeps_its_id_when_the_models_default_readout_changes(monkeypatch):
+    from prefmoe.experiments.spec import cell_id, load_spec, resolve_cells
+    from prefmoe.models.prefmmt import PrefMMT
+
+    reward = PipelineConfig(task="hopper-medium-replay", model="prefmmt", seed=0, stage="reward")
+    ids = {c.cell_id for c in resolve_cells(load_spec("annotator"), {"threads": 1}) if c.config.stage == "reward"}
+    before = cell_id(reward)
+    assert "readout" not in reward.replace(readout="window", relabel_reward=None).to_dict()
+    monkeypatch.setattr(PrefMMT, "default_readout", "window")
+    assert cell_id(reward) == before == cell_id(reward.replace(readout="tiled"))  # it relabels nothing
+    assert cell_id(reward.replace(stage="all")) != cell_id(reward.replace(stage="all", readout="last"))
+    assert ids == {c.cell_id for c in resolve_cells(load_spec("annotator"), {"threads": 1})
+                   if c.config.stage == "reward"}  # the annotator sweep's finished reward cells stay its cells
+
+
 def test_a_cell_folder_without_a_readout_was_read_with_last_whatever_the_models_default_is_now(monkeypatch,
                                                                                               tmp_path):
     from prefmoe.experiments.pipeline import CellFolder

@@ -143,9 +143,15 @@ class PipelineConfig(ConfigDict):
 
     def to_dict(self) -> dict[str, Any]:
         """The fields, the readout resolved (`relabel_readout`): a cell that leaves it to the model and one that
-        names the same readout are the same run, with the same id."""
+        names the same readout are the same run, with the same id. A cell that stops at the reward model
+        (`stage` reward) relabels nothing, so how it would relabel (the later fields readout, relabel_stride and
+        relabel_reward) is not part of it: its id stays when a model's default readout changes."""
         values = super().to_dict()
         values.pop("readout", None)
+        if self.stage == "reward":
+            for name in self.later_fields:
+                values.pop(name, None)
+            return values
         if self.relabel_reward is not None and self.model in model_names() \
                 and self.relabel_reward == default_reward(self.model):
             values.pop("relabel_reward")  # the default named: the same run as the default left unset
