@@ -64,23 +64,39 @@ def test_a_sweep_without_annotator_aware_cells_has_no_such_section(tmp_path):
     assert "Annotator-aware models" not in write_report(root, plots=False)["report.md"].read_text()
 
 
-def test_experts_are_averaged_under_the_types_they_hold_not_their_index(tmp_path):
+def test_experts_are_averaged_under_the_group_of_types_they_hold_not_their_index(tmp_path):
     root = tmp_path / "sw"
-    # seed 0 puts types 0+1 on expert 0 and type 2 on expert 1; seed 1 the other way round; seed 2 leaves type 2
-    # with the others and expert 1 empty
+    # types 0 and 1 form one group (the labels cannot tell them apart); seed 0 puts them on expert 0 and type 2 on
+    # expert 1; seed 1 the other way round; seed 2 all three on expert 0 (two thirds of the group) and expert 1 empty
     layouts = {0: ([0, 0, 1], {"expert-0": 0.9, "expert-1": 0.3}), 1: ([1, 1, 0], {"expert-0": 0.4, "expert-1": 0.8}),
                2: ([0, 0, 0], {"expert-0": 0.7, "expert-1": 0.5})}
     for seed, (experts, gt) in layouts.items():
         annotators = [{"id": i, "type": i, "expert": e} for i, e in enumerate(experts)]  # annotator i has type i
-        block = {"annotators": annotators, "population": [0.6, 0.4],
+        block = {"annotators": annotators, "population": [0.6, 0.4], "type_groups": [0, 0, 1],
                  "rewards": {"population": {"gt_accuracy": 0.9}, **{k: {"gt_accuracy": v} for k, v in gt.items()}}}
         rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, reward=_reward(0.8, 0.9, block))
         write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     (row,) = annotator_rows(load_sweep(root))
-    assert row.reward_gt_accuracy == pytest.approx({"population": 0.9, "no annotator": 0.5, "types 0+1": 0.85,
-                                                    "types 0+1+2": 0.7, "types 2": 0.35})
-    assert row.reward_seeds == {"population": 3, "no annotator": 1, "types 0+1": 2, "types 0+1+2": 1, "types 2": 2}
-    assert "types 0+1 85.0 (2 of 3 seeds)" in "\n".join(annotator_markdown([row]))
+    assert row.reward_gt_accuracy == pytest.approx({"population": 0.9, "no annotator": 0.5, "types 0+1": 0.8,
+                                                    "types 2": 0.35})
+    assert row.reward_seeds == {"population": 3, "no annotator": 1, "types 0+1": 3, "types 2": 2}
+    assert "types 2 35.0 (2 of 3 seeds)" in "\n".join(annotator_markdown([row]))
+
+
+def test_an_expert_no_group_of_types_holds_two_thirds_of_is_mixed():
+    def block(types: list[int], groups: list[int] | None = None) -> dict:
+        out = {"annotators": [{"id": i, "type": t, "expert": 0} for i, t in enumerate(types)],
+               "rewards": {"expert-0": {}}}
+        return out if groups is None else {**out, "type_groups": groups}
+
+    assert expert_names(block([0, 1, 2])) == {"expert-0": "mixed"}  # each type its own group: a third each
+    assert expert_names(block([0, 0, 1])) == {"expert-0": "types 0"}
+    assert expert_names(block([0, 1, 2], [0, 0, 1])) == {"expert-0": "types 0+1"}
+    assert expert_names(block([4, 4, 5, 0, 3, 3], [0, 1, 2, 3, 0, 0])) == {"expert-0": "types 0+4+5"}  # 4 of 6
+    assert expert_names(block([4, 5, 3, 3, 3, 1], [0, 1, 2, 3, 0, 0])) == {"expert-0": "mixed"}  # 3 of 6 at most
+    two = {"annotators": [{"id": 0, "type": 0, "expert": 0}, {"id": 1, "type": 0, "expert": 1}],
+           "population": [0.2, 0.8], "rewards": {"expert-0": {}, "expert-1": {}}}
+    assert expert_names(two) == {"expert-1": "types 0", "expert-0": "types 0 #2"}  # #2: the smaller by weight
 
 
 def test_without_types_experts_are_named_by_their_population_rank():

@@ -14,14 +14,16 @@ A row is one reward model per seed: cells that differ only after the reward mode
 the stage) train the same one, so they count once and their settings are not part of the row's.
 
 An expert's index means nothing across seeds (any permutation of the experts is the same model), so experts are
-averaged under a name that does: the latent types of the annotators it holds (`types 0+4+5`, on a simulated crowd),
-else its rank by population weight (`rank 1` the largest). A name held in fewer seeds than the row's says so.
+averaged under a name that does: on a simulated crowd, the group of latent types that holds at least two thirds of
+its annotators (`types 0+4+5`: types whose criteria the labels cannot tell apart form one group, `type_groups`;
+`mixed` where no group does), else its rank by population weight (`rank 1` the largest). A name held in fewer seeds
+than the row's says so.
 """
 
 from __future__ import annotations
 
 import functools
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -106,8 +108,9 @@ def annotator_markdown(rows: list[AnnotatorRow]) -> list[str]:
         "seeds above the permutation null's 95th percentile) and the most it can reach on the pool (the AMI of "
         "a model that recovers exactly the groups of types whose noiseless criteria prefer alike on 98% of the "
         "pairs or more: types the labels cannot tell apart), the share of annotators with a membership of "
-        "0.9 or more, and the task-reward accuracy of each relabeling reward (an expert named by the latent types "
-        "of the annotators it holds, or by its rank in population weight: its index differs between seeds). "
+        "0.9 or more, and the task-reward accuracy of each relabeling reward (an expert named by the group of "
+        "latent types that holds two thirds of its annotators or more, `mixed` where none does, or by its rank in "
+        "population weight: its index differs between seeds). "
         "Means over seeds, in %.",
         ["task", "setting", "model", "seeds", "val accuracy", "Bayes ceiling", "gap closed", "population mixture",
          "AMI with type", "AMI ceiling", "above null", "confident", "task-reward accuracy"], body)
@@ -150,25 +153,42 @@ def _reward_order(name: str) -> tuple[int, str]:
     return (SHARED_REWARDS.index(name) if name in SHARED_REWARDS else len(SHARED_REWARDS), name)
 
 
+PURE_SHARE = 2 / 3
+"""The share of an expert's annotators one group of types must hold for the expert to bear that group's name."""
+
+
 def expert_names(block: dict[str, Any]) -> dict[str, str]:
-    """`expert-k` -> a name meaning the same expert in every seed: the latent types of the annotators whose argmax
-    membership it is (`types 0+4+5`; `no annotator` for one that holds none), or where some annotator's type is
-    unknown (-1: a crowd file) its rank by population weight (`rank 1` is the largest). A name two experts of one
-    seed share gets `#2`, `#3`, ..."""
+    """`expert-k` -> a name meaning the same expert in every seed: the group of latent types (`type_groups`: types
+    the labels cannot tell apart share a group; each type its own without it) that holds at least PURE_SHARE of the
+    annotators whose argmax membership it is (`types 0+4+5`; `mixed` where no group does, `no annotator` for one
+    that holds none), or where some annotator's type is unknown (-1: a crowd file) its rank by population weight
+    (`rank 1` is the largest). Where experts of one seed share a name, the second largest by population weight gets
+    `#2`, the third `#3`, ..."""
     experts = sorted((k for k in block.get("rewards", {}) if k.startswith("expert-")), key=lambda k: int(k[7:]))
     annotators = block.get("annotators") or []
     typed = bool(annotators) and all(a.get("type", -1) >= 0 for a in annotators)  # -1: no latent type known
+    weights = block.get("population") or []
+    by_weight = sorted(experts, key=lambda k: -weights[int(k[7:])] if int(k[7:]) < len(weights) else 0.0)
     names: dict[str, str] = {}
     if typed:
+        groups = list(block.get("type_groups") or [])  # type -> its group
+
+        def group(t: int) -> tuple[int, ...]:
+            """The types of t's group, sorted."""
+            return tuple(u for u, g in enumerate(groups) if g == groups[t]) if t < len(groups) else (t,)
+
         for key in experts:
-            types = sorted({int(a["type"]) for a in annotators if a.get("expert") == int(key[7:])})
-            names[key] = "types " + "+".join(map(str, types)) if types else "no annotator"
+            held = Counter(group(int(a["type"])) for a in annotators if a.get("expert") == int(key[7:]))
+            if not held:
+                names[key] = "no annotator"
+                continue
+            top, n = max(held.items(), key=lambda kv: (kv[1], [-t for t in kv[0]]))
+            pure = n >= PURE_SHARE * sum(held.values()) - 1e-9
+            names[key] = "types " + "+".join(map(str, top)) if pure else "mixed"
     else:
-        weights = block.get("population") or []
-        order = sorted(experts, key=lambda k: -weights[int(k[7:])] if int(k[7:]) < len(weights) else 0.0)
-        names = {key: f"rank {i + 1}" for i, key in enumerate(order)}
+        names = {key: f"rank {i + 1}" for i, key in enumerate(by_weight)}
     seen: dict[str, int] = defaultdict(int)
-    for key in experts:
+    for key in by_weight:
         seen[names[key]] += 1
         if seen[names[key]] > 1:
             names[key] = f"{names[key]} #{seen[names[key]]}"
