@@ -94,6 +94,7 @@ def test_an_expert_no_group_of_types_holds_two_thirds_of_is_mixed():
     assert expert_names(block([0, 1, 2], [0, 0, 1])) == {"expert-0": "types 0+1"}
     assert expert_names(block([4, 4, 5, 0, 3, 3], [0, 1, 2, 3, 0, 0])) == {"expert-0": "types 0+4+5"}  # 4 of 6
     assert expert_names(block([4, 5, 3, 3, 3, 1], [0, 1, 2, 3, 0, 0])) == {"expert-0": "mixed"}  # 3 of 6 at most
+    assert expert_names(block([7, 7, 0], [0, 0])) == {"expert-0": "types 7"}  # a type beyond type_groups: its own
     two = {"annotators": [{"id": 0, "type": 0, "expert": 0}, {"id": 1, "type": 0, "expert": 1}],
            "population": [0.2, 0.8], "rewards": {"expert-0": {}, "expert-1": {}}}
     assert expert_names(two) == {"expert-1": "types 0", "expert-0": "types 0 #2"}  # #2: the smaller by weight

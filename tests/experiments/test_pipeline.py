@@ -183,6 +183,30 @@ def test_a_cell_that_stops_at_the_reward_model_keeps_its_id_when_the_models_defa
                    if c.config.stage == "reward"}  # the annotator sweep's finished reward cells stay its cells
 
 
+def test_every_committed_sweep_record_is_the_cell_its_id_names():
+    """The sweeps' committed records (docs/results/*/results) are found again by a fresh clone only while their
+    configs still hash to their ids: a change to `to_dict` that moves an id would rerun finished cells."""
+    from prefmoe.experiments.spec import cell_id
+
+    records = sorted((Path(__file__).parents[2] / "docs" / "results").glob("*/results/*.json"))
+    assert len(records) >= 100
+    for path in records:
+        record = json.loads(path.read_text())
+        config = PipelineConfig.from_dict(record["config"])
+        assert cell_id(config) == record["cell_id"] == path.stem, path
+        assert config.to_dict() == record["config"], path  # what a resumed cell compares with its config.json
+
+
+def test_a_reward_stage_config_keeps_how_it_was_set_to_relabel_when_replaced():
+    reward = PipelineConfig(task="button-press", model="prefmoe-annotator", stage="reward", readout="window",
+                            relabel_reward="majority")
+    assert not {"readout", "relabel_reward"} & set(reward.to_dict())
+    full = reward.replace(stage="all")
+    assert (full.readout, full.relabel_reward) == ("window", "majority")
+    assert set(PipelineConfig.relabel_fields) <= set(PipelineConfig.later_fields) & set(
+        PipelineConfig.post_reward_fields)  # only fields earlier ids never held, and none the reward model uses
+
+
 def test_a_cell_folder_without_a_readout_was_read_with_last_whatever_the_models_default_is_now(monkeypatch,
                                                                                               tmp_path):
     from prefmoe.experiments.pipeline import CellFolder

@@ -105,6 +105,9 @@ def test_cell_labels_use_the_report_columns_words_and_leave_out_what_means_nothi
     assert {"crowd=10", "crowd=100", "readout=window"} <= words["prefmoe"]
     assert {"relabel_reward=majority", "relabel_reward=default"} <= words["prefmoe-annotator"]
     assert not any(w.startswith(("readout=", "relabel_reward=")) for w in words["mr"])  # MR reads no window
+    reward_words = {w for c in cells if c.config.stage == "reward" for w in labels[c.cell_id].split()}
+    assert "stage=reward" in reward_words and not any(w.startswith(("readout=", "relabel_reward="))
+                                                      for w in reward_words)  # a reward cell relabels nothing
     readout = resolve_cells(load_spec("readout"), {"threads": 1, "device": "cpu"})
     readout_labels = cell_labels(readout)
     pt = {readout_labels[c.cell_id] for c in readout if c.config.model == "pt"}

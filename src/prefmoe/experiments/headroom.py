@@ -22,6 +22,7 @@ from scipy import stats
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
 from prefmoe.experiments.report_tables import markdown_section, number
+from prefmoe.experiments.statistics import paired
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -86,11 +87,10 @@ def paired_headroom(methods: dict[str, list[Row]]) -> Estimate | None:
     scores = {m: by_seed for m, by_seed in scores.items() if by_seed}
     if ORACLE not in scores or len(scores) < 2:
         return None
-    seeds = sorted(set.intersection(*(set(s) for s in scores.values())))
-    if len(seeds) < 2:
-        return None
-    h = np.array([scores[ORACLE][s] - max(scores[m][s] for m in scores if m != ORACLE) for s in seeds])
-    return _t_estimate(h, 0)
+    floors = [by_seed for m, by_seed in scores.items() if m != ORACLE]
+    floor = {s: max(f[s] for f in floors) for s in set.intersection(*(set(f) for f in floors))}
+    h = paired(scores[ORACLE], floor)
+    return _t_estimate(h.diffs, 0) if h.n >= 2 else None
 
 
 def _ranking_qualifier(row: HeadroomRow) -> str:

@@ -128,6 +128,9 @@ class PipelineConfig(ConfigDict):
     post_reward_fields: ClassVar[tuple[str, ...]] = ("stage", "readout", "relabel_stride", "policy_steps",
                                                      "relabel_reward")
     """Fields that act after the reward model's metrics: cells differing only in them share one reward model."""
+    relabel_fields: ClassVar[tuple[str, ...]] = ("readout", "relabel_stride", "relabel_reward")
+    """How a cell relabels (later fields that act after the reward model). A cell that stops at the reward model
+    relabels nothing: its config and id leave them out (`to_dict`) and its labels name none of them."""
 
     choices: ClassVar[dict[str, Any]] = {"model": lambda: [*model_names(), *REFERENCE_METHODS],
                                          "preset": IQL_PRESETS, "crowd": CROWD_PRESETS,
@@ -144,12 +147,12 @@ class PipelineConfig(ConfigDict):
     def to_dict(self) -> dict[str, Any]:
         """The fields, the readout resolved (`relabel_readout`): a cell that leaves it to the model and one that
         names the same readout are the same run, with the same id. A cell that stops at the reward model
-        (`stage` reward) relabels nothing, so how it would relabel (the later fields readout, relabel_stride and
-        relabel_reward) is not part of it: its id stays when a model's default readout changes."""
+        (`stage` reward) relabels nothing, so how it would relabel (`relabel_fields`) is not part of it: its id
+        stays when a model's default readout changes."""
         values = super().to_dict()
         values.pop("readout", None)
         if self.stage == "reward":
-            for name in self.later_fields:
+            for name in self.relabel_fields:
                 values.pop(name, None)
             return values
         if self.relabel_reward is not None and self.model in model_names() \
@@ -159,10 +162,10 @@ class PipelineConfig(ConfigDict):
         return values if readout == self.later_fields["readout"] else {**values, "readout": readout}
 
     def replace(self, **overrides: Any) -> PipelineConfig:
-        """ConfigDict.replace, a readout left to the model staying so (the new model's default, not the old one's)."""
-        out = super().replace(**overrides)
-        keep = self.readout is None and overrides.get("readout") is None
-        return dataclasses.replace(out, readout=None) if keep else out
+        """A copy with the non-None overrides applied, over every field as set rather than over `to_dict`: a readout
+        left to the model stays so (the new model's default, not the old one's), and a stage=reward config keeps
+        its relabel fields (`replace(stage="all")` relabels as it was set to)."""
+        return self.from_dict({**dataclasses.asdict(self), **{k: v for k, v in overrides.items() if v is not None}})
 
     def validate(self) -> None:
         get_task(self.task)

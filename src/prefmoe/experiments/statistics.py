@@ -35,7 +35,8 @@ class Paired:
 
     @property
     def mean(self) -> float:
-        return float(self.diffs.mean())
+        """The mean difference; NaN without a matched run."""
+        return float(self.diffs.mean()) if self.n else float("nan")
 
     @property
     def ci(self) -> tuple[float, float] | None:
@@ -44,7 +45,9 @@ class Paired:
 
 
 def paired(a: Mapping[Hashable, float], b: Mapping[Hashable, float]) -> Paired:
-    """a - b over the keys both have (a seed, or a (task, seed)): the one pairing of runs every report uses."""
+    """a - b over the keys both have (a seed, or a (task, seed)): how every report pairs runs. Sorted keys put
+    seed 10 after seed 2 (the rows' file-name order put it before: an interval of a sweep with seeds of two digits
+    can differ from one computed before 2026-12-18 in the resampling, not in the differences)."""
     keys = tuple(sorted(a.keys() & b.keys()))
     return Paired(keys, np.array([a[k] - b[k] for k in keys], dtype=np.float64))
 

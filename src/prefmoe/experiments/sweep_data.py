@@ -71,18 +71,20 @@ def fmt_value(v: Any) -> str:
     return "default" if v is None else (f"{v:g}" if isinstance(v, float) else str(v))
 
 
-def setting_words(model: str, settings: Sequence[tuple[str, Any]]) -> list[str]:
+def setting_words(model: str, settings: Sequence[tuple[str, Any]], stage: str | None = None) -> list[str]:
     """`settings` as `short=value` words (`K=2`, `crowd=100`, `readout=default`), less the settings that mean nothing
-    for `model`, and the settings that act after the reward model in a cell that stops at it (`stage=reward`): how
-    a report's column and `prefmoe bench --list` both name what sets a cell apart."""
-    unused = set(PipelineConfig.post_reward_fields) - {"stage"} if dict(settings).get("stage") == "reward" else set()
+    for `model`, and, for a cell that stops at the reward model (`stage`, else the settings' own, is `reward`), how
+    it would relabel (`PipelineConfig.relabel_fields`, which its id leaves out too): how a report's column and
+    `prefmoe bench --list` both name what sets a cell apart."""
+    stage = stage or dict(settings).get("stage")
+    unused = set(PipelineConfig.relabel_fields) if stage == "reward" else set()
     return [f"{SHORT_NAMES.get(k, k)}={fmt_value(v)}" for k, v in settings
             if not meaningless(k, model) and k not in unused]
 
 
-def column_label(model: str, settings: Sequence[tuple[str, Any]]) -> str:
+def column_label(model: str, settings: Sequence[tuple[str, Any]], stage: str | None = None) -> str:
     """`model` and its `settings`' words: a report's column (`prefmoe K=2 readout=window`)."""
-    return " ".join([model, *setting_words(model, settings)])
+    return " ".join([model, *setting_words(model, settings, stage)])
 
 
 def varying_settings(configs: Sequence[dict[str, Any]], fixed: Collection[str]) -> list[str]:
@@ -98,7 +100,7 @@ def cell_labels(cells: list[Cell]) -> dict[str, str]:
     words of the report's columns."""
     configs = {c.cell_id: c.config.to_dict() for c in cells}
     varying = varying_settings(list(configs.values()), ID_FIELDS)
-    return {cid: " ".join(setting_words(d["model"], [(k, d.get(k)) for k in varying]))
+    return {cid: " ".join(setting_words(d["model"], [(k, d.get(k)) for k in varying], d.get("stage")))
             for cid, d in ((cid, with_later_fields(d, varying)) for cid, d in configs.items())}
 
 
@@ -214,7 +216,7 @@ def load_sweep(root: str | Path) -> SweepData:
         cfg = with_later_fields(rec["config"], varying)
         context = tuple((k, cfg.get(k)) for k in varying)
         row = Row(cell_id=rec["cell_id"], status=rec.get("status", "done"), config=cfg,
-                  column=column_label(cfg["model"], context),
+                  column=column_label(cfg["model"], context, cfg.get("stage")),
                   context=tuple((k, v) for k, v in context if k not in MODEL_FIELDS),
                   reason=rec.get("reason") or rec.get("error") or "")
         result = rec.get("result") or {}
