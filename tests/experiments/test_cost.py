@@ -24,7 +24,7 @@ def _record(task: str, model: str, seed: int, stages: dict[str, float], algo: st
             "timings": {"machine": "AMD EPYC, 2 cores", "stages": {k: {"seconds": v} for k, v in stages.items()}}}
 
 
-def test_stage_times_take_medians_scale_by_updates_and_fall_back_to_the_model_on_other_tasks() -> None:
+def test_stage_times_take_medians_scale_by_updates_and_fall_back_to_other_tasks_then_to_the_base_model() -> None:
     times = StageTimes.from_records([
         _record("button-press", "oracle", 0, {"policy": 1000.0}),
         _record("button-press", "oracle", 1, {"policy": 3000.0}),
@@ -39,10 +39,14 @@ def test_stage_times_take_medians_scale_by_updates_and_fall_back_to_the_model_on
     assert times.policy_seconds("button-press", "iql", 100_000) == StageEstimate(2200.0)  # median of 5 records
     assert times.policy_seconds("button-press", "bc", 100_000) == StageEstimate(500.0)
     assert times.policy_seconds("button-press", "iql", 300_000) == StageEstimate(3 * 2200.0)  # scaled by updates
-    assert times.policy_seconds("window-close", "iql", 50_000) == StageEstimate(1100.0, other_tasks=True)
+    assert times.policy_seconds("window-close", "iql", 50_000) == StageEstimate(1100.0, "other tasks")
     assert times.policy_seconds("window-close", "awac", 100_000) is None
     assert times.reward_seconds("button-press", "pt") == StageEstimate(270.0)  # seed 0's model once: 240, 300
-    assert times.reward_seconds("button-press", "prefmoe") == StageEstimate(900.0, other_tasks=True)
+    assert times.reward_seconds("button-press", "prefmoe") == StageEstimate(900.0, "other tasks")
+    # a router variant without records of its own: the model it derives from (PrefMoE), here on another task
+    assert times.reward_seconds("button-press", "prefmoe-router-stats") == StageEstimate(900.0,
+                                                                                        "prefmoe's, other tasks")
+    assert times.reward_seconds("window-close", "prefmoe-uniform") == StageEstimate(900.0, "prefmoe's")
     assert times.reward_seconds("button-press", "mr") is None
 
 
@@ -57,7 +61,8 @@ def test_cell_cost_counts_the_reward_model_once_and_names_the_stages_without_an_
     oracle = PipelineConfig(task="button-press", model="oracle", preset="cpu", seed=2)
     assert cell_cost(oracle, times, reward_pending=True).seconds == 1800.0  # a reference method has no reward model
     borrowed = cell_cost(PipelineConfig(task="window-close", model="mr", preset="cpu"), times, reward_pending=True)
-    assert (borrowed.seconds, borrowed.unknown, borrowed.other_tasks) == (1800.0, ("reward",), ("policy",))
+    assert (borrowed.seconds, borrowed.unknown) == (1800.0, ("reward",))
+    assert borrowed.borrowed == (("policy", "other tasks"),)
     assert borrowed.words() == "~30 min (policy: other tasks) + reward ?"
     nothing = cell_cost(PipelineConfig(task="window-close", model="mr", preset="cpu"), StageTimes(), True)
     assert (nothing.seconds, nothing.unknown, nothing.words()) == (0.0, ("reward", "policy"), "reward ? + policy ?")

@@ -21,3 +21,12 @@ def test_registered_factory_is_built_by_name(monkeypatch: pytest.MonkeyPatch) ->
     register_model("tmp-mr")(MR)
     model = build_model("tmp-mr", TINY, OBS_DIM, ACT_DIM)
     assert isinstance(model, MR) and model.markovian and (model.obs_dim, model.act_dim) == (OBS_DIM, ACT_DIM)
+
+
+def test_a_model_derived_from_a_registered_one_names_it_as_its_base() -> None:
+    from prefmoe.models.registry import base_model
+
+    assert base_model("prefmoe-router-stats-sharp") == "prefmoe" and base_model("prefmoe-uniform") == "prefmoe"
+    assert base_model("mr") is None and base_model("prefmoe") is None
+    with pytest.raises(PrefMoEError, match="prefmoe"):
+        base_model("prefmoe-router-nothing")

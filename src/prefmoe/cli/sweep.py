@@ -109,14 +109,14 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
             cost = cell_cost(cell.config, times, pending)
             left, total = left + 1, total + cost.seconds
             unknown += bool(cost.unknown)
-            borrowed += bool(cost.other_tasks)
+            borrowed += bool(cost.borrowed)
             estimate = "  " + cost.words()
         print(f"{state:7s} {cell.cell_id}  {labels[cell.cell_id]}".rstrip() + estimate)
     if left:
         where = f" on {', '.join(sorted(times.machines))}" if times.machines else ""
         print(f"{left} cells to run: about {hours(total)} of one-thread cells"
               + (f", plus the stages without an estimate (`?`) of {unknown} of them" if unknown else "")
-              + (f"; {borrowed} of them estimated from other tasks' records" if borrowed else "")
+              + (f"; {borrowed} of them estimated from other tasks' or models' records" if borrowed else "")
               + f" (median stage times of {times.records} finished records here and in --reuse folders{where})"
               + (f"; {running} running now, not counted" if running else ""), file=sys.stderr)
 

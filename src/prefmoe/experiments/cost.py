@@ -6,12 +6,14 @@ is the sum of the stages it would still run:
 
 - its reward model (cells of a reward model, unless the shared reward folder already holds a trained one, and only
   once among the cells that share it): the median `reward` / `shared reward` seconds of the records of the same
-  model on the same task, else of that model on the other tasks;
+  model on the same task, else of that model on the other tasks, else the same of the registered model it derives
+  from (`prefmoe` for a router variant: `models.registry.base_model`);
 - its policy (stage `all`): the median `policy` seconds of the records with the same task, algorithm (IQL or BC)
   and number of updates, else the same task and algorithm scaled by the updates, else the same algorithm on the
   other tasks scaled by the updates (the networks have one width on every task; the evaluation episodes differ).
 
-An estimate taken from other tasks is named so (`--list` prints `policy: other tasks`). Relabeling and pools take
+An estimate taken from other tasks or from another model is named so (`--list` prints `policy: other tasks`,
+`reward: prefmoe's`). Relabeling and pools take
 seconds and are left out. Record times were measured under whatever load their runners
 had (their `timings.machine` names the machine), so an estimate is a planning number, not a benchmark.
 """
@@ -25,16 +27,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig, policy_config
+from prefmoe.models.registry import base_model, model_names
 
 REWARD_STAGES = ("reward", "shared reward")
 
 
 @dataclass(frozen=True)
 class StageEstimate:
-    """One stage's estimated seconds, and whether they come from records of other tasks only."""
+    """One stage's estimated seconds, and where they come from when not from this stage's own records."""
 
     seconds: float
-    other_tasks: bool = False
+    borrowed: str = ""
+    """`other tasks`, `prefmoe's` (the base model's records), `prefmoe's, other tasks`; empty for its own."""
 
 
 @dataclass
@@ -83,15 +87,22 @@ class StageTimes:
         if scaled:
             return StageEstimate(statistics.median(scaled))
         other = [s * steps / n for (_, a, n), secs in self.policy.items() if a == algo for s in secs]
-        return StageEstimate(statistics.median(other), other_tasks=True) if other else None
+        return StageEstimate(statistics.median(other), "other tasks") if other else None
 
     def reward_seconds(self, task: str, model: str) -> StageEstimate | None:
-        """Median reward-model seconds of this model on this task, else on the other tasks; None without either."""
-        exact = self.reward.get((task, model))
-        if exact:
-            return StageEstimate(statistics.median(exact))
-        other = [s for (_, m), secs in self.reward.items() if m == model for s in secs]
-        return StageEstimate(statistics.median(other), other_tasks=True) if other else None
+        """Median reward-model seconds of this model on this task, else on the other tasks, else the same of the
+        registered model it derives from (and so on up); None without any."""
+        whose = ""
+        while model is not None:
+            exact = self.reward.get((task, model))
+            if exact:
+                return StageEstimate(statistics.median(exact), whose.removesuffix(", "))
+            other = [s for (_, m), secs in self.reward.items() if m == model for s in secs]
+            if other:
+                return StageEstimate(statistics.median(other), whose + "other tasks")
+            model = base_model(model) if model in model_names() else None
+            whose = f"{model}'s, " if model else whose
+        return None
 
 
 @dataclass(frozen=True)
@@ -102,13 +113,13 @@ class CellCost:
     """The sum over the stages with an estimate."""
     unknown: tuple[str, ...] = ()
     """Stages the cell runs without an estimate (`reward`, `policy`): no record of that model or task yet."""
-    other_tasks: tuple[str, ...] = ()
-    """Stages whose estimate comes from records of other tasks only."""
+    borrowed: tuple[tuple[str, str], ...] = ()
+    """(stage, where from) of the stages estimated from other tasks' or another model's records."""
 
     def words(self) -> str:
         """The estimate as `--list` prints it: `~37 min (policy: other tasks)`, `~4 min + policy ?`."""
         known = [f"~{hours(self.seconds)}"] if self.seconds or not self.unknown else []
-        note = f" ({', '.join(self.other_tasks)}: other tasks)" if self.other_tasks else ""
+        note = f" ({'; '.join(f'{stage}: {source}' for stage, source in self.borrowed)})" if self.borrowed else ""
         return " + ".join([*(k + note for k in known), *(f"{part} ?" for part in self.unknown)])
 
 
@@ -123,7 +134,7 @@ def cell_cost(config: PipelineConfig, times: StageTimes, reward_pending: bool) -
         parts["policy"] = times.policy_seconds(config.task, policy.algo, policy.steps)
     return CellCost(sum(s.seconds for s in parts.values() if s is not None),
                     tuple(name for name, s in parts.items() if s is None),
-                    tuple(name for name, s in parts.items() if s is not None and s.other_tasks))
+                    tuple((name, s.borrowed) for name, s in parts.items() if s is not None and s.borrowed))
 
 
 def hours(seconds: float) -> str:

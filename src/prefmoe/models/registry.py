@@ -29,6 +29,14 @@ def check_model(name: str) -> None:
         raise unknown_name("reward model", name, names)
 
 
+def base_model(name: str) -> str | None:
+    """The registered name of the nearest registered class that `name`'s class derives from (`prefmoe` for a
+    router variant or prefmoe-uniform); None for a model no registered model is the base of."""
+    check_model(name)
+    by_class = {cls: registered for registered, cls in MODELS.items() if registered != name}
+    return next((by_class[cls] for cls in MODELS[name].__mro__[1:] if cls in by_class), None)
+
+
 def build_model(name: str, config: ModelConfig, obs_dim: int, act_dim: int) -> RewardModel:
     """The registered model `name` for observations of obs_dim and actions of act_dim; unknown names raise."""
     check_model(name)
