@@ -37,6 +37,20 @@ def test_main_table_has_mean_std_over_seeds_bold_best_method_and_domain_averages
     assert md.index("| mr |") < md.index("prefmoe") < md.index("oracle")
 
 
+def test_cells_that_stop_at_the_reward_model_stay_out_of_a_policy_sweeps_main_table(tmp_path):
+    root = write_table_sweep(tmp_path / "sw")
+    for seed in range(3):  # reward-stage cells of another task and another model beside the policy cells
+        for model in ("pt", "mr"):
+            rec = _record("halfcheetah-medium-replay", model, seed, None)
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    table = main_table(load_sweep(root))
+    assert "halfcheetah-medium-replay" not in table.tasks and not any(c.startswith("pt") for c in table.columns)
+    prefmoe = next(c for c in table.columns if c.split()[0] == "prefmoe")  # `prefmoe stage=all`: stage varies
+    assert table.reward_only == 6 and table.averages[("metaworld", prefmoe)].mean == 51.0
+    md = write_report(root, plots=False)["report.md"].read_text()
+    assert "the 6 cells that stop at the reward model are in the reward-model tables" in md
+
+
 def test_missing_cells_are_marked_with_their_reason(tmp_path):
     data = load_sweep(write_table_sweep(tmp_path))
     table = main_table(data)

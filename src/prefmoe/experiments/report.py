@@ -57,7 +57,9 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     written: dict[str, Path] = {}
     spec_name = data.spec.get("name", data.root.name)
     caption = (f"{spec_name}: {data.metric_name}, mean ± std over seeds; bold: best method per task "
-               f"(oracle, zero and BC are references)")
+               f"(oracle, zero and BC are references)"
+               + (f"; the {table.reward_only} cells that stop at the reward model are in the reward-model tables"
+                  if table.reward_only else ""))
     write_text(out / "table.tex", table_latex(table, caption))
     write_text(out / "table.csv", table_csv(table))
     write_text(out / "cells.csv", cells_csv(data))

@@ -53,16 +53,22 @@ class MainTable:
     reference: dict[str, tuple[float, float]]
     """task -> the paper's PrefMoE mean and std (empty for ablation sweeps)."""
     stage: str = "all"
+    reward_only: int = 0
+    """Cells left out: they stop at the reward model in a sweep of policy scores."""
 
     def domain_title(self, domain: str) -> str:
         return f"{DOMAIN_NAMES[domain]} ({DOMAIN_METRICS[domain]})" if self.stage == "all" else DOMAIN_NAMES[domain]
 
 
 def main_table(data: SweepData) -> MainTable:
-    """Mean +- std over seeds per (task, column), best method per task, per-domain averages."""
-    columns, tasks = data.columns(), data.tasks()
+    """Mean +- std over seeds per (task, column), best method per task, per-domain averages. In a sweep of policy
+    scores, the cells that stop at the reward model (stage reward) have none: they stay out of this table (the
+    reward-model tables hold them)."""
+    scored_rows = [r for r in data.rows if data.stage == "reward" or r.config.get("stage") != "reward"]
+    columns = [c for c in data.columns() if c in {r.column for r in scored_rows}]
+    tasks = [t for t in data.tasks() if t in {r.task for r in scored_rows}]
     by_cell: dict[tuple[str, str], list[Row]] = defaultdict(list)
-    for row in data.rows:
+    for row in scored_rows:
         by_cell[(row.task, row.column)].append(row)
     cells: dict[tuple[str, str], TableCell] = {}
     notes: dict[str, str] = {}
@@ -95,7 +101,7 @@ def main_table(data: SweepData) -> MainTable:
         average_tasks[domain] = common
         for column in columns:
             per_seed: dict[int, list[float]] = defaultdict(list)
-            for row in data.rows:
+            for row in scored_rows:
                 if row.column == column and row.task in common and row.score is not None:
                     per_seed[row.seed].append(row.score)
             full = [float(np.mean(v)) for v in per_seed.values() if len(v) == len(common)]
@@ -113,7 +119,8 @@ def main_table(data: SweepData) -> MainTable:
             ref = published(task, PREFMOE)
             if ref is not None:
                 reference[task] = ref
-    return MainTable(columns, tasks, cells, averages, average_tasks, notes, reference, data.stage)
+    return MainTable(columns, tasks, cells, averages, average_tasks, notes, reference, data.stage,
+                     len(data.rows) - len(scored_rows))
 
 
 def _cell_text(cell: TableCell | None, bold: tuple[str, str] = ("**", "**"), pm: str = " ± ") -> str:
