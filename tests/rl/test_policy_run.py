@@ -105,6 +105,17 @@ def test_task_comes_from_metadata_file_name_or_env_id(hopper_dataset: OfflineDat
     assert dataset_task(hopper_dataset, "walker2d-medium").name == "walker2d-medium"
 
 
+def test_an_env_id_several_tasks_share_is_refused_rather_than_guessed(hopper_dataset: OfflineDataset) -> None:
+    import dataclasses
+
+    unnamed = dataclasses.replace(hopper_dataset.with_rewards(hopper_dataset.rewards, {"task": None}),
+                                  source="/tmp/relabeled.hdf5")  # neither metadata nor file name names the task
+    with pytest.raises(PrefMoEError, match=r"Hopper-v5.*several tasks.*hopper-medium-replay.*pass --task"):
+        dataset_task(unnamed)
+    metaworld = dataclasses.replace(unnamed, metadata={**unnamed.metadata, "env_id": "button-press-v3"})
+    assert dataset_task(metaworld).name == "button-press"  # a MetaWorld env id names its task
+
+
 def test_a_tasks_settings_at_a_preset_sit_between_the_preset_and_the_runs_own(monkeypatch) -> None:
     from prefmoe.rl import config as rl_config
 

@@ -31,6 +31,7 @@ from tqdm import tqdm
 from prefmoe.atomic import read_json, write_json
 from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoint
 from prefmoe.data.dataset import OfflineDataset
+from prefmoe.data.summary import infer_task
 from prefmoe.device import resolve_device
 from prefmoe.envs.tasks import TASKS, TaskSpec, get_task
 from prefmoe.errors import PrefMoEError
@@ -89,24 +90,24 @@ class PolicyResult(ResultDict):
 
 
 def dataset_task(dataset: OfflineDataset, task: str | None = None) -> TaskSpec:
-    """The task of a dataset: `task` if given, else metadata `task`, the file's name, or metadata `env_id`.
+    """The task of a dataset: `task` if given, else `data.summary.infer_task` (metadata `task`, the file's name,
+    plain or cache-keyed, or an env id that names a task), else the one task of the dataset's env id.
 
-    An env id shared by several tasks (Hopper-v5) picks the first registered one; they share the reference
-    scores, horizon and IQL defaults, so the choice does not change training or scores.
+    An env id shared by several tasks (Hopper-v5: medium-replay and medium-expert) is refused rather than guessed:
+    their IQL settings differ (`rl.config.TASK_SETTINGS`), so the wrong one would change the policy's training.
     """
     if task is not None:
         return get_task(task)
-    candidates = [dataset.metadata.get("task"), Path(dataset.source).stem, dataset.env_id]
-    for name in candidates:
-        if not name:
-            continue
-        try:
-            return get_task(str(name))
-        except PrefMoEError:
-            pass
-    for spec in TASKS.values():
-        if dataset.env_id and spec.env_id.lower() == dataset.env_id.lower():
-            return spec
+    found = infer_task(dataset)
+    if found is not None:
+        return found
+    same_env = [spec for spec in TASKS.values()
+                if dataset.env_id and spec.env_id.lower() == dataset.env_id.lower()]
+    if len(same_env) == 1:
+        return same_env[0]
+    if same_env:
+        raise PrefMoEError(f"{dataset.source}: env_id {dataset.env_id!r} is the env of several tasks "
+                           f"({', '.join(t.name for t in same_env)}) and the file names none; pass --task")
     raise PrefMoEError(
         f"{dataset.source}: cannot tell the task (no metadata 'task', env_id {dataset.env_id!r} unknown); pass --task"
     )
