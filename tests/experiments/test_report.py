@@ -200,3 +200,25 @@ def test_the_annotator_aware_model_is_paired_with_prefmoe_and_every_readout_with
         ("prefmoe readout=window", "mr"): 5.0, ("prefmoe readout=window", "pt readout=window"): 10.0,
         (annotator, "mr"): 7.0, (annotator, "pt readout=window"): 12.0, (annotator, "prefmoe readout=window"): 2.0,
         (majority, "mr"): 9.0, (majority, "pt readout=window"): 14.0, (majority, "prefmoe readout=window"): 4.0}
+
+
+def test_the_stated_ablation_trend_is_the_plotted_one_per_domain_and_per_seed_over_its_tasks(tmp_path):
+    from prefmoe.experiments.findings import trend_findings
+    from prefmoe.experiments.statistics import trend
+
+    root = write_noise_sweep(tmp_path / "sw")  # hopper: mr 40 / 41 at flip 0, 32 / 33 at flip 0.2
+    for flip, scores in ((0.0, (90.0, 80.0)), (0.2, (70.0, 60.0))):  # a MetaWorld task: success %, not normalized
+        for seed, score in enumerate(scores):
+            rec = _record("button-press", "mr", seed, score, {"flip_rate": flip})
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    extra = _record("walker2d-medium-replay", "mr", 0, 10.0, {"flip_rate": 0.2})  # seed 0 alone on a second task
+    write_json(root / "results" / f"{extra['cell_id']}.json", extra)
+    data = load_sweep(root)
+    series = trend(data, "flip_rate")
+    assert series[("locomotion", "mr")][0.2] == {0: 21.0, 1: 33.0}  # seed 0: mean of its two tasks (32, 10)
+    assert series[("metaworld", "mr")] == {0.0: {0: 90.0, 1: 80.0}, 0.2: {0: 70.0, 1: 60.0}}
+    lines = trend_findings(data)
+    assert "mr by flip_rate, locomotion (mean over seeds of each seed's mean over tasks): flip=0 40.5, flip=0.2 27.0." \
+        in lines
+    assert any(line.startswith("mr by flip_rate, metaworld") and "flip=0 85.0, flip=0.2 65.0" in line
+               for line in lines)  # the domains are not pooled

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from typing import Any
 
 import numpy as np
 
 from prefmoe.experiments.report_tables import MainTable
+from prefmoe.experiments.statistics import trend
 from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, SHORT_NAMES, SweepData, fmt_value, is_reference, model_rank
 
 MIN_PAIRS_FOR_CI = 5
@@ -54,19 +54,17 @@ def findings(data: SweepData, table: MainTable, paired: list[dict[str, Any]]) ->
 
 
 def trend_findings(data: SweepData) -> list[str]:
-    """For each ablated setting: the main metric at each of its values, per column family (mean over runs)."""
+    """For each ablated setting: the main metric at each of its values, per domain and column family, as the
+    report's plot draws it (`statistics.trend`: the mean over seeds of each seed's mean over tasks)."""
     out = []
     for name in PLOTTED_FIELDS:
         if name not in data.varying:
             continue
         prefix = f"{SHORT_NAMES.get(name, name)}="
-        values: dict[str, dict[Any, list[float]]] = defaultdict(lambda: defaultdict(list))
-        for row in data.rows:
-            if row.score is not None and row.config.get(name) is not None:
-                family = " ".join(p for p in row.column.split(" ") if not p.startswith(prefix))
-                values[family][row.config[name]].append(row.score)
-        for family, by_x in sorted(values.items(), key=lambda kv: (model_rank(kv[0].split(" ")[0]), kv[0])):
-            points = ", ".join(f"{prefix}{fmt_value(x)} {np.mean(v):.1f}" for x, v in sorted(by_x.items()))
-            out.append(f"{family} by {name} (mean over tasks and seeds): {points}.")
+        series = trend(data, name)
+        for (domain, family), by_x in sorted(series.items(),
+                                             key=lambda kv: (kv[0][0], model_rank(kv[0][1].split(" ")[0]), kv[0][1])):
+            points = ", ".join(f"{prefix}{fmt_value(x)} {np.mean(list(seeds.values())):.1f}"
+                               for x, seeds in sorted(by_x.items()))
+            out.append(f"{family} by {name}, {domain} (mean over seeds of each seed's mean over tasks): {points}.")
     return out
-

@@ -11,7 +11,8 @@ import numpy as np
 
 from prefmoe.atomic import atomic_path
 from prefmoe.envs.tasks import SUCCESS_RATE, get_task
-from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, SHORT_NAMES, Row, SweepData
+from prefmoe.experiments.statistics import trend
+from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, Row, SweepData
 
 if TYPE_CHECKING:
     from prefmoe.experiments.headroom import HeadroomRow
@@ -56,28 +57,11 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-def _series(data: SweepData, name: str) -> dict[tuple[str, str], dict[float, dict[int, list[float]]]]:
-    """(domain, line label) -> x -> seed -> scores of that seed's tasks."""
-    out: dict[tuple[str, str], dict[float, dict[int, list[float]]]] = defaultdict(
-        lambda: defaultdict(lambda: defaultdict(list)))
-    for row in data.rows:
-        x = row.config.get(name)
-        if row.score is None or x is None:
-            continue
-        label = " ".join(p for p in row.column.split(" ") if not p.startswith(_short(name) + "="))
-        out[(row.domain, label)][float(x)][row.seed].append(row.score)
-    return out
-
-
-def _short(name: str) -> str:
-    return SHORT_NAMES.get(name, name)
-
-
 def plot_versus(data: SweepData, name: str, retention: bool = False) -> Any:
     """The main metric (domain average over tasks, per seed) against `name`, one line per column family."""
     import matplotlib.pyplot as plt
 
-    series = _series(data, name)
+    series = trend(data, name)
     domains = sorted({d for d, _ in series})
     fig, axes = plt.subplots(1, max(1, len(domains)), figsize=(5.2 * max(1, len(domains)), 3.8), squeeze=False)
     for ax, domain in zip(axes[0], domains, strict=False):
@@ -94,9 +78,9 @@ def plot_versus(data: SweepData, name: str, retention: bool = False) -> Any:
                 base_seeds = by_x.get(0.0)
                 if not base_seeds:
                     continue
-                base = {s: float(np.mean(v)) for s, v in base_seeds.items()}
+                base = base_seeds
             for x in xs:
-                per_seed = {s: float(np.mean(v)) for s, v in by_x[x].items()}
+                per_seed = by_x[x]
                 if base is not None:
                     per_seed = {s: v / base[s] for s, v in per_seed.items() if s in base and base[s] != 0}
                 vals = np.array(list(per_seed.values()))

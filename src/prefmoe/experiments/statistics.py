@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from prefmoe.experiments.pipeline import REFERENCE_METHODS
-from prefmoe.experiments.sweep_data import PROPOSED, SweepData, meaningless
+from prefmoe.experiments.sweep_data import PROPOSED, SHORT_NAMES, SweepData, meaningless
 
 
 def bootstrap_ci(diffs: np.ndarray, n_resamples: int = 5000, seed: int = 0) -> tuple[float, float]:
@@ -95,3 +95,23 @@ def _same_setting(model: str, context: tuple, other: str, other_context: tuple) 
     """Whether two columns' settings agree on every setting that means something for both models."""
     return all(value == other_value or meaningless(key, model) or meaningless(key, other)
                for (key, value), (_, other_value) in zip(context, other_context, strict=True))
+
+
+Trend = dict[tuple[str, str], dict[float, dict[int, float]]]
+"""(domain, column family) -> setting value -> seed -> that seed's mean score over the domain's tasks it has."""
+
+
+def trend(data: SweepData, name: str) -> Trend:
+    """The ablation trend of setting `name` that the report both plots and states: per domain (their metrics differ:
+    success %, normalized score) and column family (the column without its `name` word: `prefmoe`, `mr`), each
+    seed's mean over its tasks at each value of `name`."""
+    word = f"{SHORT_NAMES.get(name, name)}="
+    scores: dict[tuple[str, str], dict[float, dict[int, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list)))
+    for row in data.rows:
+        x = row.config.get(name)
+        if row.score is not None and x is not None:
+            family = " ".join(w for w in row.column.split(" ") if not w.startswith(word))
+            scores[(row.domain, family)][float(x)][row.seed].append(row.score)
+    return {key: {x: {seed: float(np.mean(v)) for seed, v in seeds.items()} for x, seeds in by_x.items()}
+            for key, by_x in scores.items()}
