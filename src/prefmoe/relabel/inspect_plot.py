@@ -17,8 +17,9 @@ from prefmoe.atomic import atomic_path
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel
-from prefmoe.relabel.relabel import check_dims, spearman, true_rewards
+from prefmoe.relabel.relabel import check_dims, true_rewards
 from prefmoe.relabel.windows import iter_windows
+from prefmoe.training.metrics import spearman
 
 
 @dataclass

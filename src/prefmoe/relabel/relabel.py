@@ -36,7 +36,6 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch
-from scipy.stats import spearmanr
 
 from prefmoe import __version__
 from prefmoe.data.dataset import OfflineDataset
@@ -44,6 +43,7 @@ from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.models.base import RewardModel
 from prefmoe.relabel.windows import iter_windows, stride_targets
+from prefmoe.training.metrics import spearman
 
 TRUE_REWARD = "true_reward"  # infos key the relabeled file keeps the dataset's own rewards under
 READOUTS = ("last", "tiled", "window", "covering")
@@ -163,13 +163,6 @@ def true_rewards(dataset: OfflineDataset) -> np.ndarray | None:
     r = dataset.infos.get(TRUE_REWARD, dataset.rewards)
     r = np.asarray(r, dtype=np.float64)
     return None if np.ptp(r) == 0 else r
-
-
-def spearman(a: np.ndarray, b: np.ndarray) -> float | None:
-    """Spearman rank correlation, None where undefined (fewer than 3 values, or one side constant)."""
-    if a.size < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
-        return None
-    return float(spearmanr(a, b).statistic)
 
 
 def segment_returns(dataset: OfflineDataset, rewards: np.ndarray, horizon: int) -> np.ndarray:

@@ -5,8 +5,8 @@
   randomness), `bayes_ceiling_ci95` (the range that model's own accuracy falls in on these `bayes_ceiling_n` labels
   with 95% probability: a small validation split can beat the expectation by chance) and `bayes_ceiling_n`.
 - `gt_accuracy`: accuracy against the task-reward teacher's label, on pairs where that label is not a tie.
-- `return_spearman`: rank correlation between the model's score and the true return of each distinct evaluated
-  segment (held out from training when the pool is the run's own).
+- `return_spearman`: rank correlation (`spearman`) between the model's score and the true return of each distinct
+  evaluated segment (held out from training when the pool is the run's own).
 - `routing` (models with gates): see routing.routing_report, plus the router diagnostics of
   router_diagnostics (context spread, gate entropies, expert correlation and spread over the evaluated pairs'
   segments) and `gradient_norms`: the gradient norm of the router, the experts and the backbone for the training
@@ -75,7 +75,7 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
     labels = torch.as_tensor(pool.label, dtype=torch.float32)
     pe = evaluate_pairs(model, bank, labels, batch_size)
     gt_acc, n_gt = gt_accuracy(pe.score_logits, pool.gt_label)
-    spearman = return_spearman(segment_scores(model, bank, batch_size), bank.returns)
+    rho = spearman(segment_scores(model, bank, batch_size), bank.returns)
     stats = pool_stats(pool)
     result: dict[str, Any] = {
         "model": config.get("model"),
@@ -90,7 +90,7 @@ def evaluate_reward_model(model: RewardModel, config: dict[str, Any], dataset: O
         "bayes_ceiling_n": stats["bayes_ceiling_n"],
         "gt_accuracy": gt_acc,
         "n_gt": n_gt,
-        "return_spearman": spearman,
+        "return_spearman": rho,
         "n_segments": int(bank.starts.shape[0]),
         "routing": None,
     }
@@ -134,11 +134,12 @@ def accuracy_by_type(logits: np.ndarray, pool: PreferencePool) -> dict[str, dict
     return out
 
 
-def return_spearman(scores: np.ndarray, returns: np.ndarray) -> float | None:
-    """Spearman correlation of segment scores with true returns; None where undefined."""
-    if scores.size >= 3 and np.ptp(returns) > 0 and np.ptp(scores) > 0:
-        return float(spearmanr(scores, returns).statistic)
-    return None
+def spearman(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Spearman rank correlation (segment scores with true returns, relabeled with true rewards), None where
+    undefined: fewer than 3 values, or one side constant."""
+    if a.size < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return None
+    return float(spearmanr(a, b).statistic)
 
 
 def reward_choice_metrics(model: RewardModel, bank: SegmentBank, gt_label: np.ndarray | None,
@@ -152,7 +153,7 @@ def reward_choice_metrics(model: RewardModel, bank: SegmentBank, gt_label: np.nd
             scores = segment_scores(model, bank, batch_size)
             logits = scores[bank.second.cpu().numpy()] - scores[bank.first.cpu().numpy()]
             acc, n = gt_accuracy(logits, gt_label)
-            out[name] = {"gt_accuracy": acc, "n_gt": n, "return_spearman": return_spearman(scores, bank.returns)}
+            out[name] = {"gt_accuracy": acc, "n_gt": n, "return_spearman": spearman(scores, bank.returns)}
     finally:
         if chosen is not None:
             model.choose_reward(chosen)
