@@ -37,7 +37,7 @@ def _write(root, ami_by_seed=(0.6, 0.3, 0.55)):
 
 def test_gap_closed_is_measured_against_the_best_content_model_of_the_same_setting(tmp_path):
     rows = annotator_rows(load_sweep(_write(tmp_path / "sw")))
-    assert {(r.setting, r.model) for r in rows} == {(f"annotators {n}", m) for n in (10, 100)
+    assert {(r.setting, r.model) for r in rows} == {(f"crowd={n}", m) for n in (10, 100)
                                                    for m in ("pt", "prefmmt", "prefmoe-annotator")}
     aware = [r for r in rows if r.aware]
     assert len(aware) == 2 and all(r.seeds == 3 for r in aware)

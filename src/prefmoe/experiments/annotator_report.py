@@ -1,6 +1,7 @@
 """Annotator-aware reward models in a sweep: do they use who labeled what?
 
-Per task and crowd setting (the cells' non-model settings, e.g. annotators 10, assignment random), one row per
+Per task and crowd setting (the cells' non-model settings in the report columns' words, e.g. `crowd=10
+assignment=random`), one row per
 model over its seeds:
 - validation accuracy (an annotator-aware model predicts each label with its annotator's membership; a content-only
   model has no choice) against the Bayes ceiling of the same labels, and the share of the gap between the best
@@ -30,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prefmoe.experiments.report_tables import markdown_section, number
-from prefmoe.experiments.sweep_data import meaningless, reward_models
+from prefmoe.experiments.sweep_data import reward_models, setting_words
 
 if TYPE_CHECKING:
     from prefmoe.experiments.sweep_data import Row, SweepData
@@ -40,7 +41,7 @@ if TYPE_CHECKING:
 class AnnotatorRow:
     task: str
     setting: str
-    """The cells' non-model settings, as `key value` pairs."""
+    """The cells' non-model settings, as `short=value` words (`sweep_data.setting_words`)."""
     model: str
     seeds: int
     val_accuracy: float | None
@@ -69,7 +70,7 @@ def annotator_rows(data: SweepData) -> list[AnnotatorRow]:
     """Rows for every (task, setting) in which some finished cell is annotator-aware; [] when none is."""
     groups: dict[tuple[str, str], dict[str, dict[int, Row]]] = defaultdict(dict)
     for (task, reward_setting, model), seeds in reward_models(data).items():
-        setting = ", ".join(f"{k} {v}" for k, v in reward_setting if not meaningless(k, model))
+        setting = " ".join(setting_words(model, reward_setting))
         groups[(task, setting)][model] = seeds
     out: list[AnnotatorRow] = []
     for (task, setting), models in groups.items():
