@@ -101,3 +101,12 @@ def test_no_readout_choice_without_a_pair_that_has_every_readout(tmp_path):
     _add(tmp_path, "button-press", "prefmoe", {"window": [70.0]})
     write_json(tmp_path / "spec.json", {"name": "mini-readout", "vary": "readout"})
     assert readout_choice(load_sweep(tmp_path)) is None
+
+
+def test_a_reward_model_read_with_several_readouts_counts_once_in_the_reward_and_routing_tables(tmp_path):
+    from prefmoe.experiments.report_tables import reward_metric_rows
+
+    rows = reward_metric_rows(load_sweep(write_readout_sweep(tmp_path / "s")))
+    assert [(r["column"], r["n"]) for r in rows] == [("mr", 3), ("prefmoe", 3)]  # not once per readout column
+    md = write_report(tmp_path / "s", tmp_path / "r", plots=False)["report.md"].read_text()
+    assert "| button-press | prefmoe | 3 |" in md and "prefmoe readout=window | 3 | 70.0" not in md

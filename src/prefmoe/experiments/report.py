@@ -92,8 +92,10 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             "Validation accuracy on held-out crowd labels, accuracy on the task reward's preferences, the pool's "
             "Bayes ceiling (the best validation accuracy any model can reach on these noisy labels), the Spearman "
             "correlation of predicted and true segment returns, and the AMI of the expert choice with the "
-            "annotator type (PrefMoE family). Percent, mean ± std over seeds.",
-            ["task", "column", "seeds", "val acc", "task-reward acc", "Bayes ceiling", "return Spearman", "AMI type"],
+            "annotator type (PrefMoE family). Percent, mean ± std over seeds; a reward model that several columns "
+            "relabel with (readouts, relabeling rewards) counts once.",
+            ["task", "reward model", "seeds", "val acc", "task-reward acc", "Bayes ceiling", "return Spearman",
+             "AMI type"],
             [[r["task"], r["column"], str(r["n"]), _ms(r["val_accuracy"], 100), _ms(r["gt_accuracy"], 100),
               _ms(r["bayes_ceiling"], 100), _ms(r["return_spearman"], 1, 3), _ms(r["ami_type"], 1, 3)]
              for r in reward_rows])
@@ -106,7 +108,7 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             "the largest expert's share of the load (1/K when balanced), and the adjusted mutual information of "
             "each pair's argmax expert with its annotator's latent type, its annotator and whether its label was "
             "corrupted (0 = chance). Mean ± std over seeds.",
-            ["task", "column", "seeds", "K", "routing MI", "routing entropy", "max expert load", "AMI type",
+            ["task", "reward model", "seeds", "K", "routing MI", "routing entropy", "max expert load", "AMI type",
              "AMI annotator", "AMI corrupted"],
             [[r["task"], r["column"], str(r["n"]), str(r["experts"]), _ms(r["mutual_information"], 1, 4),
               _ms(r["entropy"], 1, 3), _ms(r["max_load"], 1, 3), _ms(r["ami_type"], 1, 3),

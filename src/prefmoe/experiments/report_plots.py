@@ -12,7 +12,7 @@ import numpy as np
 from prefmoe.atomic import atomic_path
 from prefmoe.envs.tasks import SUCCESS_RATE, get_task
 from prefmoe.experiments.statistics import trend
-from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, Row, SweepData
+from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, Row, SweepData, by_reward_model
 
 if TYPE_CHECKING:
     from prefmoe.experiments.headroom import HeadroomRow
@@ -108,16 +108,16 @@ def plot_routing(data: SweepData) -> Any:
     """Mean expert load per column (PrefMoE family) and, where recorded, load per annotator type."""
     import matplotlib.pyplot as plt
 
-    groups: dict[str, list[Row]] = defaultdict(list)
-    for row in data.rows:
-        if (row.reward.get("routing") or {}).get("utilization"):
-            groups[f"{row.task}\n{row.column}"].append(row)
+    groups: dict[str, list[Row]] = {}
+    for task, label, rows in by_reward_model(data):
+        routed = [r for r in rows if (r.reward.get("routing") or {}).get("utilization")]
+        if routed:
+            groups[f"{task}\n{label}"] = routed
     by_type = any((r.reward["routing"].get("load_by_type")) for rows in groups.values() for r in rows)
     n = len(groups)
     fig, axes = plt.subplots(1 + by_type, 1, figsize=(max(5.0, 1.2 * n + 2), 3.6 * (1 + by_type)), squeeze=False)
     ax = axes[0][0]
-    order = {c: i for i, c in enumerate(data.columns())}
-    labels = sorted(groups, key=lambda g: (g.split("\n")[0], order.get(g.split("\n")[1], 0)))
+    labels = list(groups)  # task, then model order
     k_max = max(len(r.reward["routing"]["utilization"]) for rows in groups.values() for r in rows)
     width = 0.8 / k_max
     for k in range(k_max):
@@ -168,10 +168,13 @@ def plot_reward_metrics(data: SweepData) -> Any:
     the data nor overlap each other; the accuracy axes zoom to the data (the diagonal is the ceiling)."""
     import matplotlib.pyplot as plt
 
-    columns = data.columns()
+    models: dict[str, list[Row]] = defaultdict(list)  # each reward model once, not once per readout column
+    for _task, label, rows in by_reward_model(data):
+        models[label] += rows
+    columns = list(models)
     colors = {c: plt.cm.tab20(i % 20) for i, c in enumerate(columns)}
-    spear = [[r.reward["return_spearman"] for r in data.rows if r.column == c
-              and r.reward.get("return_spearman") is not None] for c in columns]
+    spear = [[r.reward["return_spearman"] for r in models[c] if r.reward.get("return_spearman") is not None]
+             for c in columns]
     keep = [(c, s) for c, s in zip(columns, spear, strict=True) if s]
     fig, axes = plt.subplots(1, 3, figsize=(15, max(4.2, 0.28 * len(keep) + 2.0)),
                              gridspec_kw={"width_ratios": [1, 1, 1.3]})
@@ -179,8 +182,8 @@ def plot_reward_metrics(data: SweepData) -> Any:
                            ("gt_accuracy", axes[1], "accuracy on task-reward preferences")):
         values: list[float] = []
         for c in columns:
-            pts = [(r.reward["bayes_ceiling"], r.reward[key]) for r in data.rows if r.column == c
-                   and r.reward.get(key) is not None and r.reward.get("bayes_ceiling") is not None]
+            pts = [(r.reward["bayes_ceiling"], r.reward[key]) for r in models[c]
+                   if r.reward.get(key) is not None and r.reward.get("bayes_ceiling") is not None]
             if pts:
                 a = np.array(pts)
                 values += list(a.ravel())

@@ -18,7 +18,16 @@ import numpy as np
 from prefmoe.envs.tasks import get_task
 from prefmoe.experiments.published import published
 from prefmoe.experiments.statistics import mean_std
-from prefmoe.experiments.sweep_data import DOMAIN_METRICS, DOMAIN_NAMES, DOMAINS, PREFMOE, Row, SweepData, is_reference
+from prefmoe.experiments.sweep_data import (
+    DOMAIN_METRICS,
+    DOMAIN_NAMES,
+    DOMAINS,
+    PREFMOE,
+    Row,
+    SweepData,
+    by_reward_model,
+    is_reference,
+)
 
 
 def number(v: float | None, digits: int = 1, scale: float = 1.0, missing: str = "-") -> str:
@@ -216,20 +225,11 @@ def table_csv(table: MainTable) -> str:
     return buf.getvalue()
 
 
-def _in_table_order(data: SweepData, groups: dict[tuple[str, str], list[Any]]) -> list[tuple[str, str, list[Any]]]:
-    """(task, column, items) of the non-empty groups, in the main table's task and column order."""
-    return [(t, c, groups[(t, c)]) for t in data.tasks() for c in data.columns() if groups.get((t, c))]
-
-
 def reward_metric_rows(data: SweepData) -> list[dict[str, Any]]:
-    """Per (task, column): val and task-reward accuracy, the pool's Bayes ceiling, return Spearman, routing."""
-    groups: dict[tuple[str, str], list[Row]] = defaultdict(list)
-    for row in data.rows:
-        if row.reward:
-            groups[(row.task, row.column)].append(row)
+    """Per (task, reward model): val and task-reward accuracy, the pool's Bayes ceiling, return Spearman, routing."""
     out = []
-    for task, column, rows in _in_table_order(data, groups):
-        entry: dict[str, Any] = {"task": task, "column": column, "n": len(rows)}
+    for task, label, rows in by_reward_model(data):
+        entry: dict[str, Any] = {"task": task, "column": label, "n": len(rows)}
         for key in ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman"):
             vals = [float(r.reward[key]) for r in rows if r.reward.get(key) is not None]
             entry[key] = mean_std(vals) if vals else None
@@ -253,20 +253,17 @@ def routing_summary(routing: dict[str, Any]) -> dict[str, float | None]:
 
 
 def routing_rows(data: SweepData) -> list[dict[str, Any]]:
-    """Per (task, column) of the PrefMoE family: mean ± std over seeds of each ROUTING_KEYS number."""
-    groups: dict[tuple[str, str], list[dict[str, float | None]]] = defaultdict(list)
-    experts: dict[tuple[str, str], int] = {}
-    for row in data.rows:
-        routing = row.reward.get("routing") if row.reward else None
-        if routing:
-            groups[(row.task, row.column)].append(routing_summary(routing))
-            experts[(row.task, row.column)] = int(routing.get("experts", 0))
+    """Per (task, reward model) of the PrefMoE family: mean ± std over seeds of each ROUTING_KEYS number."""
     out = []
-    for task, column, runs in _in_table_order(data, groups):
-        entry: dict[str, Any] = {"task": task, "column": column, "n": len(runs),
-                                 "experts": experts[(task, column)]}
+    for task, label, rows in by_reward_model(data):
+        runs = [r.reward["routing"] for r in rows if r.reward.get("routing")]
+        if not runs:
+            continue
+        entry: dict[str, Any] = {"task": task, "column": label, "n": len(runs),
+                                 "experts": int(runs[-1].get("experts", 0))}
+        summaries = [routing_summary(r) for r in runs]
         for key in ROUTING_KEYS:
-            vals = [r[key] for r in runs if r[key] is not None]
+            vals = [r[key] for r in summaries if r[key] is not None]
             entry[key] = mean_std(vals) if vals else None
         out.append(entry)
     return out

@@ -196,6 +196,17 @@ def reward_models(data: SweepData) -> dict[RewardKey, dict[int, Row]]:
     return groups
 
 
+def by_reward_model(data: SweepData) -> list[tuple[str, str, list[Row]]]:
+    """(task, reward model's label, its finished rows, one per seed) in task and model order. Cells that differ only
+    after the reward model (the readout, the relabeling reward) train one and the same (`reward_models`),
+    so it is listed once, under its model and reward settings (`prefmoe`, not once per readout column)."""
+    task_order = {t: i for i, t in enumerate(data.tasks())}
+    keyed = [((task_order[task], model_rank(model), json.dumps(setting, default=str)),
+              task, column_label(model, setting), [seeds[s] for s in sorted(seeds)])
+             for (task, setting, model), seeds in reward_models(data).items()]
+    return [(task, label, rows) for _, task, label, rows in sorted(keyed, key=lambda k: k[0])]
+
+
 def load_sweep(root: str | Path) -> SweepData:
     """Read results, failures and missing records of a sweep folder."""
     root = Path(root)
