@@ -133,6 +133,12 @@ def test_the_run_summary_says_where_the_policy_lies_against_the_behaviour_data()
     assert "its 95% CI lies below the behaviour data's 43.0" in summary(5.6, 23.8)
     assert "its 95% CI lies above the behaviour data's 43.0" in summary(54.2, 79.2)
     assert "its 95% CI includes the behaviour data's 43.0" in summary(30.0, 50.0)
+    assert "behaviour success rate 43.0%" in summary(30.0, 50.0)
+    zero = {"config": {"task": "hopper-medium-replay", "model": "mr", "preset": "cpu", "seed": 0},
+            "dataset": {"n_transitions": 10, "n_episodes": 1, "normalized_score_mean": 0.0},
+            "eval": {"metric": "normalized_score", "score": 5.0, "ci95": [2.0, 8.0], "episodes": 10}}
+    text = format_summary(zero, "out")  # a behaviour score of 0 is a score, not a missing one
+    assert "; behaviour normalized score 0.0\n" in text and "its 95% CI lies above the behaviour data's 0.0" in text
 
 
 def test_the_run_summary_of_an_annotator_aware_model_shows_its_memberships():

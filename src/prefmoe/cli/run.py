@@ -66,14 +66,16 @@ def pipeline_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def format_summary(result: dict[str, Any], out: str) -> str:
     """The one-screen summary of a pipeline run."""
+    from prefmoe.data.summary import behaviour_score
     from prefmoe.experiments.pipeline import STAGES
 
     cfg = result["config"]
     lines = [f"prefmoe run: {cfg['task']}  model {cfg['model']}  preset {cfg['preset']}  seed {cfg['seed']}  -> {out}"]
     ds = result["dataset"]
-    behaviour = ds.get("success_rate")
-    behaviour_text = (f"behaviour success rate {100 * behaviour:.1f}%" if behaviour is not None
-                      else f"behaviour normalized score {ds.get('normalized_score_mean') or float('nan'):.1f}")
+    reference = behaviour_score(ds)
+    kind = "success rate" if ds.get("success_rate") is not None else "normalized score"
+    behaviour_text = f"behaviour {kind} " + ("-" if reference is None else
+                                             f"{reference:.1f}" + ("%" if kind == "success rate" else ""))
     lines.append(f"  dataset   {ds['n_transitions']:,} transitions, {ds['n_episodes']} episodes; {behaviour_text}")
     if "pool" in result:
         p = result["pool"]
@@ -111,7 +113,6 @@ def format_summary(result: dict[str, Any], out: str) -> str:
         name = "success rate" if e["metric"] == "success_rate" else "normalized score"
         lines.append(f"  policy    {name} {e['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {e['episodes']} episodes"
                      f" [final evaluation]")
-        reference = 100 * behaviour if behaviour is not None else ds.get("normalized_score_mean")
         if reference is not None:
             where = "lies above" if lo > reference else "lies below" if hi < reference else "includes"
             lines.append(f"            its 95% CI {where} the behaviour data's {reference:.1f}")

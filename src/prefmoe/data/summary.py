@@ -36,6 +36,16 @@ def infer_task(dataset: OfflineDataset) -> TaskSpec | None:
     return None
 
 
+def behaviour_score(summary: dict[str, Any]) -> float | None:
+    """The behaviour data's score in a summary (`summarize`) on the policy's scale: the success rate in percent
+    where the task has one (MetaWorld, AntMaze), else the mean normalized score; None with neither."""
+    if summary.get("success_rate") is not None:
+        return 100.0 * float(summary["success_rate"])
+    if summary.get("normalized_score_mean") is not None:
+        return float(summary["normalized_score_mean"])
+    return None
+
+
 def _scoring_task(dataset: OfflineDataset) -> TaskSpec | None:
     """A task of the same environment, whose D4RL reference scores apply although its dataset kind is unknown."""
     env_id = dataset.env_id

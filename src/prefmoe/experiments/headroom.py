@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy import stats
 
+from prefmoe.data.summary import behaviour_score
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
 from prefmoe.experiments.report_tables import markdown_section, number
@@ -103,12 +104,7 @@ def _ranking_qualifier(row: HeadroomRow) -> str:
 
 
 def _behaviour(rows: list[Row]) -> float | None:
-    for r in rows:
-        if r.dataset.get("success_rate") is not None:
-            return 100.0 * float(r.dataset["success_rate"])
-        if r.dataset.get("normalized_score_mean") is not None:
-            return float(r.dataset["normalized_score_mean"])
-    return None
+    return next((score for r in rows if (score := behaviour_score(r.dataset)) is not None), None)
 
 
 def headroom_rows(data: SweepData) -> list[HeadroomRow]:
