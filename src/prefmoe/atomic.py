@@ -65,20 +65,27 @@ def write_json(target: str | os.PathLike[str], obj: Any) -> None:
     write_text(target, json_text(obj))
 
 
+def read_text(path: str | os.PathLike[str], what: str = "a text file") -> str:
+    """The UTF-8 text of `path`; a missing, unreadable or non-UTF-8 file, or a folder, is one PrefMoEError naming
+    the file and `what` it should have been."""
+    path = Path(path)
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise PrefMoEError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise PrefMoEError(f"{path}: is a folder, expected {what}") from None
+    except OSError as exc:
+        raise PrefMoEError(f"{path}: cannot read it ({os_error_text(exc)})") from None
+    except UnicodeDecodeError:
+        raise PrefMoEError(f"{path}: not UTF-8 text, expected {what}; truncated or corrupt") from None
+
+
 def read_json(path: str | os.PathLike[str], expect: type = dict) -> Any:
     """The JSON value in `path`, which must be an `expect` (a dict unless told otherwise); a missing, unreadable,
     truncated or garbled file, or another kind of value, is one PrefMoEError naming the file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise PrefMoEError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise PrefMoEError(f"{path}: is a folder, expected a JSON file") from None
-    except OSError as exc:
-        raise PrefMoEError(f"{path}: cannot read it ({os_error_text(exc)})") from None
-    except UnicodeDecodeError:
-        raise PrefMoEError(f"{path}: not valid JSON (not UTF-8 text); truncated or corrupt") from None
+    text = read_text(path, "a JSON file")
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
+from prefmoe.atomic import read_text
 from prefmoe.errors import InvalidField, PrefMoEError, did_you_mean, unknown_name
 
 SCALAR_TYPES: tuple[type, ...] = (int, float, str, bool)
@@ -60,10 +61,7 @@ def field_docs(cls: type) -> dict[str, str]:
 def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The mapping a JSON (.json) or YAML (.yaml, .yml; needs PyYAML) config file holds; errors name the file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise PrefMoEError(f"{path}: cannot read the config file ({exc.strerror or exc})") from None
+    text = read_text(path, "a config file (.json, .yaml or .yml)")
     if path.suffix.lower() in (".yaml", ".yml"):
         try:
             import yaml

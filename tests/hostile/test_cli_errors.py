@@ -190,6 +190,17 @@ def test_an_incomplete_spec_is_one_line_listing_what_is_missing(tmp_path, capsys
     assert not (tmp_path / "sw").exists()
 
 
+@pytest.mark.parametrize("kind", ["config", "spec"])
+@pytest.mark.parametrize("content", [b"\xff\xfe\x00{}", None])  # not UTF-8; a folder
+def test_a_config_or_spec_file_that_is_not_text_is_one_line_naming_it(tmp_path, capsys, kind, content):
+    path = tmp_path / f"{kind}.json"
+    path.write_bytes(content) if content is not None else path.mkdir()
+    argv = (["run", "--config", str(path), "--preset", "smoke", "--out", str(tmp_path / "out")] if kind == "config"
+            else ["bench", "spec", str(path), "--list", "--out", str(tmp_path / "sw")])
+    needle = "not UTF-8 text" if content is not None else "is a folder" if kind == "config" else "nor a spec file"
+    _one_line_error(capsys, main(argv), str(path), needle)
+
+
 # ----------------------------------------------------------------- refused writes: read-only and full file systems
 def _writing_commands(i: dict[str, Path], out: Path) -> dict[str, list[str]]:
     return {

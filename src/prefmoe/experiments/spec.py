@@ -18,6 +18,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from prefmoe.atomic import read_text
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
@@ -74,7 +75,7 @@ def load_spec(name_or_path: str | Path) -> Spec:
         path = Path(text)
         if not path.is_file():
             raise PrefMoEError(f"{text}: neither a spec name ({', '.join(spec_names())}) nor a spec file")
-        source, raw = str(path), path.read_text()
+        source, raw = str(path), read_text(path, "a spec JSON file")
     try:
         data = json.loads(raw)
     except json.JSONDecodeError as exc:
