@@ -169,7 +169,7 @@ def test_missing_folder_and_missing_metadata_are_reported(tmp_path: Path) -> Non
 def test_bad_metadata_json_is_reported(tmp_path: Path) -> None:
     folder = _hand_written(tmp_path)
     (folder / "data" / "metadata.json").write_text("{not json")
-    with pytest.raises(PrefMoEError, match=r"metadata\.json: not readable JSON"):
+    with pytest.raises(PrefMoEError, match=r"metadata\.json: not valid JSON"):
         load_minari(folder)
 
 

@@ -20,6 +20,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from prefmoe.atomic import read_json
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import json_default
 from prefmoe.errors import PrefMoEError
@@ -65,12 +66,7 @@ def load_minari(path: str | os.PathLike[str]) -> OfflineDataset:
         raise PrefMoEError(f"{folder}: no such Minari dataset folder")
     if not meta_path.is_file():
         raise PrefMoEError(f"{folder}: not a Minari dataset (no data/{METADATA_FILE})")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise PrefMoEError(f"{meta_path}: not readable JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise PrefMoEError(f"{meta_path}: expected a JSON object")
+    meta = read_json(meta_path)
     data_format = meta.get("data_format", "hdf5")
     if data_format != "hdf5":
         raise PrefMoEError(f"{folder}: Minari data format {data_format!r} is not supported, only 'hdf5'")
