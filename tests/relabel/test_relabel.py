@@ -104,3 +104,14 @@ def test_horizon_is_the_runs_segment_length() -> None:
     assert relabel_horizon({"model_config": {"max_timestep": 50}}) == 50
     with pytest.raises(PrefMoEError):
         relabel_horizon({})
+
+
+def test_a_relabeled_file_names_the_task_of_a_dataset_known_only_by_its_cache_file_name(data) -> None:
+    import dataclasses
+
+    net = tiny_model("mr", data)
+    config = {"model": "mr", "segment_len": H, "obs_dim": 5, "act_dim": 2, "dataset_fingerprint": "x"}
+    cached = dataclasses.replace(data, metadata={k: v for k, v in data.metadata.items() if k != "task"},
+                                 source="/cache/button-press--f05c386d77--seed0--v0.1.0.hdf5")
+    out = relabel_dataset(net, config, cached)
+    assert out.metadata["task"] == "button-press"  # the policy trained on it finds its task again

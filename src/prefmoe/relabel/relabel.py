@@ -39,7 +39,7 @@ import torch
 
 from prefmoe import __version__
 from prefmoe.data.dataset import OfflineDataset
-from prefmoe.envs.tasks import get_task
+from prefmoe.data.summary import infer_task
 from prefmoe.errors import PrefMoEError, unknown_name
 from prefmoe.models.base import RewardModel
 from prefmoe.relabel.windows import iter_windows, stride_targets
@@ -199,14 +199,10 @@ def relabel_fidelity(dataset: OfflineDataset, learned: np.ndarray, reference: np
 
 
 def _task_name(dataset: OfflineDataset) -> str | None:
-    """The task a dataset is of, kept in the relabeled file's metadata (its new name no longer tells it)."""
-    for name in (dataset.metadata.get("task"), Path(dataset.source).stem):
-        if name:
-            try:
-                return get_task(str(name)).name
-            except PrefMoEError:
-                pass
-    return None
+    """The task a dataset is of (`data.summary.infer_task`), kept in the relabeled file's metadata (its new name no
+    longer tells it)."""
+    task = infer_task(dataset)
+    return None if task is None else task.name
 
 
 def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: OfflineDataset,
