@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -154,7 +155,7 @@ def _reward_order(name: str) -> tuple[int, str]:
     return (SHARED_REWARDS.index(name) if name in SHARED_REWARDS else len(SHARED_REWARDS), name)
 
 
-PURE_SHARE = 2 / 3
+PURE_SHARE = Fraction(2, 3)
 """The share of an expert's annotators one group of types must hold for the expert to bear that group's name."""
 
 
@@ -184,7 +185,7 @@ def expert_names(block: dict[str, Any]) -> dict[str, str]:
                 names[key] = "no annotator"
                 continue
             top, n = max(held.items(), key=lambda kv: (kv[1], [-t for t in kv[0]]))
-            pure = n >= PURE_SHARE * sum(held.values()) - 1e-9
+            pure = n >= PURE_SHARE * sum(held.values())  # exact: 2 of 3 counts
             names[key] = "types " + "+".join(map(str, top)) if pure else "mixed"
     else:
         names = {key: f"rank {i + 1}" for i, key in enumerate(by_weight)}

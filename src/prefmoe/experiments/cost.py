@@ -13,9 +13,9 @@ is the sum of the stages it would still run:
   other tasks scaled by the updates (the networks have one width on every task; the evaluation episodes differ).
 
 An estimate taken from other tasks or from another model is named so (`--list` prints `policy: other tasks`,
-`reward: prefmoe's`). Relabeling and pools take
-seconds and are left out. Record times were measured under whatever load their runners
-had (their `timings.machine` names the machine), so an estimate is a planning number, not a benchmark.
+`reward: prefmoe's`). Relabeling and pools take seconds and are left out. Record times were measured under whatever
+load their runners had (their `timings.machine` names the machine), so an estimate is a planning number, not a
+benchmark.
 """
 
 from __future__ import annotations
@@ -92,16 +92,16 @@ class StageTimes:
     def reward_seconds(self, task: str, model: str) -> StageEstimate | None:
         """Median reward-model seconds of this model on this task, else on the other tasks, else the same of the
         registered model it derives from (and so on up); None without any."""
-        whose = ""
+        whose = ""  # the model whose records stand in: "" for this model's own
         while model is not None:
             exact = self.reward.get((task, model))
             if exact:
-                return StageEstimate(statistics.median(exact), whose.removesuffix(", "))
+                return StageEstimate(statistics.median(exact), whose)
             other = [s for (_, m), secs in self.reward.items() if m == model for s in secs]
             if other:
-                return StageEstimate(statistics.median(other), whose + "other tasks")
+                return StageEstimate(statistics.median(other), f"{whose}, other tasks" if whose else "other tasks")
             model = base_model(model) if model in model_names() else None
-            whose = f"{model}'s, " if model else whose
+            whose = f"{model}'s"
         return None
 
 

@@ -155,6 +155,12 @@ class ReadoutChoice:
     mr_gaps: list[MRGap]
 
 
+def _by_task_seed(cells: dict[tuple[str, str, str], dict[int, float]], tasks: list[str], model: str,
+                  readout: str) -> dict[tuple[str, int], float]:
+    """One model and readout's scores by (task, seed) over `tasks`: what its readout choice pairs across tasks."""
+    return {(t, s): v for t in tasks for s, v in cells[(t, model, readout)].items()}
+
+
 def readout_choice(data: SweepData) -> ReadoutChoice | None:
     """The readout choice of a readout sweep; None where no (task, sequence model) pair has every readout."""
     groups = _groups(data)
@@ -180,8 +186,8 @@ def readout_choice(data: SweepData) -> ReadoutChoice | None:
         choice = ModelChoice(model, len(keys), own, max(readouts, key=lambda r: own[r]))
         choice.chosen = best
         if choice.own_best != best:
-            diff = paired({(t, s): v for t, _ in keys for s, v in cells[(t, model, choice.own_best)].items()},
-                          {(t, s): v for t, _ in keys for s, v in cells[(t, model, best)].items()})
+            tasks = [t for t, _ in keys]
+            diff = paired(_by_task_seed(cells, tasks, model, choice.own_best), _by_task_seed(cells, tasks, model, best))
             ci = diff.ci
             choice.against_best = (diff.mean, ci, diff.n) if diff.n else None
             if ci is not None and ci[0] > 0:

@@ -73,12 +73,9 @@ def plot_versus(data: SweepData, name: str, retention: bool = False) -> Any:
                 continue
             xs = sorted(by_x)
             means, stds = [], []
-            base = None
-            if retention:
-                base_seeds = by_x.get(0.0)
-                if not base_seeds:
-                    continue
-                base = base_seeds
+            base = by_x.get(0.0) if retention else None
+            if retention and not base:
+                continue
             for x in xs:
                 per_seed = by_x[x]
                 if base is not None:

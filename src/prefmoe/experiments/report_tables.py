@@ -74,8 +74,9 @@ def main_table(data: SweepData) -> MainTable:
     scores, the cells that stop at the reward model (stage reward) have none: they stay out of this table (the
     reward-model tables hold them)."""
     scored_rows = [r for r in data.rows if data.stage == "reward" or r.config.get("stage") != "reward"]
-    columns = [c for c in data.columns() if c in {r.column for r in scored_rows}]
-    tasks = [t for t in data.tasks() if t in {r.task for r in scored_rows}]
+    scored_columns, scored_tasks = {r.column for r in scored_rows}, {r.task for r in scored_rows}
+    columns = [c for c in data.columns() if c in scored_columns]
+    tasks = [t for t in data.tasks() if t in scored_tasks]
     by_cell: dict[tuple[str, str], list[Row]] = defaultdict(list)
     for row in scored_rows:
         by_cell[(row.task, row.column)].append(row)

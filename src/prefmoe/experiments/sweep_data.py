@@ -100,8 +100,12 @@ def cell_labels(cells: list[Cell]) -> dict[str, str]:
     words of the report's columns."""
     configs = {c.cell_id: c.config.to_dict() for c in cells}
     varying = varying_settings(list(configs.values()), ID_FIELDS)
-    return {cid: " ".join(setting_words(d["model"], [(k, d.get(k)) for k in varying], d.get("stage")))
-            for cid, d in ((cid, with_later_fields(d, varying)) for cid, d in configs.items())}
+    labels = {}
+    for cid, config in configs.items():
+        filled = with_later_fields(config, varying)
+        words = setting_words(filled["model"], [(k, filled.get(k)) for k in varying], filled.get("stage"))
+        labels[cid] = " ".join(words)
+    return labels
 
 
 def with_later_fields(config: dict[str, Any], fields: Collection[str]) -> dict[str, Any]:
