@@ -111,3 +111,18 @@ def test_locomotion_env_id_alone_gives_scores_but_no_task() -> None:
     assert s["task"] is None
     assert s["domain"] == "locomotion"
     assert s["normalized_score_mean"] is not None
+
+
+def test_an_env_id_matches_its_tasks_whatever_its_case_in_summaries_training_and_crowds() -> None:
+    from prefmoe.envs.tasks import tasks_of_env
+    from prefmoe.prefs.criteria import dataset_domain
+    from prefmoe.rl.policy_run import dataset_task
+
+    assert [t.name for t in tasks_of_env("hopper-V5")] == [t.name for t in tasks_of_env("Hopper-v5")]
+    assert {t.name for t in tasks_of_env("Hopper-v5")} >= {"hopper-medium-replay", "hopper-medium-expert"}
+    assert tasks_of_env(None) == [] and tasks_of_env("Toy-v0") == []
+    lower = _with(make_dataset(), env_id="hopper-v5")  # the summary's scoring used to match the case exactly
+    assert summarize(lower)["normalized_score_mean"] is not None
+    assert dataset_domain(lower) == "locomotion"
+    with pytest.raises(Exception, match="several tasks"):
+        dataset_task(lower)  # the same rule as `Hopper-v5`, not `unknown`

@@ -11,7 +11,7 @@ import numpy as np
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import json_default
 from prefmoe.data.locate import parse_cache_name
-from prefmoe.envs.tasks import ANTMAZE, METAWORLD, NORMALIZED_SCORE, TASKS, TaskSpec, get_task
+from prefmoe.envs.tasks import ANTMAZE, METAWORLD, NORMALIZED_SCORE, TaskSpec, get_task, tasks_of_env
 from prefmoe.errors import PrefMoEError
 
 # Metadata keys the dataset builders write (../shared/data/README.md), surfaced at the top level.
@@ -48,8 +48,7 @@ def behaviour_score(summary: dict[str, Any]) -> float | None:
 
 def _scoring_task(dataset: OfflineDataset) -> TaskSpec | None:
     """A task of the same environment, whose D4RL reference scores apply although its dataset kind is unknown."""
-    env_id = dataset.env_id
-    same_env = [t for t in TASKS.values() if env_id is not None and t.env_id == env_id]
+    same_env = tasks_of_env(dataset.env_id)
     return same_env[0] if same_env else None
 
 

@@ -155,5 +155,12 @@ def get_task(name: str) -> TaskSpec:
     raise PrefMoEError(f"unknown task {name!r}{hint} (`prefmoe tasks` lists them)")
 
 
+def tasks_of_env(env_id: str | None) -> list[TaskSpec]:
+    """The registered tasks whose environment is `env_id` (case-insensitive; several tasks share one: Hopper-v5 is
+    hopper-medium-replay's and hopper-medium-expert's), in registry order; none for None or an unknown id."""
+    key = (env_id or "").strip().lower()
+    return [t for t in TASKS.values() if key and t.env_id.lower() == key]
+
+
 def list_tasks(paper_only: bool = False) -> list[TaskSpec]:
     return [t for t in TASKS.values() if t.in_paper or not paper_only]

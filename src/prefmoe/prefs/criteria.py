@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prefmoe.data.dataset import OfflineDataset
-from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, TASKS, get_task
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task, tasks_of_env
 from prefmoe.errors import PrefMoEError
 from prefmoe.prefs.sampling import segment_returns
 
@@ -75,11 +75,10 @@ def dataset_domain(dataset: OfflineDataset) -> str:
     task = dataset.metadata.get("task")
     if task:
         return get_task(str(task)).domain
-    env_id = (dataset.env_id or "").lower()
-    for spec in TASKS.values():
-        if spec.env_id.lower() == env_id:
-            return spec.domain
-    if "antmaze" in env_id:
+    same_env = tasks_of_env(dataset.env_id)
+    if same_env:
+        return same_env[0].domain
+    if "antmaze" in (dataset.env_id or "").lower():
         return ANTMAZE
     raise PrefMoEError(
         f"{dataset.source}: cannot tell the domain of env id {dataset.env_id!r} (no `task` metadata); "

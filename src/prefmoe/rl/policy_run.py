@@ -33,7 +33,7 @@ from prefmoe.checkpoint import checkpoint_exists, load_checkpoint, save_checkpoi
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.summary import infer_task
 from prefmoe.device import resolve_device
-from prefmoe.envs.tasks import TASKS, TaskSpec, get_task
+from prefmoe.envs.tasks import TaskSpec, get_task, tasks_of_env
 from prefmoe.errors import PrefMoEError
 from prefmoe.result_dict import ResultDict
 from prefmoe.rl.algorithm import OfflineAlgorithm, make_algorithm
@@ -101,8 +101,7 @@ def dataset_task(dataset: OfflineDataset, task: str | None = None) -> TaskSpec:
     found = infer_task(dataset)
     if found is not None:
         return found
-    same_env = [spec for spec in TASKS.values()
-                if dataset.env_id and spec.env_id.lower() == dataset.env_id.lower()]
+    same_env = tasks_of_env(dataset.env_id)
     if len(same_env) == 1:
         return same_env[0]
     if same_env:
