@@ -116,7 +116,7 @@ def test_the_eval_text_names_the_ceiling_an_expectation_on_the_evaluated_labels_
     from prefmoe.cli.reward import ceiling_text
 
     text = ceiling_text({"bayes_ceiling": 0.87, "bayes_ceiling_ci95": [0.73, 1.0], "bayes_ceiling_n": 23})
-    assert text == ("Bayes ceiling 0.8700 (expected on these 23 labels; 95% range 0.730-1.000, so a small split can "
+    assert text == ("Bayes ceiling 0.870 (expected on these 23 labels; 95% range 0.730-1.000, so a small split can "
                     "exceed the expectation by chance)")
 
 

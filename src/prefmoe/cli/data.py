@@ -9,6 +9,7 @@ from typing import Any
 
 from prefmoe.data.locate import DataLocator, load_dataset
 from prefmoe.data.summary import summarize
+from prefmoe.display import number, percent
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 
@@ -82,39 +83,29 @@ def _is_path(text: str) -> bool:
 def _run_on(s: dict[str, Any]) -> str:
     """Terminals that the trajectory runs on from (D4RL's AntMaze goal steps), if any."""
     n = s["n_terminals_run_on"]
-    return f"; {_fmt(n)} terminal steps inside episodes (the trajectory runs on)" if n else ""
-
-
-def _fmt(value: Any, digits: int = 1) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:,.{digits}f}"
-    if isinstance(value, int):
-        return f"{value:,}"
-    return str(value)
+    return f"; {number(n)} terminal steps inside episodes (the trajectory runs on)" if n else ""
 
 
 def _table(s: dict[str, Any]) -> str:
     rows = [
         ("file", s["source"]),
-        ("task", f"{_fmt(s['task'])} ({_fmt(s['domain'])}, env {_fmt(s['env_id'])})"),
-        ("transitions", f"{_fmt(s['n_transitions'])} in {_fmt(s['n_episodes'])} episodes "
-                        f"(length mean {_fmt(s['episode_length_mean'])}, min {_fmt(s['episode_length_min'])}, "
-                        f"max {_fmt(s['episode_length_max'])})"),
+        ("task", f"{number(s['task'])} ({number(s['domain'])}, env {number(s['env_id'])})"),
+        ("transitions", f"{number(s['n_transitions'])} in {number(s['n_episodes'])} episodes "
+                        f"(length mean {number(s['episode_length_mean'], 1)}, min {number(s['episode_length_min'])}, "
+                        f"max {number(s['episode_length_max'])})"),
         ("dims", f"obs {s['obs_dim']}, act {s['act_dim']}"),
-        ("episode return", f"mean {_fmt(s['return_mean'])} +- {_fmt(s['return_std'])} "
-                           f"(min {_fmt(s['return_min'])}, max {_fmt(s['return_max'])})"),
-        ("episode ends", f"{_fmt(s['terminal_fraction'] * 100)}% terminal, {_fmt(s['n_timeouts'])} timeouts"
+        ("episode return", f"mean {number(s['return_mean'], 1)} +- {number(s['return_std'], 1)} "
+                           f"(min {number(s['return_min'], 1)}, max {number(s['return_max'], 1)})"),
+        ("episode ends", f"{percent(s['terminal_fraction'])} terminal, {number(s['n_timeouts'])} timeouts"
                          f"{_run_on(s)}"),
     ]
     if s["normalized_score_mean"] is not None:
-        rows.append(("normalized score", f"mean {_fmt(s['normalized_score_mean'])} "
-                                         f"(min {_fmt(s['normalized_score_min'])}, "
-                                         f"max {_fmt(s['normalized_score_max'])})"))
+        rows.append(("normalized score", f"mean {number(s['normalized_score_mean'], 1)} "
+                                         f"(min {number(s['normalized_score_min'], 1)}, "
+                                         f"max {number(s['normalized_score_max'], 1)})"))
     if s["success_rate"] is not None:
-        rows.append(("success rate", f"{_fmt(s['success_rate'] * 100)}% of episodes "
-                                     f"({_fmt(s['n_successful_episodes'])})"))
+        rows.append(("success rate", f"{percent(s['success_rate'])} of episodes "
+                                     f"({number(s['n_successful_episodes'])})"))
     if s["infos"]:
         rows.append(("infos", ", ".join(s["infos"])))
     shown = {"env_id", "task"}

@@ -12,6 +12,7 @@ from typing import Any
 
 from prefmoe.cli.progress import show_bars
 from prefmoe.cli.threads import THREADS_HELP, set_threads
+from prefmoe.display import number
 from prefmoe.errors import PrefMoEError
 
 
@@ -123,11 +124,7 @@ def run_relabel(args: argparse.Namespace) -> int:
     print(f"{path}: {dataset.n_transitions} transitions in {dataset.n_episodes} episodes relabeled by "
           f"{meta['model']}{which} (window {meta['horizon']}, {how}) in {seconds:.1f} s "
           f"({meta['transitions_per_s']:.0f} transitions/s)")
-    print(f"  fidelity vs true rewards: Spearman per step {_fmt(fid['spearman_step'])}, per "
-          f"{meta['horizon']}-step segment {_fmt(fid.get('spearman_segment'))}, per episode return "
-          f"{_fmt(fid['spearman_return'])}")
+    print(f"  fidelity vs true rewards: Spearman per step {number(fid['spearman_step'])}, per "
+          f"{meta['horizon']}-step segment {number(fid.get('spearman_segment'))}, per episode return "
+          f"{number(fid['spearman_return'])}")
     return 0
-
-
-def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.4f}"

@@ -13,6 +13,7 @@ from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import resume_hint, show_bars
 from prefmoe.cli.run_arg import reward_run
 from prefmoe.cli.threads import THREADS_HELP, set_threads
+from prefmoe.display import number
 from prefmoe.errors import PrefMoEError
 
 
@@ -104,7 +105,7 @@ def run_train(args: argparse.Namespace) -> int:
                                                                  else "finished")
     print(f"{result.path}: {state} after {s['epochs_completed']} epochs"
           f"{' (early stop)' if s['stopped_early'] else ''}; best epoch {s['best_epoch']}: "
-          f"val loss {_fmt(s['best_val_loss'])}, val accuracy {_fmt(s['best_val_accuracy'])}")
+          f"val loss {number(s['best_val_loss'])}, val accuracy {number(s['best_val_accuracy'])}")
     return 0
 
 
@@ -130,21 +131,17 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fmt(v: Any) -> str:
-    return "n/a" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v))
-
-
 def ceiling_text(m: dict[str, Any]) -> str:
     """The Bayes ceiling of the evaluated labels, named as the expectation it is, with its 95% range."""
     ci = m.get("bayes_ceiling_ci95")
     if m.get("bayes_ceiling") is None or not ci:
-        return f"Bayes ceiling {_fmt(m.get('bayes_ceiling'))}"
-    return (f"Bayes ceiling {m['bayes_ceiling']:.4f} (expected on these {m['bayes_ceiling_n']} labels; 95% range "
-            f"{ci[0]:.3f}-{ci[1]:.3f}, so a small split can exceed the expectation by chance)")
+        return f"Bayes ceiling {number(m.get('bayes_ceiling'))}"
+    return (f"Bayes ceiling {number(m['bayes_ceiling'])} (expected on these {m['bayes_ceiling_n']} labels; 95% range "
+            f"{number(ci[0])}-{number(ci[1])}, so a small split can exceed the expectation by chance)")
 
 
 def format_metrics(m: dict[str, Any]) -> str:
-    f = _fmt
+    f = number
 
     lines = [
         f"run {m['run']} ({m['model']}) on {m['pool']} [{m['split']}: {m['n_labels']} labels, "
@@ -155,12 +152,12 @@ def format_metrics(m: dict[str, Any]) -> str:
     ]
     r = m.get("routing")
     if r is not None:
-        lines.append(f"  routing: utilization {' '.join(f'{u:.3f}' for u in r['utilization'])}   "
-                     f"entropy {r['entropy']:.4f}   mutual information {r['mutual_information']:.4f}")
+        lines.append(f"  routing: utilization {' '.join(number(u) for u in r['utilization'])}   "
+                     f"entropy {number(r['entropy'])}   mutual information {number(r['mutual_information'])}")
         for name in ("type", "annotator", "corrupted"):
             null = r.get(f"ami_{name}_null")
-            extra = "" if null is None else (f" (null mean {null['null_mean']:.4f}, p95 {null['null_p95']:.4f}, "
-                                             f"p={null['p_value']:.3f})")
+            extra = "" if null is None else (f" (null mean {number(null['null_mean'])}, "
+                                             f"p95 {number(null['null_p95'])}, p={number(null['p_value'])})")
             lines.append(f"  AMI(expert, {name}) {f(r.get(f'ami_{name}'))}{extra}")
         if "expert_correlation" in r:
             grads = r.get("gradient_norms") or {}
@@ -171,7 +168,7 @@ def format_metrics(m: dict[str, Any]) -> str:
     a = m.get("annotators")
     if a is not None:
         null = a.get("ami_type_null")
-        extra = "" if null is None else f" (null p95 {null['null_p95']:.4f}, p={null['p_value']:.3f})"
+        extra = "" if null is None else f" (null p95 {number(null['null_p95'])}, p={number(null['p_value'])})"
         lines.append(f"  annotators: {a['n_annotators']} in the membership table; AMI(argmax membership, type) "
                      f"{f(a['ami_type'])}{extra}; confident {f(a['confident_share'])}; annotators per expert "
                      f"{a['expert_annotators']}")

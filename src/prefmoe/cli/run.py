@@ -12,6 +12,7 @@ from typing import Any
 from prefmoe.cli.config_flags import add_config_flags
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import resume_hint, say, show_bars
+from prefmoe.display import number, percent
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -81,32 +82,32 @@ def format_summary(result: dict[str, Any], out: str) -> str:
         p = result["pool"]
         n = f"its {p['bayes_ceiling_n']} non-tie labels" if p.get("bayes_ceiling_n") else "the whole pool"
         lines.append(f"  labels    {p['n_pairs']} pairs from {p['n_annotators']} annotators; tie rate "
-                     f"{_pct(p['tie_rate'])}, agreement with the task reward {_pct(p['gt_agreement'])}, "
-                     f"pool Bayes ceiling {_pct(p['bayes_ceiling'])} (expected over {n})")
+                     f"{percent(p['tie_rate'])}, agreement with the task reward {percent(p['gt_agreement'])}, "
+                     f"pool Bayes ceiling {percent(p['bayes_ceiling'])} (expected over {n})")
     if "reward" in result:
         r = result["reward"]
         ci = r.get("bayes_ceiling_ci95")
-        spread = f", 95% range {_pct(ci[0])}-{_pct(ci[1])}" if ci else ""
+        spread = f", 95% range {percent(ci[0])}-{percent(ci[1])}" if ci else ""
         n = f"{r['bayes_ceiling_n']} " if r.get("bayes_ceiling_n") else ""
-        lines.append(f"  reward    validation accuracy {_pct(r.get('val_accuracy'))} (Bayes ceiling of the same "
-                     f"{n}validation labels {_pct(r.get('bayes_ceiling'))}{spread}), task-reward accuracy "
-                     f"{_pct(r.get('gt_accuracy'))}, return Spearman {_num(r.get('return_spearman'))}")
+        lines.append(f"  reward    validation accuracy {percent(r.get('val_accuracy'))} (Bayes ceiling of the same "
+                     f"{n}validation labels {percent(r.get('bayes_ceiling'))}{spread}), task-reward accuracy "
+                     f"{percent(r.get('gt_accuracy'))}, return Spearman {number(r.get('return_spearman'))}")
         routing = r.get("routing")
         if routing:
             util = ", ".join(f"{u:.2f}" for u in routing.get("utilization") or [])
-            mi = _num(routing.get("mutual_information"))
+            mi = number(routing.get("mutual_information"))
             lines.append(f"  routing   expert load [{util}], mutual information {mi}, AMI with annotator type "
-                         f"{_num(routing.get('ami_type'))}")
+                         f"{number(routing.get('ami_type'))}")
         members = r.get("annotators")
         if members:
-            lines.append(f"  members   AMI(argmax membership, annotator type) {_num(members.get('ami_type'))}, "
-                         f"confident {_pct(members.get('confident_share'))}, annotators per expert "
+            lines.append(f"  members   AMI(argmax membership, annotator type) {number(members.get('ami_type'))}, "
+                         f"confident {percent(members.get('confident_share'))}, annotators per expert "
                          f"{members.get('expert_annotators')}; accuracy with the population mixture "
-                         f"{_pct(members.get('population_accuracy'))}")
+                         f"{percent(members.get('population_accuracy'))}")
     if result.get("relabel"):
         f = result["relabel"]
-        lines.append(f"  relabel   Spearman with the true reward: per step {_num(f.get('spearman_step'))}, "
-                     f"per episode return {_num(f.get('spearman_return'))}")
+        lines.append(f"  relabel   Spearman with the true reward: per step {number(f.get('spearman_step'))}, "
+                     f"per episode return {number(f.get('spearman_return'))}")
     if "eval" in result:
         e = result["eval"]
         lo, hi = e.get("ci95", [float("nan"), float("nan")])
@@ -129,9 +130,3 @@ def format_summary(result: dict[str, Any], out: str) -> str:
     return "\n".join(lines)
 
 
-def _pct(v: Any) -> str:
-    return "-" if v is None else f"{100 * float(v):.1f}%"
-
-
-def _num(v: Any) -> str:
-    return "-" if v is None else f"{float(v):.3f}"

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from prefmoe.display import number
 from prefmoe.prefs.pool import TIE, PreferencePool
 
 QUANTILES = (0.1, 0.25, 0.5, 0.75, 0.9)
@@ -194,11 +195,7 @@ def json_ready(obj: Any) -> Any:
 
 def format_stats(stats: dict[str, Any]) -> str:
     """A compact human-readable table of `pool_stats` output."""
-
-    def fmt(v: Any) -> str:
-        if isinstance(v, float):
-            return "-" if not math.isfinite(v) else f"{v:.3f}"
-        return str(v)
+    fmt = number
 
     rows: list[tuple[str, str]] = []
     for key, value in stats.items():
