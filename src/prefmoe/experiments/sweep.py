@@ -219,7 +219,12 @@ def stale_settings(record: dict[str, Any], cell: Cell) -> tuple[str, dict[str, t
 
 
 def changed_settings(used: Any, now: dict[str, Any] | None) -> dict[str, tuple[Any, Any]]:
-    """Fields (nested ones as `part.field`) whose value in `now` differs from `used`'s; {} when either is missing."""
+    """Fields (nested ones as `part.field`) whose value in `now` differs from `used`'s; {} when either is missing.
+
+    Only the fields `now` has are judged: a field the record has and the presets no longer give (removed, or a
+    later field left out at its default) is not evidence that the record is another run. This differs on purpose
+    from a resume's check (`run_folder.setting_changes`), which has the config class's defaults to stand in for a
+    missing field on either side; the presets' settings of a sweep cell have no such class."""
     if not isinstance(used, dict) or now is None:
         return {}
     changed: dict[str, tuple[Any, Any]] = {}
