@@ -94,3 +94,19 @@ def test_a_summary_of_a_run_made_before_the_ceiling_range_still_prints(tmp_path:
               "pool": {"n_pairs": 5, "n_annotators": 1, "tie_rate": 0, "gt_agreement": 1, "bayes_ceiling": 0.9},
               "reward": {"val_accuracy": 0.9, "bayes_ceiling": 0.9}}
     assert "(expected over the whole pool)" in format_summary(result, "out")
+
+
+def test_the_summary_names_the_behaviour_datas_and_the_policys_metric_as_the_score_it_reads() -> None:
+    base = {"config": {"task": "t", "model": "mr", "preset": "cpu", "seed": 0}}
+    metaworld = format_summary({**base, "dataset": {"n_transitions": 10, "n_episodes": 1, "success_rate": 0.4},
+                                "eval": {"metric": "success_rate", "score": 90.0, "ci95": [80.0, 95.0],
+                                         "episodes": 50}}, "out")
+    assert "behaviour success rate 40.0%" in metaworld and "policy    success rate 90.0" in metaworld
+    assert "lies above the behaviour data's 40.0" in metaworld
+    gym = format_summary({**base, "dataset": {"n_transitions": 10, "n_episodes": 1, "normalized_score_mean": 55.0},
+                          "eval": {"metric": "normalized_score", "score": 50.0, "ci95": [45.0, 57.0],
+                                   "episodes": 10}}, "out")
+    assert "behaviour normalized score 55.0\n" in gym and "policy    normalized score 50.0" in gym
+    assert "includes the behaviour data's 55.0" in gym
+    unknown = format_summary({**base, "dataset": {"n_transitions": 10, "n_episodes": 1}}, "out")
+    assert "behaviour normalized score -" in unknown

@@ -12,7 +12,7 @@ from typing import Any
 from prefmoe.cli.config_flags import add_config_flags
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import resume_hint, say, show_bars
-from prefmoe.display import number, percent
+from prefmoe.display import MISSING, number, percent
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -67,16 +67,17 @@ def pipeline_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def format_summary(result: dict[str, Any], out: str) -> str:
     """The one-screen summary of a pipeline run."""
-    from prefmoe.data.summary import behaviour_score
+    from prefmoe.data.summary import behaviour_metric, behaviour_score
+    from prefmoe.envs.tasks import METRIC_NAMES, SUCCESS_RATE
     from prefmoe.experiments.pipeline import STAGES
 
     cfg = result["config"]
     lines = [f"prefmoe run: {cfg['task']}  model {cfg['model']}  preset {cfg['preset']}  seed {cfg['seed']}  -> {out}"]
     ds = result["dataset"]
     reference = behaviour_score(ds)
-    kind = "success rate" if ds.get("success_rate") is not None else "normalized score"
-    behaviour_text = f"behaviour {kind} " + ("-" if reference is None else
-                                             f"{reference:.1f}" + ("%" if kind == "success rate" else ""))
+    metric = behaviour_metric(ds)
+    unit = "%" if metric == SUCCESS_RATE else ""
+    behaviour_text = f"behaviour {METRIC_NAMES[metric]} " + (MISSING if reference is None else f"{reference:.1f}{unit}")
     lines.append(f"  dataset   {ds['n_transitions']:,} transitions, {ds['n_episodes']} episodes; {behaviour_text}")
     if "pool" in result:
         p = result["pool"]
@@ -111,7 +112,7 @@ def format_summary(result: dict[str, Any], out: str) -> str:
     if "eval" in result:
         e = result["eval"]
         lo, hi = e.get("ci95", [float("nan"), float("nan")])
-        name = "success rate" if e["metric"] == "success_rate" else "normalized score"
+        name = METRIC_NAMES.get(e["metric"], e["metric"])
         lines.append(f"  policy    {name} {e['score']:.1f} (95% CI {lo:.1f}-{hi:.1f}) over {e['episodes']} episodes"
                      f" [final evaluation]")
         if reference is not None:

@@ -11,7 +11,7 @@ import numpy as np
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import json_default
 from prefmoe.data.locate import parse_cache_name
-from prefmoe.envs.tasks import ANTMAZE, METAWORLD, NORMALIZED_SCORE, TaskSpec, get_task, tasks_of_env
+from prefmoe.envs.tasks import ANTMAZE, METAWORLD, NORMALIZED_SCORE, SUCCESS_RATE, TaskSpec, get_task, tasks_of_env
 from prefmoe.errors import PrefMoEError
 
 # Metadata keys the dataset builders write (../shared/data/README.md), surfaced at the top level.
@@ -36,10 +36,16 @@ def infer_task(dataset: OfflineDataset) -> TaskSpec | None:
     return None
 
 
+def behaviour_metric(summary: dict[str, Any]) -> str:
+    """The metric `behaviour_score` reads from a summary: SUCCESS_RATE where the data has one (MetaWorld, AntMaze),
+    else NORMALIZED_SCORE."""
+    return SUCCESS_RATE if summary.get("success_rate") is not None else NORMALIZED_SCORE
+
+
 def behaviour_score(summary: dict[str, Any]) -> float | None:
-    """The behaviour data's score in a summary (`summarize`) on the policy's scale: the success rate in percent
-    where the task has one (MetaWorld, AntMaze), else the mean normalized score; None with neither."""
-    if summary.get("success_rate") is not None:
+    """The behaviour data's score in a summary (`summarize`) on the policy's scale, in its `behaviour_metric`: the
+    success rate in percent, else the mean normalized score; None with neither."""
+    if behaviour_metric(summary) == SUCCESS_RATE:
         return 100.0 * float(summary["success_rate"])
     if summary.get("normalized_score_mean") is not None:
         return float(summary["normalized_score_mean"])

@@ -13,6 +13,8 @@ METAWORLD = "metaworld"
 
 NORMALIZED_SCORE = "normalized_score"
 SUCCESS_RATE = "success_rate"
+METRIC_NAMES = {NORMALIZED_SCORE: "normalized score", SUCCESS_RATE: "success rate"}
+"""A policy or dataset score's metric in words."""
 
 
 @dataclass(frozen=True)
