@@ -95,3 +95,20 @@ def test_a_malformed_table_is_refused(toy_dataset, tmp_path, text, error):
 def test_blank_lines_and_trailing_empty_cells_are_still_accepted(toy_dataset, tmp_path):
     (tmp_path / "h.csv").write_text("start0,start1,label\n0,45,1,\n\n50,130,0.5\n\n")
     np.testing.assert_array_equal(import_csv(tmp_path / "h.csv", toy_dataset, segment_len=10).label, [1, 0.5])
+
+
+@pytest.mark.parametrize(("column", "text", "error"), [
+    ("start1", "inf", "column start1 is 'inf', not a finite number"),
+    ("annotator", "nan", "column annotator is 'nan', not an integer"),
+    ("segment_len", "-inf", "column segment_len is '-inf', not a finite number"),
+    ("annotator", "99999999999999999999", "column annotator is '99999999999999999999', not an integer"),
+    ("p_second", "1e999", "column p_second is '1e999', not a finite number"),
+])
+def test_a_cell_a_float_cannot_hold_as_its_columns_number_is_one_error_naming_the_line(toy_dataset, tmp_path,
+                                                                                     column, text, error):
+    # These crashed with OverflowError / ValueError, or wrapped silently to another integer (found by fuzzing).
+    cells = {"start0": "0", "start1": "45", "label": "1", "segment_len": "10", "annotator": "3", "p_second": "0.5"}
+    cells[column] = text
+    (tmp_path / "h.csv").write_text(",".join(cells) + "\n" + ",".join(cells.values()) + "\n")
+    with pytest.raises(PrefMoEError, match=f"h.csv: line 2: {error}$"):
+        import_csv(tmp_path / "h.csv", toy_dataset)

@@ -116,6 +116,10 @@ def _read_rows(path: Path) -> tuple[list[dict[str, str]], list[str]]:
     return rows, header
 
 
+_EXACT_INT = 2**53
+"""The largest integer a float64 (a column's values) holds exactly, with every integer below it."""
+
+
 def _cell(arr: np.ndarray | None, i: int, column: str) -> str:
     if arr is None:
         return ""
@@ -129,7 +133,9 @@ def _cell(arr: np.ndarray | None, i: int, column: str) -> str:
 
 
 def _column(rows: list[dict[str, str]], column: str, path: Path) -> np.ndarray:
-    """(N,) float64 values of a column; empty cells are NaN, anything non-numeric is an error naming the line."""
+    """(N,) float64 values of a column; empty cells are NaN, anything non-numeric is an error naming the line, and so
+    is an infinite value, or in an integer column a value that is not an integer a float holds exactly (|x| > 2^53,
+    `nan`). In other columns `nan` is an empty cell."""
     out = np.empty(len(rows), dtype=np.float64)
     for i, row in enumerate(rows):
         text = (row.get(column) or "").strip()
@@ -140,7 +146,9 @@ def _column(rows: list[dict[str, str]], column: str, path: Path) -> np.ndarray:
             value = float(text)
         except ValueError:
             raise PrefMoEError(f"{path}: line {i + 2}: column {column} is {text!r}, not a number") from None
-        if column in _INT_COLUMNS and value != int(value):
+        if math.isinf(value):
+            raise PrefMoEError(f"{path}: line {i + 2}: column {column} is {text!r}, not a finite number")
+        if column in _INT_COLUMNS and not (abs(value) <= _EXACT_INT and value == int(value)):
             raise PrefMoEError(f"{path}: line {i + 2}: column {column} is {text!r}, not an integer")
         out[i] = value
     return out
