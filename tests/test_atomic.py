@@ -1,12 +1,15 @@
 from __future__ import annotations
 
 import errno
+import json
+import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from prefmoe.atomic import atomic_path, write_json, write_text
+from prefmoe.atomic import atomic_path, json_text, read_json, write_json, write_text
 from prefmoe.errors import PrefMoEError
 from tests.hostile.filesystems import leftovers, needs_mount, needs_read_only, read_only_folder, small_filesystem
 
@@ -81,3 +84,28 @@ def test_a_read_only_folder_is_a_clear_error(tmp_path: Path) -> None:
                                                r"denied)\)"):
             write_json(ro / "a.json", {})
         assert list(ro.iterdir()) == []
+
+
+def _strict(text: str):
+    def refuse(token: str):
+        raise AssertionError(f"{token} is not JSON")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_written_json_is_standard_with_null_for_every_non_finite_number(tmp_path: Path) -> None:
+    value = {"share": math.nan, "ratio": [math.inf, 1.5, -math.inf], "f32": np.float32("nan"),
+             "f64": np.float64(2.0), "array": np.array([1.0, np.nan]), "pair": (np.int64(3), math.nan),
+             "nested": {"ok": 0.25, "path": tmp_path}}
+    write_json(tmp_path / "m.json", value)
+    text = (tmp_path / "m.json").read_text()
+    expected = {"share": None, "ratio": [None, 1.5, None], "f32": None, "f64": 2.0, "array": [1.0, None],
+                "pair": [3, None], "nested": {"ok": 0.25, "path": str(tmp_path)}}
+    assert _strict(text) == expected
+    assert read_json(tmp_path / "m.json") == expected
+    assert _strict(json_text([math.nan])) == [None]
+
+
+def test_a_value_json_cannot_hold_is_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    with pytest.raises(TypeError):
+        write_json(tmp_path / "m.json", {"x": object()})
+    assert not (tmp_path / "m.json").exists()

@@ -38,6 +38,20 @@ def test_round_trip_keeps_every_tensor_array_and_value(tmp_path: Path) -> None:
     assert _equal(state, _state()) and meta == {"epoch": 3}
 
 
+def test_a_nan_or_an_infinity_comes_back_as_itself_from_a_standard_json_file(tmp_path: Path) -> None:
+    state = {"best_val_loss": float("inf"), "low": -float("inf"), "best_val_accuracy": float("nan"),
+             "np": np.float32("nan"), "ok": 0.5}
+    save_checkpoint(tmp_path / "c", state)
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"{token} is not JSON")
+
+    json.loads((tmp_path / "c.json").read_text(), parse_constant=refuse)
+    back, _ = load_checkpoint(tmp_path / "c")
+    assert back["best_val_loss"] == float("inf") and back["low"] == -float("inf") and back["ok"] == 0.5
+    assert np.isnan(back["best_val_accuracy"]) and np.isnan(back["np"]) and type(back["np"]) is float
+
+
 def test_the_safetensors_file_records_the_checksum_of_its_content(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "c", _state())
     data = (tmp_path / "c.safetensors").read_bytes()

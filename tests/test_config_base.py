@@ -38,6 +38,9 @@ from prefmoe.training.rime import RimeConfig
     (SACTrainConfig, {"net_arch": (64, 0)}, "invalid net_arch"),
     (LocomotionBuildConfig, {"rollout_steps": 0}, "invalid rollout_steps"),
     (AntMazeBuildConfig, {"transitions": 1500}, "a multiple of episode_steps"),
+    (IQLConfig, {"lr": float("inf")}, "invalid lr = inf .lr must be a finite number"),
+    (TrainConfig, {"lr": float("nan")}, "invalid lr = nan"),
+    (CrowdConfig, {"mistake": float("nan")}, "invalid mistake = nan"),
 ])
 def test_every_config_refuses_an_invalid_value_when_it_is_made(config, values, message) -> None:
     with pytest.raises(PrefMoEError, match=message):

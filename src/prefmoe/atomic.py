@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
 from collections.abc import Iterator
@@ -57,8 +58,30 @@ def write_text(target: str | os.PathLike[str], text: str) -> None:
 
 
 def json_text(obj: Any) -> str:
-    """The text `write_json` writes for `obj`."""
-    return json.dumps(obj, indent=2, sort_keys=True, default=json_default) + "\n"
+    """The text `write_json` writes (and the command line prints) for `obj`: standard JSON, keys sorted.
+
+    A NaN or an infinity anywhere in `obj` (a share of nothing, a metric with no data) is written as null, which
+    is what every reader of these files takes for "not defined"; Python's own NaN token is not JSON, and jq or
+    a browser refuse a file that holds one.
+    """
+    return json.dumps(json_value(obj), indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
+def json_value(obj: Any) -> Any:
+    """`obj` as plain JSON values: numpy scalars and arrays (anything with `tolist`) as numbers and lists, paths as
+    strings, tuples as lists, and every non-finite float as None. Any other type is left for `json.dumps` to
+    refuse."""
+    if isinstance(obj, dict):
+        return {k: json_value(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_value(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if hasattr(obj, "tolist"):
+        return json_value(obj.tolist())
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj
 
 
 def write_json(target: str | os.PathLike[str], obj: Any) -> None:
@@ -116,11 +139,3 @@ def _new_temp_file(target: Path, suffix: str) -> Path:
         return path
     raise FileExistsError(f"no free temporary name beside {target}")
 
-
-def json_default(value: Any) -> Any:
-    """Numpy scalars and arrays, tuples and paths in JSON."""
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    raise TypeError(f"not JSON serializable: {type(value).__name__}")

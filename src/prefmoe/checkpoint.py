@@ -1,7 +1,9 @@
 """Checkpoints without pickle: tensors in safetensors, everything else in JSON.
 
 `flatten_state` splits a nested state (model and optimizer state dicts, RNG states, counters) into a flat dict of
-tensors and a JSON skeleton that points at them; `unflatten_state` puts it back together. The safetensors file
+tensors and a JSON skeleton that points at them; `unflatten_state` puts it back together. A NaN or an infinity
+(a best loss before the first validation) is stored as {"__float__": "inf"}, since standard JSON has no token for
+it and the run must resume with the very same value. The safetensors file
 records the SHA-256 of its tensors and of the JSON file beside it (digest.py); a pair that no longer matches them
 (a flipped byte, a truncated or replaced file) is a PrefMoEError when it is loaded. Pairs written before
 checksums load unchecked.
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -25,6 +28,7 @@ from prefmoe.atomic import atomic_path, json_text, write_bytes
 from prefmoe.errors import PrefMoEError
 
 _TENSOR = "__tensor__"
+_FLOAT = "__float__"
 JSON_DIGEST_KEY = "prefmoe_json_sha256"  # in the safetensors metadata: the SHA-256 of the JSON file's text
 
 
@@ -43,7 +47,9 @@ def flatten_state(state: Any, prefix: str = "") -> tuple[dict[str, torch.Tensor]
         if isinstance(obj, list | tuple):
             return {"__list__": [walk(v, f"{path}.{i}") for i, v in enumerate(obj)], "tuple": isinstance(obj, tuple)}
         if isinstance(obj, np.generic):
-            return obj.item()
+            obj = obj.item()
+        if isinstance(obj, float) and not math.isfinite(obj):
+            return {_FLOAT: repr(obj)}
         if obj is None or isinstance(obj, bool | int | float | str):
             return obj
         raise TypeError(f"cannot checkpoint a {type(obj).__name__} at {path!r}")
@@ -57,6 +63,8 @@ def unflatten_state(tensors: dict[str, torch.Tensor], skeleton: Any) -> Any:
             if _TENSOR in node:
                 t = tensors[node[_TENSOR]]
                 return t.numpy() if node.get("numpy") else t
+            if _FLOAT in node:
+                return float(node[_FLOAT])
             if "__dict__" in node:
                 return {_key_from_json(k): walk(v) for k, v in node["__dict__"]}
             if "__list__" in node:

@@ -7,6 +7,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import os
 import textwrap
 import types
@@ -103,6 +104,9 @@ class ConfigDict:
     """How `from_dict`'s error names an unknown key ("unknown field(s) x")."""
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            self.require(not (isinstance(value, float) and not math.isfinite(value)), f.name, "a finite number")
         for name, names in self.field_choices().items():
             value = getattr(self, name)
             if value is not None and value not in names:

@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
+from prefmoe.atomic import json_value
 from prefmoe.prefs.pool import PreferencePool
-from prefmoe.prefs.stats import format_stats, json_ready, pool_stats
+from prefmoe.prefs.stats import format_stats, pool_stats
 from tests.prefs.pool_fixtures import make_pool
 
 
@@ -63,7 +64,7 @@ def test_within_and_between_type_agreement_on_redundant_pairs():
 def test_agreement_is_null_without_redundancy():
     s = pool_stats(_pool([0, 1, 1], annotator=[0, 1, 2], types=[0, 0, 1]))
     assert math.isnan(s["within_type_agreement"]) and math.isnan(s["fleiss_kappa"])
-    assert json_ready(s)["within_type_agreement"] is None
+    assert json_value(s)["within_type_agreement"] is None
 
 
 def test_fleiss_kappa_is_one_for_perfect_agreement_and_low_for_chance():
@@ -78,11 +79,11 @@ def test_fleiss_kappa_is_one_for_perfect_agreement_and_low_for_chance():
 def test_bayes_ceiling_from_p_second_and_null_when_unknown():
     s = pool_stats(_pool([0, 1, 0.5], p_second=[0.2, 0.6, 0.5]))
     assert s["bayes_ceiling"] == pytest.approx((0.8 + 0.6) / 2)
-    assert json_ready(pool_stats(_pool([0, 1])))["bayes_ceiling"] is None
+    assert json_value(pool_stats(_pool([0, 1])))["bayes_ceiling"] is None
 
 
 def test_stats_without_ground_truth_are_json_with_nulls(toy_dataset):
-    s = json_ready(pool_stats(make_pool(toy_dataset, ground_truth=False)))
+    s = json_value(pool_stats(make_pool(toy_dataset, ground_truth=False)))
     text = json.dumps(s, allow_nan=False)
     assert json.loads(text)["gt_agreement"] is None
 

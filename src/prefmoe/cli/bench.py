@@ -4,8 +4,8 @@ matmul peak, measured in one run (prefmoe.bench.speed)."""
 from __future__ import annotations
 
 import argparse
-import json
 
+from prefmoe.atomic import json_text
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.errors import PrefMoEError
 
@@ -52,7 +52,7 @@ def run_speed(args: argparse.Namespace) -> int:
     report = bench_speed(args.what, args.preset, models, repeats=args.repeats, precisions=args.precision)
     report["peak"]["threads"] = torch.get_num_threads()
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json_text(report), end="")
         return 0
     peak = report["peak"]
     print(f"matmul peak: fp32 {peak['fp32_gflops']:.1f} GFLOP/s, bf16 {peak['bf16_gflops']:.1f} GFLOP/s "

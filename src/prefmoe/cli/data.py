@@ -7,6 +7,7 @@ import json
 import os
 from typing import Any
 
+from prefmoe.atomic import json_text
 from prefmoe.data.locate import DataLocator, load_dataset
 from prefmoe.data.summary import summarize
 from prefmoe.display import number, percent
@@ -38,7 +39,7 @@ def run_list(args: argparse.Namespace) -> int:
     locator = DataLocator.from_env(os.environ)
     rows = locator.list()
     if args.json:
-        print(json.dumps([{"task": t, "path": str(p), "where": w} for t, p, w in rows], indent=2))
+        print(json_text([{"task": t, "path": str(p), "where": w} for t, p, w in rows]), end="")
         return 0
     if not rows:
         folders = ", ".join(str(f) for f in locator.search_path) or "none (PREFMOE_DATA is unset)"
@@ -66,7 +67,7 @@ def run_info(args: argparse.Namespace) -> int:
             task = get_task(args.name)
     summary = summarize(load_dataset(path), task)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json_text(summary), end="")
     else:
         print(_table(summary))
     return 0

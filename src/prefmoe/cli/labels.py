@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 
+from prefmoe.atomic import json_text
 from prefmoe.cli.dataset_arg import DATASET_HELP, open_dataset
 from prefmoe.prefs.corruption import flip_labels
 from prefmoe.prefs.csv_io import export_csv, import_csv
 from prefmoe.prefs.pool import PreferencePool
-from prefmoe.prefs.stats import format_stats, json_ready, pool_stats
+from prefmoe.prefs.stats import format_stats, pool_stats
 from prefmoe.prefs.unirlhf import ON_CROSSING, import_unirlhf
 
 
@@ -78,7 +78,7 @@ def _info(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.dataset) if args.dataset else None
     stats = pool_stats(PreferencePool.load(args.pool, dataset))
     if args.json:
-        print(json.dumps(json_ready(stats), indent=2))
+        print(json_text(stats), end="")
     else:
         print(format_stats(stats))
     return 0

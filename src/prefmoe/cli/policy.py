@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+from prefmoe.atomic import json_text
 from prefmoe.cli.config_flags import add_config_flags, flag_values
 from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
@@ -70,8 +70,8 @@ def run_train(args: argparse.Namespace) -> int:
         results = train_policies(dataset, run_dirs, configs, task, progress=show_bars(args.quiet), log=log,
                                  tensorboard=args.tensorboard, wandb=wandb)
     if args.json:
-        print(json.dumps(results[0] if args.seeds is None else dict(zip(map(str, run_dirs), results, strict=True)),
-                         indent=2))
+        print(json_text(results[0] if args.seeds is None else dict(zip(map(str, run_dirs), results, strict=True))),
+              end="")
         return 0
     for run_dir, status, result in zip(run_dirs, before, results, strict=True):
         prefix = "already finished" if status["state"] == "finished" else "finished"
@@ -88,7 +88,7 @@ def run_eval(args: argparse.Namespace) -> int:
     finally:
         shown.close()
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json_text(result), end="")
     else:
         print(f"{args.run}: {result.headline()}")
     return 0

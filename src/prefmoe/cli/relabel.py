@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from prefmoe.atomic import json_text
 from prefmoe.cli.progress import show_bars
 from prefmoe.cli.threads import THREADS_HELP, set_threads
 from prefmoe.display import number
@@ -114,7 +114,7 @@ def run_relabel(args: argparse.Namespace) -> int:
     out.metadata["relabel"] = meta
     path = save_hdf5(out, args.out)
     if args.json:
-        print(json.dumps({"out": str(path), **meta}, indent=2))
+        print(json_text({"out": str(path), **meta}), end="")
         return 0
     fid = meta["fidelity"]
     how = "exact" if meta["readout"] in ("last", "markovian") else f"readout {meta['readout']}"

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from typing import Any
 
+from prefmoe.atomic import json_text
 from prefmoe.cli.config_flags import FLAGS_KEY, add_config_flags, flag_values
 from prefmoe.cli.dataset_arg import open_dataset
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
@@ -98,8 +98,8 @@ def run_train(args: argparse.Namespace) -> int:
         )
     s = result.summary
     if args.json:
-        print(json.dumps({"run": str(result.path), "already_finished": result.already_finished,
-                          "resumed": result.resumed, **s}, indent=2, default=str))
+        print(json_text({"run": str(result.path), "already_finished": result.already_finished,
+                         "resumed": result.resumed, **s}), end="")
         return 0
     state = "already finished" if result.already_finished else ("resumed and finished" if result.resumed
                                                                  else "finished")
@@ -125,7 +125,7 @@ def run_eval(args: argparse.Namespace) -> int:
     metrics = evaluate_reward_model(model, config, dataset, pool, n_shuffles=args.shuffles)
     metrics["run"] = str(args.run)
     if args.json:
-        print(json.dumps(metrics, indent=2))
+        print(json_text(metrics), end="")
         return 0
     print(format_metrics(metrics))
     return 0

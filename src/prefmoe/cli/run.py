@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 from typing import Any
 
+from prefmoe.atomic import json_text
 from prefmoe.cli.config_flags import add_config_flags
 from prefmoe.cli.logging_args import add_logging_arguments, wandb_run
 from prefmoe.cli.progress import resume_hint, say, show_bars
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         result = run_pipeline(config, out, DataLocator.from_env(os.environ), log=log, progress=show_bars(args.quiet),
                               tensorboard=args.tensorboard, wandb=wandb)
     if args.json:
-        print(json.dumps(result, indent=2, default=str))
+        print(json_text(result), end="")
     else:
         print(format_summary(result, out))
     return 0

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
+from prefmoe.atomic import json_text
 from prefmoe.envs.tasks import list_tasks
 
 
@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     tasks = list_tasks(paper_only=args.paper)
     if args.json:
-        print(json.dumps([t.to_json() for t in tasks], indent=2))
+        print(json_text([t.to_json() for t in tasks]), end="")
         return 0
     print(f"{'task':28s} {'domain':11s} {'env':20s} {'metric':17s} {'horizon':>7s}  paper  builder")
     for t in tasks:

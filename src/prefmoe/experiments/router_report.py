@@ -62,7 +62,8 @@ def _numbers(row: Row) -> dict[str, float | None]:
 def _above_null(row: Row, truth: str) -> bool:
     routing = row.reward.get("routing") or {}
     ami, null = routing.get(f"ami_{truth}"), routing.get(f"ami_{truth}_null")
-    return ami is not None and null is not None and float(ami) > float(null["null_p95"])
+    p95 = None if null is None else null.get("null_p95")
+    return ami is not None and p95 is not None and float(ami) > float(p95)
 
 
 def router_rows(data: SweepData) -> list[RouterRow]:

@@ -19,7 +19,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load, save
 
 from prefmoe import digest
-from prefmoe.atomic import json_default, os_error_text, write_bytes
+from prefmoe.atomic import json_value, os_error_text, write_bytes
 from prefmoe.errors import PrefMoEError, first_line
 
 FORMAT = "prefmoe-pool"
@@ -45,7 +45,7 @@ def write_pool_file(path: str | os.PathLike[str], arrays: dict[str, np.ndarray |
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "segment_len": int(segment_len),
               "n_labels": int(stored["label"].shape[0]), "metadata": metadata}
     try:
-        text = json.dumps(header, sort_keys=True, default=json_default)
+        text = json.dumps(json_value(header), sort_keys=True, allow_nan=False)
     except TypeError as exc:
         raise PrefMoEError(f"{path}: pool metadata is not JSON-serializable ({exc})") from None
     write_bytes(path, digest.with_digest(lambda meta: save(stored, metadata=meta), {HEADER_KEY: text}))

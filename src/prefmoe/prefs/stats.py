@@ -182,17 +182,6 @@ def _summary(x: np.ndarray) -> dict[str, float]:
     return {k: (int(v) if k == "n" else float(v)) for k, v in zip(keys, values, strict=True)}
 
 
-def json_ready(obj: Any) -> Any:
-    """NaN -> None throughout, so the JSON is standard."""
-    if isinstance(obj, dict):
-        return {k: json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_ready(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def format_stats(stats: dict[str, Any]) -> str:
     """A compact human-readable table of `pool_stats` output."""
     fmt = number
