@@ -87,6 +87,22 @@ def test_indices_outside_the_dataset_are_refused(toy_dataset, tmp_path):
         import_unirlhf(tmp_path, toy_dataset)
 
 
+@pytest.mark.parametrize(("index", "message"), [
+    (np.int64(2**63 - 1), "segment 3 starts at qlearning index 9223372036854775807 with length 8, outside"),
+    (np.int64(2**63 - 8), "segment 3 starts at qlearning index 9223372036854775800 with length 8, outside"),
+    (np.uint64(2**64 - 1), "start index 3 is 18446744073709551615, beyond the rows of any dataset"),
+    (np.float64(1e300), "start index 3 is 1e[+]300, beyond the rows of any dataset"),
+    (np.float64(2.0**63), "start index 3 is 9.223372036854776e[+]18, beyond the rows of any dataset"),
+])
+def test_an_index_near_or_past_the_integer_limit_is_refused_naming_the_file(toy_dataset, tmp_path, index, message):
+    files = write_unirlhf(tmp_path, toy_dataset, teacher=False)
+    q2 = files["q2"].astype(type(index))
+    q2[3] = index
+    dump_pickle(next(tmp_path.glob("indices_2_*.pkl")), q2)
+    with pytest.raises(PrefMoEError, match=f"indices_2_.*{message}"):
+        import_unirlhf(tmp_path, toy_dataset)
+
+
 def test_crowd_label_outside_0_1_minus1_is_refused(toy_dataset, tmp_path):
     write_unirlhf(tmp_path, toy_dataset, teacher=False)
     dump_pickle(next(tmp_path.glob("human_label_*.pkl")), np.full(30, 2))

@@ -103,6 +103,10 @@ def read_label_set(files: LabelFileSet) -> tuple[np.ndarray, np.ndarray, np.ndar
             arr = arr[:, 0]
         if arr.ndim != 1 or not (np.issubdtype(arr.dtype, np.integer) or _integral(arr)):
             raise PrefMoEError(f"{path}: expected (N,) integer start indices, got {arr.dtype} {arr.shape}")
+        beyond = np.abs(arr.astype(np.float64)) >= 2.0**63  # an unsigned or float index that int64 cannot hold
+        if arr.dtype.kind in "uf" and beyond.any():
+            i = int(np.flatnonzero(beyond)[0])
+            raise PrefMoEError(f"{path}: start index {i} is {arr[i].item()!r}, beyond the rows of any dataset")
         idx.append(arr.astype(np.int64))
     labels = load_array(files.labels)
     if labels.ndim == 2 and labels.shape[1] == 1:
@@ -292,15 +296,14 @@ def _join_teacher(q0: np.ndarray, q1: np.ndarray, t0: np.ndarray, t1: np.ndarray
 def _inside_episodes(dataset: OfflineDataset, q: np.ndarray, length: int, path: Path) -> np.ndarray:
     """(N,) whether each qlearning segment maps onto consecutive full-order rows (no dropped timeout inside)."""
     idx = qlearning_indices(dataset)
-    last = q + length - 1
-    outside = (q < 0) | (last >= idx.size)
+    outside = (q < 0) | (q > idx.size - length)  # not q + length - 1 >= size: that sum wraps near 2^63
     if outside.any():
         i = int(np.flatnonzero(outside)[0])
         raise PrefMoEError(
             f"{path}: segment {i} starts at qlearning index {int(q[i])} with length {length}, outside "
             f"{dataset.source}'s qlearning view of {idx.size} rows; is this the right dataset?"
         )
-    return idx[last] - idx[q] == length - 1
+    return idx[q + length - 1] - idx[q] == length - 1
 
 
 def _integral(arr: np.ndarray) -> bool:
