@@ -47,6 +47,22 @@ def test_every_config_refuses_an_invalid_value_when_it_is_made(config, values, m
         config(**values)
 
 
+@pytest.mark.parametrize(("values", "message"), [
+    ({"task": 5}, "invalid task = 5 .task must be a string"),
+    ({"pairs": "200"}, "invalid pairs = '200' .pairs must be an integer"),
+    ({"pairs": True}, "invalid pairs = True .pairs must be an integer"),
+    ({"annotators": 2.0}, "invalid annotators = 2.0 .annotators must be an integer or null"),
+    ({"flip_rate": [0.1]}, "invalid flip_rate = .0.1. .flip_rate must be a number"),
+])
+def test_a_mapping_with_a_value_of_another_type_than_its_field_is_refused(values, message) -> None:
+    with pytest.raises(InvalidField, match=message):
+        PipelineConfig.from_dict(values)
+
+
+def test_a_mapping_keeps_an_integer_in_a_float_field_as_written() -> None:
+    assert type(PipelineConfig.from_dict({"flip_rate": 0}).flip_rate) is int
+
+
 def test_an_invalid_field_error_carries_the_field_and_its_rule() -> None:
     with pytest.raises(InvalidField) as exc:
         IQLConfig(log_every=0)

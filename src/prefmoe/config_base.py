@@ -141,18 +141,22 @@ class ConfigDict:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> Self:
         """The config of a `to_dict` (or JSON) mapping: nested configs and tuples rebuilt, fields left out get their
-        defaults, unknown keys raise PrefMoEError."""
+        defaults, unknown keys raise PrefMoEError, and so does a value of another type than its field's (a spec's
+        or `--set`'s `"task": 5`), as InvalidField. Values are not converted: an int stays an int in a float field,
+        as it is in the cell ids made from it."""
         kinds = field_types(cls)
         unknown = sorted(set(values) - set(kinds))
         if unknown:
             raise PrefMoEError(f"{cls.__name__}: unknown {cls.unknown_field_noun}(s) {', '.join(unknown)}")
         out = dict(values)
         for name, value in values.items():
-            kind = kinds[name][0]
+            kind, optional = kinds[name]
             if isinstance(value, Mapping) and isinstance(kind, type) and issubclass(kind, ConfigDict):
                 out[name] = kind.from_dict(value)
             elif kind is tuple and isinstance(value, list):
                 out[name] = tuple(value)
+            elif kind in SCALAR_TYPES and not _fits(value, kind, optional):
+                raise InvalidField(cls.__name__, name, value, f"{_TYPE_NAMES[kind]}{' or null' if optional else ''}")
         return cls(**out)
 
     @classmethod
@@ -182,6 +186,9 @@ class ConfigDict:
     def replace(self, **overrides: Any) -> Self:
         """A copy with the non-None overrides applied; unknown names raise PrefMoEError."""
         return self.from_dict({**self.to_dict(), **{k: v for k, v in overrides.items() if v is not None}})
+
+
+_TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
 
 
 def _fits(value: Any, base: type, optional: bool) -> bool:

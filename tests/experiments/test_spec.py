@@ -62,6 +62,28 @@ def test_a_user_spec_file_resolves_its_own_grid(tmp_path):
     assert sorted((c.config.model, c.config.seed) for c in cells) == [("mr", 3), ("mr", 4), ("pt", 3), ("pt", 4)]
 
 
+@pytest.mark.parametrize(("grid", "overrides", "message"), [
+    ({"task": 5, "model": "mr"}, {}, r"mine\.json: PipelineConfig: invalid task = 5 \(task must be a string\)"),
+    ({"task": "door-open", "model": ["mr", {"k": 1}]}, {}, r"mine\.json: .*invalid model = \{'k': 1\}"),
+    ({"task": "door-open", "model": "mr", "pairs": 2.5}, {}, r"mine\.json: .*pairs must be an integer"),
+    ({"task": "door-open", "model": "mr", "flip_rate": "high"}, {}, r"mine\.json: .*flip_rate must be a number"),
+    ({"task": "door-open", "model": "mr"}, {"pairs": "many"}, r"^--set pairs: .*invalid pairs = 'many'"),
+    ({"task": "door-open", "model": "mr"}, {"pairs": 0}, r"^--set pairs: .*invalid pairs = 0"),
+])
+def test_a_value_of_the_wrong_type_is_one_error_naming_the_spec_file_or_the_set_flag(tmp_path, grid, overrides,
+                                                                                    message):
+    path = tmp_path / "mine.json"
+    path.write_text(json.dumps({"grids": [grid]}))
+    with pytest.raises(PrefMoEError, match=message):
+        resolve_cells(load_spec(path), {"threads": 1, **overrides})
+
+
+@pytest.mark.parametrize("vary", [["pairs"], {"pairs": 1}, 3])
+def test_a_vary_that_is_not_a_field_name_is_refused(vary):
+    with pytest.raises(PrefMoEError, match="`vary` .* is not a PipelineConfig field"):
+        parse_spec({"vary": vary, "grids": [{"task": "door-open", "model": "mr"}]}, "x.json")
+
+
 def test_unknown_model_in_a_spec_raises_a_prefmoe_error():
     with pytest.raises(PrefMoEError, match="unknown model"):
         resolve_cells(parse_spec({"grids": [{"model": "nope"}]}))

@@ -190,6 +190,19 @@ def test_an_incomplete_spec_is_one_line_listing_what_is_missing(tmp_path, capsys
     assert not (tmp_path / "sw").exists()
 
 
+@pytest.mark.parametrize(("spec", "sets", "needle"), [
+    ({"grids": [{"task": 7, "model": "mr"}]}, [], "invalid task = 7 (task must be a string)"),
+    ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}], "vary": ["pairs"]}, [], "`vary` ['pairs']"),
+    ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}]}, ["--set", "task=7"], "--set task: "),
+    ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}]}, ["--set", "flip_rate=Infinity"],
+     "flip_rate must be a finite number"),
+])
+def test_a_spec_or_set_value_of_the_wrong_type_is_one_line(tmp_path, capsys, spec, sets, needle):
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    code = main(["bench", "spec", str(tmp_path / "s.json"), "--list", "--out", str(tmp_path / "sw"), *sets])
+    _one_line_error(capsys, code, needle)
+
+
 @pytest.mark.parametrize("kind", ["config", "spec"])
 @pytest.mark.parametrize("content", [b"\xff\xfe\x00{}", None])  # not UTF-8; a folder
 def test_a_config_or_spec_file_that_is_not_text_is_one_line_naming_it(tmp_path, capsys, kind, content):

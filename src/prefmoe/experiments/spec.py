@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,7 +21,7 @@ from typing import Any
 
 from prefmoe.atomic import read_text
 from prefmoe.envs.tasks import get_task
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import InvalidField, PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
 from prefmoe.models.registry import default_reward, is_markovian, model_names
 
@@ -107,7 +108,7 @@ def parse_spec(data: Any, source: str = "<spec>") -> Spec:
         if "seed" in block:
             raise PrefMoEError(f"{source}: {where} sets `seed`; list seeds in the spec's `seeds`")
     vary = data.get("vary")
-    if vary is not None and vary not in _FIELDS:
+    if vary is not None and (not isinstance(vary, str) or vary not in _FIELDS):
         raise PrefMoEError(f"{source}: `vary` {vary!r} is not a PipelineConfig field")
     return Spec(name=str(data.get("name") or Path(source).stem), description=str(data.get("description", "")),
                 defaults=dict(defaults), grids=tuple(dict(g) for g in grids), seeds=tuple(seeds), vary=vary,
@@ -149,7 +150,7 @@ def resolve_cells(spec: Spec, overrides: dict[str, Any] | None = None, tasks: li
         for combo in itertools.product(*(axes[n] for n in names)):
             values = dict(zip(names, combo, strict=True))
             for seed in seeds if seeds is not None else spec.seeds:
-                cell = make_cell({**values, "seed": seed}, spec.source)
+                cell = make_cell({**values, "seed": seed}, spec.source, overrides)
                 if missing:  # after make_cell, which names a wrong value first
                     raise PrefMoEError(f"{spec.source}: grids[{i}] gives its cells no {' and no '.join(missing)}; "
                                        "set them in the spec's `defaults` or in the grid")
@@ -171,12 +172,16 @@ def holds_several_rewards(model: str) -> bool:
     return model not in REFERENCE_METHODS and model in model_names() and default_reward(model) is not None
 
 
-def make_cell(values: dict[str, Any], source: str = "<spec>") -> Cell:
-    """The cell of one set of PipelineConfig values (checked: unknown task, model, preset or stage raise)."""
+def make_cell(values: dict[str, Any], source: str = "<spec>", overrides: Iterable[str] = ()) -> Cell:
+    """The cell of one set of PipelineConfig values (checked: unknown task, model, preset or stage raise; an error
+    names `source`, or `--set FIELD` where FIELD is one of the `overrides`)."""
     if values.get("relabel_reward") is not None and not holds_several_rewards(str(values.get("model"))):
         values = {**values, "relabel_reward": None}  # (`--set relabel_reward=...` names the models that hold several)
     try:
         config = PipelineConfig.from_dict(values)
+    except InvalidField as exc:  # a value of the wrong type, or one its field refuses
+        where = f"--set {exc.field}" if exc.field in overrides else source
+        raise PrefMoEError(f"{where}: {exc}") from None
     except TypeError as exc:
         raise PrefMoEError(f"{source}: {exc}") from None
     task = config.task_spec()
