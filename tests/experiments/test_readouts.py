@@ -62,6 +62,25 @@ def _add(root, task: str, model: str, scores: dict[str, list[float]]) -> None:
             write_json(root / "results" / f"{rec['cell_id']}.json", rec)
 
 
+def test_two_relabeling_rewards_of_one_model_are_two_rows_that_never_mix_their_seeds(tmp_path):
+    root = write_readout_sweep(tmp_path)  # prefmoe (last, window) and mr on button-press, seeds 0-2
+    for seed, (population, majority) in enumerate([(96.0, 100.0), (98.0, 100.0), (100.0, 88.0)]):
+        for reward, score in ((None, population), ("majority", majority)):
+            for readout in ("last", "window"):
+                extra = {"readout": readout, **({} if reward is None else {"relabel_reward": reward})}
+                rec = _record("button-press", "prefmoe-annotator", seed, score - (50 if readout == "last" else 0),
+                              extra)
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    rows = {(r.model, r.readout): r for r in readout_rows(load_sweep(root))}
+    assert rows[("prefmoe-annotator", "window")].score.mean == pytest.approx(98.0)
+    assert rows[("prefmoe-annotator (majority)", "window")].score.mean == pytest.approx(96.0)
+    assert rows[("prefmoe-annotator", "window")].score.seeds == 3 and rows[("prefmoe-annotator", "window")].diff \
+        == pytest.approx(50.0)
+    gaps = {g.model: g.score for g in readout_choice(load_sweep(root)).mr_gaps}
+    assert gaps["prefmoe-annotator"] == pytest.approx(98.0) and gaps["prefmoe-annotator (majority)"] == \
+        pytest.approx(96.0)
+
+
 def test_the_readout_choice_is_the_best_mean_and_sequence_models_are_held_against_mr(tmp_path):
     choice = readout_choice(load_sweep(write_readout_sweep(tmp_path)))
     assert choice.pairs == 1 and choice.means == pytest.approx({"last": 40.0, "window": 71.0})

@@ -48,8 +48,16 @@ def _groups(data: SweepData) -> dict[tuple[str, str, str], list[Row]]:
     for row in data.rows:
         if row.status == "done" and row.score is not None:
             readout = NO_READOUT if meaningless("readout", row.model) else row.config.get("readout") or BASE_READOUT
-            groups[(row.task, row.model, readout)].append(row)
+            groups[(row.task, model_label(row), readout)].append(row)
     return groups
+
+
+def model_label(row: Row) -> str:
+    """The row's model, with the relabeling reward where the cell names one other than the model's default
+    (`prefmoe-annotator (majority)`): cells of one reward model relabeled by two of its rewards are two models
+    here, never one whose seeds mix the two."""
+    reward = row.config.get("relabel_reward")
+    return row.model if reward is None or meaningless("relabel_reward", row.model) else f"{row.model} ({reward})"
 
 
 def _seed_scores(rows: list[Row]) -> dict[int, float]:
