@@ -148,16 +148,28 @@ class ConfigDict:
         unknown = sorted(set(values) - set(kinds))
         if unknown:
             raise PrefMoEError(f"{cls.__name__}: unknown {cls.unknown_field_noun}(s) {', '.join(unknown)}")
+        wrong = cls.wrong_type(values)
+        if wrong is not None:
+            raise wrong
         out = dict(values)
         for name, value in values.items():
-            kind, optional = kinds[name]
+            kind = kinds[name][0]
             if isinstance(value, Mapping) and isinstance(kind, type) and issubclass(kind, ConfigDict):
                 out[name] = kind.from_dict(value)
             elif kind is tuple and isinstance(value, list):
                 out[name] = tuple(value)
-            elif kind in SCALAR_TYPES and not _fits(value, kind, optional):
-                raise InvalidField(cls.__name__, name, value, f"{_TYPE_NAMES[kind]}{' or null' if optional else ''}")
         return cls(**out)
+
+    @classmethod
+    def wrong_type(cls, values: Mapping[str, Any]) -> InvalidField | None:
+        """The error for the first scalar field of `values` whose value is of another type than the field's (an
+        int counts as a float), or None; keys that are not fields are not looked at."""
+        kinds = field_types(cls)
+        for name, value in values.items():
+            kind, optional = kinds.get(name, (None, True))
+            if kind in SCALAR_TYPES and not _fits(value, kind, optional):
+                return InvalidField(cls.__name__, name, value, f"{_TYPE_NAMES[kind]}{' or null' if optional else ''}")
+        return None
 
     @classmethod
     def from_preset(cls, presets: Mapping[str, Self], name: str, what: str = "preset", **overrides: Any) -> Self:

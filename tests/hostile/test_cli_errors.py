@@ -173,6 +173,28 @@ def test_report_on_a_damaged_result_record_is_one_line_naming_it(inputs, tmp_pat
     _one_line_error(capsys, main(["report", str(tmp_path / "sweep"), "--no-plots"]), str(bad), needle)
 
 
+@pytest.mark.parametrize(("change", "needle"), [
+    (lambda r: r["result"].update(eval={"score": [1]}), "its result's eval.score is a JSON array, not a number"),
+    (lambda r: r["result"].update(reward=0.5), "its result's reward is 0.5, not an object"),
+    (lambda r: r["result"]["reward"].update(gt_accuracy="high"), "reward.gt_accuracy is 'high', not a number"),
+    (lambda r: r["result"]["reward"].update(routing=[1]), "reward.routing is a JSON array, not an object"),
+    (lambda r: r["result"].update(relabel=3), "its result's relabel is 3, not an object"),
+    (lambda r: r["config"].update(preset=5), "its config's preset is 5, not a string"),
+    (lambda r: r["config"].update(seed="one"), "its config's seed is 'one', not an integer"),
+    (lambda r: r["config"].update(annotators={"n": 3}), "annotators is a JSON object, not an integer or null"),
+    (lambda r: r["config"].pop("seed"), "its config names no seed"),
+    (lambda r: r.update(cell_id=["x"]), "its cell_id and status are not strings"),
+])
+def test_report_on_a_record_with_a_value_of_the_wrong_kind_is_one_line_naming_it(inputs, tmp_path, capsys, change,
+                                                                                  needle):
+    shutil.copytree(inputs["sweep"], tmp_path / "sweep")
+    path = sorted((tmp_path / "sweep" / "results").glob("*prefmoe*.json"))[0]
+    record = json.loads(path.read_text())
+    change(record)
+    path.write_text(json.dumps(record))
+    _one_line_error(capsys, main(["report", str(tmp_path / "sweep"), "--no-plots"]), str(path), needle)
+
+
 def test_report_on_a_sweep_with_a_garbled_spec_json_is_one_line_naming_it(inputs, tmp_path, capsys):
     shutil.copytree(inputs["sweep"], tmp_path / "sweep")
     (tmp_path / "sweep" / "spec.json").write_text("{\"name\": \"tab")

@@ -19,7 +19,7 @@ def findings(data: SweepData, table: MainTable, paired: list[dict[str, Any]]) ->
     """Plain statements of what these numbers show (and how much they can show)."""
     out = []
     seeds = sorted({r.seed for r in data.rows})
-    presets = sorted({r.config.get("preset") for r in data.rows})
+    presets = sorted({str(r.config.get("preset", "-")) for r in data.rows})
     out.append(f"{sum(r.status == 'done' for r in data.rows)} finished runs, "
                f"{sum(r.status == 'failed' for r in data.rows)} failed, "
                f"{sum(r.status == 'missing' for r in data.rows)} missing a dataset; seeds {seeds}; preset "

@@ -156,9 +156,20 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
     missing = [k for k in ("cell_id", "status", "config", *(("result",) if kind == RESULTS else ())) if k not in record]
     if missing:
         return f"no {', '.join(missing)}"
+    if not isinstance(record["cell_id"], str) or not isinstance(record["status"], str):
+        return "its cell_id and status are not strings"
     config = record["config"]
     if not isinstance(config, dict) or not all(isinstance(config.get(k), str) for k in ("task", "model")):
         return "its config names no task and model"
+    if "seed" not in config:
+        return "its config names no seed"
+    wrong = PipelineConfig.wrong_type(config)
+    if wrong is not None:
+        return f"its config's {wrong.field} is {_shown(wrong.value)}, not {wrong.rule}"
+    if isinstance(record.get("result"), dict):
+        problem = _result_problem(record["result"])
+        if problem is not None:
+            return problem
     if cell is not None and record["cell_id"] != cell.cell_id:
         return f"it is the record of cell {record['cell_id']!r}"
     if kind == RESULTS:
@@ -174,6 +185,47 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
             if stale is not None:
                 return stale[1]
     return None
+
+
+RESULT_BLOCKS = ("eval", "reward", "relabel", "dataset")
+"""The parts of a result a report reads: each an object, or absent."""
+RESULT_NUMBERS: dict[str, tuple[str, ...]] = {
+    "eval": ("score", "episodes"),
+    "reward": ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman"),
+    "relabel": ("spearman_step", "spearman_segment", "spearman_return"),
+}
+"""The numbers (or nulls) of those parts that a report computes with."""
+REWARD_BLOCKS = ("routing", "annotators")
+"""The objects (or nulls) inside a result's reward block."""
+
+
+def _result_problem(result: dict[str, Any]) -> str | None:
+    """Why a result's parts are not of the kinds its writers write (a damaged or hand-edited record), or None."""
+    for block in RESULT_BLOCKS:
+        if result.get(block) is not None and not isinstance(result[block], dict):
+            return f"its result's {block} is {_shown(result[block])}, not an object"
+    for block, keys in RESULT_NUMBERS.items():
+        for key in keys:
+            value = (result.get(block) or {}).get(key)
+            if value is not None and not _is_number(value):
+                return f"its result's {block}.{key} is {_shown(value)}, not a number"
+    for key in REWARD_BLOCKS:
+        value = (result.get("reward") or {}).get(key)
+        if value is not None and not isinstance(value, dict):
+            return f"its result's reward.{key} is {_shown(value)}, not an object"
+    return None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _shown(value: Any) -> str:
+    """A value in an error message: its JSON kind, with short scalars shown as they are."""
+    if isinstance(value, dict | list):
+        return f"a JSON {'object' if isinstance(value, dict) else 'array'}"
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def stale_reason(record: dict[str, Any], cell: Cell, locator: DataLocator | None = None) -> tuple[str, str] | None:
