@@ -115,6 +115,31 @@ def test_a_damaged_reward_checkpoint_is_one_line_naming_it(inputs, tmp_path, cap
     assert leftovers(tmp_path) == [] and not (tmp_path / "r.hdf5").exists() and not (tmp_path / "i.png").exists()
 
 
+@pytest.mark.parametrize(("change", "needle"), [
+    (lambda c: c.update(act_dim="NaN"), "config.json: does not match its checkpoint"),
+    (lambda c: c.update(obs_dim=""), "config.json: obs_dim is '', but the dataset the run trained on"),
+    (lambda c: c.update(model_config=[1]), "not a reward-model run"),
+    (lambda c: c["model_config"].update(width="wide"), "invalid width = 'wide' (width must be an integer)"),
+])
+def test_a_reward_run_whose_config_holds_values_of_another_kind_is_one_line(inputs, tmp_path, capsys, change, needle):
+    run = tmp_path / "run"
+    shutil.copytree(inputs["reward"], run)
+    config = json.loads((run / "config.json").read_text())
+    change(config)
+    (run / "config.json").write_text(json.dumps(config))
+    _one_line_error(capsys, main(["reward", "eval", str(run), "--labels", str(inputs["pool"])]), needle)
+
+
+@pytest.mark.parametrize("change", [lambda c: c.update(task=5), lambda c: c["config"].update(steps="many")])
+def test_a_policy_run_whose_config_holds_values_of_another_kind_is_one_line(inputs, tmp_path, capsys, change):
+    run = tmp_path / "run"
+    shutil.copytree(inputs["policy"], run)
+    config = json.loads((run / "config.json").read_text())
+    change(config)
+    (run / "config.json").write_text(json.dumps(config))
+    _one_line_error(capsys, main(["policy", "eval", str(run), "--episodes", "1"]), str(run), "not a policy run")
+
+
 @pytest.mark.parametrize("damage", sorted(DAMAGES))
 def test_a_damaged_policy_checkpoint_is_one_line_naming_it(inputs, tmp_path, capsys, damage):
     run = tmp_path / "run"

@@ -66,7 +66,8 @@ class PolicyRunDir(RunFolder):
         if not self.config_path.exists():
             raise PrefMoEError(f"{self.path}: not a policy run (no {CONFIG})")
         doc = super().read_config()
-        if not isinstance(doc.get("config"), dict) or "steps" not in doc["config"] or "task" not in doc:
+        if not isinstance(doc.get("config"), dict) or not isinstance(doc["config"].get("steps"), int) \
+                or not isinstance(doc.get("task"), str):
             raise PrefMoEError(f"{self.path}: not a policy run (its {CONFIG} holds no IQL config and task)")
         return doc
 

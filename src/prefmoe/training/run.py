@@ -231,13 +231,15 @@ def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best",
     another dataset's pool would say nothing about the run."""
     run = RunDir(run_dir)
     config = run.read_config()
-    if "model_config" not in config:
+    if not isinstance(config.get("model_config"), dict):
         raise PrefMoEError(f"{run.path}: not a reward-model run ({run.config_path.name} names no reward model; a "
                            "policy run is evaluated with `prefmoe policy eval`)")
-    if dataset is not None and (dataset.fingerprint() != config.get("dataset_fingerprint")
-                                or dataset.obs_dim != config.get("obs_dim")):
+    if dataset is not None and dataset.fingerprint() != config.get("dataset_fingerprint"):
         raise PrefMoEError(f"{dataset.source}: not the dataset run {run.path} trained on (fingerprint "
                            f"{dataset.fingerprint()}, the run's {config.get('dataset_fingerprint')})")
+    if dataset is not None and dataset.obs_dim != config.get("obs_dim"):
+        raise PrefMoEError(f"{run.config_path}: obs_dim is {config.get('obs_dim')!r}, but the dataset the run "
+                           f"trained on ({dataset.source}) has {dataset.obs_dim}; the file was altered")
     if checkpoint not in ("best", "last"):
         raise PrefMoEError(f"unknown checkpoint {checkpoint!r} (best or last)")
     if not (run.has_best() if checkpoint == "best" else run.has_last()):
@@ -247,7 +249,7 @@ def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best",
         net = build_model(config["model"], ModelConfig.from_dict(config["model_config"]), int(config["obs_dim"]),
                           int(config["act_dim"]))
         net.load_state_dict(state["model"])
-    except (KeyError, TypeError, RuntimeError) as exc:
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # ValueError: int() of a size that is no number
         raise PrefMoEError(f"{run.config_path}: does not match its checkpoint ({str(exc).splitlines()[0][:120]})"
                            ) from None
     net.to(resolve_device(device)).eval()
