@@ -103,10 +103,11 @@ def read_label_set(files: LabelFileSet) -> tuple[np.ndarray, np.ndarray, np.ndar
             arr = arr[:, 0]
         if arr.ndim != 1 or not (np.issubdtype(arr.dtype, np.integer) or _integral(arr)):
             raise PrefMoEError(f"{path}: expected (N,) integer start indices, got {arr.dtype} {arr.shape}")
-        beyond = np.abs(arr.astype(np.float64)) >= 2.0**63  # an unsigned or float index that int64 cannot hold
-        if arr.dtype.kind in "uf" and beyond.any():
-            i = int(np.flatnonzero(beyond)[0])
-            raise PrefMoEError(f"{path}: start index {i} is {arr[i].item()!r}, beyond the rows of any dataset")
+        if arr.dtype.kind in "uf":  # an unsigned or float index that int64 cannot hold
+            beyond = np.flatnonzero(np.abs(arr.astype(np.float64)) >= 2.0**63)
+            if beyond.size:
+                raise PrefMoEError(f"{path}: start index {beyond[0]} is {arr[beyond[0]].item()!r}, beyond the rows "
+                                   "of any dataset")
         idx.append(arr.astype(np.int64))
     labels = load_array(files.labels)
     if labels.ndim == 2 and labels.shape[1] == 1:
