@@ -130,3 +130,34 @@ def test_a_variants_last_step_reward_equals_its_forward_pass(fields: dict) -> No
     moe = PrefMoE(TINY.replace(**fields), OBS_DIM, ACT_DIM).eval()
     batch = segments(batch=3, pad_left=2)
     assert torch.allclose(moe.last_step_rewards(*batch), moe(*batch).rewards[:, -1], atol=1e-5)
+
+
+def test_gates_that_mix_likelihoods_give_each_pair_the_mixture_of_its_experts_comparisons() -> None:
+    torch.manual_seed(6)
+    paper = PrefMoE(TINY, OBS_DIM, ACT_DIM).eval()
+    mixed = PrefMoE(TINY.replace(gate_mixes="likelihoods"), OBS_DIM, ACT_DIM).eval()
+    mixed.load_state_dict(paper.state_dict())
+    batch = segments(batch=8, pad_left=1)  # 4 pairs: segments 0-3 first, 4-7 second
+    out, ref = mixed(*batch), paper(*batch)
+    # the forward is the paper's: same gates, rewards, scores and aux loss; only the label likelihood differs
+    for name in ("gates", "rewards", "score", "aux_loss"):
+        assert torch.equal(getattr(out, name), getattr(ref, name)), name
+    assert torch.equal(paper.pair_logits(ref), ref.score[4:] - ref.score[:4])
+    g = 0.5 * (out.gates[:4] + out.gates[4:]).double()  # (4, K) the pair's gate
+    delta = (out.expert_scores[:, 4:] - out.expert_scores[:, :4]).T.double()  # (4, K)
+    p = (g * torch.sigmoid(delta)).sum(dim=1)
+    assert torch.allclose(mixed.pair_logits(out).double(), torch.log(p / (1 - p)), atol=1e-5)
+    assert not torch.allclose(mixed.pair_logits(out), paper.pair_logits(ref), atol=1e-3)
+    # with one expert the two likelihoods are one
+    one = PrefMoE(TINY.replace(experts=1, gate_mixes="likelihoods"), OBS_DIM, ACT_DIM).eval()
+    out1 = one(*batch)
+    assert torch.allclose(one.pair_logits(out1), out1.score[4:] - out1.score[:4], atol=1e-5)
+    assert "gate_mixes" not in TINY.to_dict() and mixed.config.to_dict()["gate_mixes"] == "likelihoods"
+
+
+def test_gates_that_mix_likelihoods_train_through_the_router() -> None:
+    torch.manual_seed(7)
+    moe = PrefMoE(TINY.replace(gate_mixes="likelihoods"), OBS_DIM, ACT_DIM)
+    out = moe(*segments(batch=8))
+    moe.preference_loss(out, torch.tensor([1.0, 0.0, 1.0, 0.5])).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in moe.router.mlp.parameters())

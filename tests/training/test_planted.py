@@ -28,6 +28,16 @@ def _train_and_test(tmp_path: Path, make, model: str, epochs: int, lr: float, **
     return evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
 
 
+def _switch_with_two_experts(tmp_path: Path, model: str, seed: int) -> dict:
+    """Test-pair metrics of `model` (K = 2, smoke preset, 10 epochs, lr 2e-3) trained from `seed` on the planted
+    feature switch."""
+    ds, pool = two_criteria(n_pairs=2 * N_TRAIN)
+    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
+    run = train_reward_model(ds, train, model=model, preset="smoke", out=tmp_path / "rm", seed=seed, device="cpu",
+                             model_overrides={"experts": 2}, train_overrides={"epochs": 10, "lr": 2e-3})
+    return evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
+
+
 def test_prefmoe_with_two_experts_learns_feature_dependent_criteria_and_routes_by_the_feature(tmp_path: Path) -> None:
     # Whether the router splits by the feature depends on the seed: the experts can also learn sign(feature) * a0
     # jointly (seed 0: AMI 1.0; seeds 1 and 2: 0.67 and 0.02, all above their null). Seed 0 is pinned.
@@ -40,20 +50,21 @@ def test_prefmoe_with_two_experts_learns_feature_dependent_criteria_and_routes_b
     assert r["ami_type_null"]["p_value"] <= 0.01
 
 
+# Routing the planted switch in every seed, (model, accuracy, MI and AMI bars), seeds 0 / 1 / 2 measured:
+# - prefmoe-router-stats-sharp: MI 0.36 / 0.69 / 0.68 nats (log 2 = 0.693) and AMI 0.54 / 1.0 / 1.0;
+# - prefmoe-router-likelihood: MI 0.692 and AMI 1.000 in each seed, accuracy 0.943 / 0.935 / 0.933;
+# the paper router (mixing scores) 0.28 / 0.07 / 0.06 and 1.0 / 0.46 / 0.06, gate temperature alone 1.0 / 1.0 / 0.03.
+SWITCH_ROUTERS = [("prefmoe-router-stats-sharp", 0.85, 0.2, 0.3), ("prefmoe-router-likelihood", 0.9, 0.6, 0.9)]
+
+
 @pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
-def test_a_summary_statistics_router_with_sharp_gates_routes_the_feature_switch_in_every_seed(
-        tmp_path: Path, seed: int) -> None:
-    # prefmoe-router-stats-sharp: MI 0.36 / 0.69 / 0.68 nats (log 2 = 0.693) and AMI 0.54 / 1.0 / 1.0 in seeds
-    # 0 / 1 / 2; the paper router 0.28 / 0.07 / 0.06 and 1.0 / 0.46 / 0.06, gate temperature alone 1.0 / 1.0 / 0.03.
-    ds, pool = two_criteria(n_pairs=2 * N_TRAIN)
-    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
-    run = train_reward_model(ds, train, model="prefmoe-router-stats-sharp", preset="smoke", out=tmp_path / "rm",
-                             seed=seed, device="cpu", model_overrides={"experts": 2},
-                             train_overrides={"epochs": 10, "lr": 2e-3})
-    m = evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
+@pytest.mark.parametrize(("model", "accuracy", "mi", "ami"), SWITCH_ROUTERS)
+def test_a_routing_variant_routes_the_feature_switch_in_every_seed(tmp_path: Path, seed: int, model: str,
+                                                                     accuracy: float, mi: float, ami: float) -> None:
+    m = _switch_with_two_experts(tmp_path, model, seed)
     r = m["routing"]
-    assert m["val_accuracy"] > 0.85
-    assert r["mutual_information"] > 0.2 and r["ami_type"] > 0.3
+    assert m["val_accuracy"] > accuracy
+    assert r["mutual_information"] > mi and r["ami_type"] > ami
     assert r["ami_type_null"]["p_value"] <= 0.01
 
 

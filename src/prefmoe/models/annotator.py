@@ -54,7 +54,7 @@ from torch import nn
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.attention import attention_mask
 from prefmoe.models.backbone import IntraModalBackbone
-from prefmoe.models.base import RewardModel, RewardOutput, register_model
+from prefmoe.models.base import RewardModel, RewardOutput, mixture_pair_logits, register_model
 from prefmoe.models.config import ModelConfig
 from prefmoe.models.intermodal import InterModalEncoder
 
@@ -271,8 +271,5 @@ class AnnotatorMixture(RewardModel):
     def pair_logits(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
         """(B,) log P / (1 - P) of the mixture P = sum_k q_a(k) sigmoid(beta_a Delta_k), in log-sum-exp form."""
         delta = self.expert_log_odds(output, annotators)  # (B, K)
-        log_q = self.log_memberships(annotators, delta.shape[0])  # (B, K)
-        log_p1 = torch.logsumexp(log_q + F.logsigmoid(delta), dim=-1)  # (B,) log P(y = 1)
-        log_p0 = torch.logsumexp(log_q + F.logsigmoid(-delta), dim=-1)  # (B,) log P(y = 0)
-        return log_p1 - log_p0
+        return mixture_pair_logits(self.log_memberships(annotators, delta.shape[0]), delta)  # (B, K) -> (B,)
 

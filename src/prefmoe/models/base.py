@@ -34,6 +34,15 @@ def pair_logits(score: torch.Tensor) -> torch.Tensor:
     return score[b:] - score[:b]
 
 
+def mixture_pair_logits(log_weights: torch.Tensor, log_odds: torch.Tensor) -> torch.Tensor:
+    """(B,) log P / (1 - P) of a mixture of Bradley-Terry experts, P = sum_k w_k sigmoid(z_k), from each label's
+    log weights (B, K) and each expert's log-odds of the second segment z (B, K), in log-sum-exp form (finite for
+    any gap; with one expert it is z itself)."""
+    log_p1 = torch.logsumexp(log_weights + F.logsigmoid(log_odds), dim=-1)  # (B,) log P(y = 1)
+    log_p0 = torch.logsumexp(log_weights + F.logsigmoid(-log_odds), dim=-1)  # (B,) log P(y = 0)
+    return log_p1 - log_p0
+
+
 def preference_loss(output: RewardOutput, labels: torch.Tensor, logits: torch.Tensor | None = None) -> torch.Tensor:
     """The training objective of a single reward model: BT loss plus the model's own auxiliary term.
 

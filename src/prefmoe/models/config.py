@@ -10,6 +10,7 @@ from prefmoe.models.router import BALANCE_LOSSES
 
 ACTIVATIONS = ("relu", "gelu", "leaky_relu")
 ROUTER_INPUTS = ("intra", "embed", "stats")
+GATE_MIXES = ("scores", "likelihoods")
 BALANCE_FORMS = tuple(BALANCE_LOSSES)
 
 
@@ -87,17 +88,23 @@ class ModelConfig(ConfigDict):
     gate_entropy_coef: float = 0.0
     """Weight of the mean per-segment gate entropy mean_i H(g_i) in PrefMoE's aux loss: above 0 it pushes each
     segment to one expert (with L_bal keeping the mean gate spread, that raises the routing mutual information)."""
+    gate_mixes: str = "scores"
+    """What PrefMoE's gates mix: `scores` (the paper, Eqs. 10-11: rho = sum_k g_k rho_k, one Bradley-Terry model
+    of one reward) or `likelihoods` (a pair is labeled by one expert's Bradley-Terry model, chosen with the mean of
+    its two segments' gates: P = sum_k g_k(pair) sigmoid(rho_k(sigma_1) - rho_k(sigma_0)), the competitive
+    mixture of Jacobs et al. 1991). The rewards and scores a run relabels with are the gated sums either way."""
 
     later_fields: ClassVar[dict[str, Any]] = {"annotators": 0, "membership_lr_scale": 100.0, "membership_init": 1.0,
                                               "membership_entropy": 0.0, "annotator_rationality": False,
                                               "membership_em_start": 0, "router_input": "intra",
                                               "router_temperature": 1.0, "router_lr_scale": 1.0, "gate_noise": 0.0,
-                                              "balance_form": "squared", "gate_entropy_coef": 0.0}
+                                              "balance_form": "squared", "gate_entropy_coef": 0.0,
+                                              "gate_mixes": "scores"}
     """Added with prefmoe-annotator and the router variants: left out of `to_dict` at their defaults, so earlier
     run configs stay valid."""
 
     choices: ClassVar[dict[str, Any]] = {"activation": ACTIVATIONS, "router_input": ROUTER_INPUTS,
-                                         "balance_form": BALANCE_FORMS}
+                                         "balance_form": BALANCE_FORMS, "gate_mixes": GATE_MIXES}
 
     def validate(self) -> None:
         for name in ("width", "inter_layers", "pt_layers", "mlp_ratio", "experts", "router_dim", "max_timestep",

@@ -14,7 +14,7 @@ import torch
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.attention import attention_mask
 from prefmoe.models.backbone import IntraModalBackbone
-from prefmoe.models.base import RewardModel, RewardOutput, register_model
+from prefmoe.models.base import RewardModel, RewardOutput, mixture_pair_logits, register_model
 from prefmoe.models.config import ModelConfig
 from prefmoe.models.intermodal import InterModalEncoder
 from prefmoe.models.router import BALANCE_LOSSES, Router, gate_entropy
@@ -25,7 +25,7 @@ class PrefMoE(RewardModel):
     """r_t = sum_k g_k r^k_t (Eq. 10), rho = sum_k g_k rho^k (Eq. 11), aux_loss = lambda L_bal (Eqs. 12-13).
 
     The router variants of ModelConfig (router_input, router_temperature, router_lr_scale, gate_noise,
-    balance_form, gate_entropy_coef) are off at their defaults, which are the paper's router.
+    balance_form, gate_entropy_coef, gate_mixes) are off at their defaults, which are the paper's router.
     """
 
     def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
@@ -71,6 +71,19 @@ class PrefMoE(RewardModel):
         score = torch.einsum("bk,kb->b", g, rho_k)  # (B,)  Eq. 11
         return RewardOutput(rewards=rewards, score=score, aux_loss=self.aux_loss(g), gates=g, expert_scores=rho_k,
                             context=c)
+
+    def pair_logits(self, output: RewardOutput, annotators: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) log-odds of the second segment: the score gap (`gate_mixes = scores`, Eq. 2 on Eq. 11), or with
+        `likelihoods` the mixture sum_k g_k(pair) sigmoid(rho_k(sigma_1) - rho_k(sigma_0)), g(pair) the mean of the
+        two segments' gates. Annotators are ignored either way."""
+        if self.config.gate_mixes == "scores":
+            return super().pair_logits(output, annotators)
+        if output.gates is None or output.expert_scores is None:
+            raise TypeError("PrefMoE.pair_logits needs the gates and expert scores of its forward")
+        g, rho = output.gates.float(), output.expert_scores.float()  # (2B, K), (K, 2B)
+        b = g.shape[0] // 2
+        pair_gates = 0.5 * (g[:b] + g[b:])  # (B, K)
+        return mixture_pair_logits(pair_gates.clamp_min(1e-30).log(), (rho[:, b:] - rho[:, :b]).T)
 
     def last_step_rewards(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
                           mask: torch.Tensor) -> torch.Tensor:

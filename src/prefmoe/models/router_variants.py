@@ -11,6 +11,11 @@ the user's overrides still win). `prefmoe` itself stays the paper's router. What
   observations and actions) instead of the pooled intra-modal features.
 - `prefmoe-router-embed`: the router reads the pooled state and action embeddings without the timestep term.
 - `prefmoe-router-stats-sharp`: summary statistics and temperature 0.25 together.
+- `prefmoe-router-likelihood`: the paper's router, whose gates mix the experts' Bradley-Terry likelihoods per pair
+  instead of their scores (`gate_mixes = likelihoods`): each label is explained by one expert's comparison, the
+  gate saying which. Mixed scores are one Bradley-Terry model whatever the gates, so the likelihood does not care
+  how the score is split among experts; mixed likelihoods are a different model for every routing, and an expert
+  is rewarded for the pairs it explains best (the competitive mixture of Jacobs et al. 1991).
 
 The other two mechanisms (`router_lr_scale`, `gate_noise`) are fields without a name: at 30x the learning rate or
 with N(0, 1) logit noise the router sent every segment of the planted feature switch to one expert (routing MI
@@ -31,6 +36,7 @@ ROUTER_VARIANTS: dict[str, dict[str, Any]] = {
     "prefmoe-router-stats": {"router_input": "stats"},
     "prefmoe-router-embed": {"router_input": "embed"},
     "prefmoe-router-stats-sharp": {"router_input": "stats", "router_temperature": 0.25},
+    "prefmoe-router-likelihood": {"gate_mixes": "likelihoods"},
 }
 
 
