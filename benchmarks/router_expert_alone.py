@@ -1,6 +1,10 @@
 """How good is each PrefMoE expert on its own? Validation and task-reward accuracy of a trained gated model with
 its router's gates, with uniform gates, and with each expert alone (one-hot gates), on the run's validation split.
 
+It also prints the model's own label likelihood's accuracy (a mixture of the experts' comparisons where
+`gate_mixes = likelihoods`), and for the validation pairs routed to each expert (argmax of the pair's mean gate)
+their latent types and each expert's accuracy on them.
+
 Issue 19 used it on the paper router's cpu-preset run: each expert alone predicted 51-72% of the validation labels
 and one scored 43% against the task reward, while the routed mixture scored 76.1%, so the experts are co-adapted
 summands of the mixture rather than rewards that stand alone.
@@ -56,6 +60,25 @@ def main() -> None:
     for e in range(k):
         one_hot = torch.nn.functional.one_hot(torch.tensor(e), k).float()
         show(f"expert {e} alone", lambda n, g=one_hot: g.expand(n, k))
+    with torch.no_grad():
+        out = model(b.observations, b.actions, b.timesteps, b.mask)
+        z = model.pair_logits(out).numpy()  # the model's own label likelihood (a mixture where gates mix them)
+        rho = out.expert_scores.numpy()  # (K, 2M)
+    decided = val.label != TIE
+    print(f"the model's likelihood: val {np.mean((z[decided] > 0) == (val.label[decided] == 1)):.3f}")
+    m = val.n_labels
+    pair_expert = (0.5 * (routed[:m] + routed[m:])).argmax(dim=1).numpy()  # (M,) as the routing metrics take it
+    types = val.annotator_type if val.annotator_type is not None else np.full(m, -1)
+    for e in range(k):
+        on = pair_expert == e
+        if not on.any():
+            continue
+        kinds, counts = np.unique(types[on], return_counts=True)
+        mix = ", ".join(f"type {t} {c}" for t, c in zip(kinds, counts, strict=True))
+        right = [np.mean(((rho[j, m:] - rho[j, :m])[on & decided] > 0) == (val.label[on & decided] == 1))
+                 for j in range(k)]
+        print(f"pairs routed to expert {e}: {int(on.sum())} ({mix}); each expert's accuracy on them: "
+              + " / ".join(f"{a:.3f}" for a in right))
 
 
 if __name__ == "__main__":

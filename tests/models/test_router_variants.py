@@ -136,7 +136,7 @@ def test_gates_that_mix_likelihoods_give_each_pair_the_mixture_of_its_experts_co
     torch.manual_seed(6)
     paper = PrefMoE(TINY, OBS_DIM, ACT_DIM).eval()
     mixed = PrefMoE(TINY.replace(gate_mixes="likelihoods"), OBS_DIM, ACT_DIM).eval()
-    mixed.load_state_dict(paper.state_dict())
+    mixed.load_state_dict({**paper.state_dict(), "gate_load": mixed.gate_load})
     batch = segments(batch=8, pad_left=1)  # 4 pairs: segments 0-3 first, 4-7 second
     out, ref = mixed(*batch), paper(*batch)
     # the forward is the paper's: same gates, rewards, scores and aux loss; only the label likelihood differs
@@ -153,6 +153,42 @@ def test_gates_that_mix_likelihoods_give_each_pair_the_mixture_of_its_experts_co
     out1 = one(*batch)
     assert torch.allclose(one.pair_logits(out1), out1.score[4:] - out1.score[:4], atol=1e-5)
     assert "gate_mixes" not in TINY.to_dict() and mixed.config.to_dict()["gate_mixes"] == "likelihoods"
+
+
+def test_the_likelihood_variant_relabels_with_one_weighting_of_its_experts_for_every_segment() -> None:
+    torch.manual_seed(8)
+    cfg = TINY.replace(gate_mixes="likelihoods")
+    moe = build_model("prefmoe-router-likelihood", cfg, OBS_DIM, ACT_DIM)
+    assert moe.reward_choice == "population" and moe.reward_choices() == (
+        "population", "routed", "majority", "expert-0", "expert-1", "expert-2")
+    batch = segments(batch=6, pad_left=1)
+    moe.train()
+    for _ in range(3):  # training forwards move the load toward the batches' mean gate (BatchNorm-style)
+        g = moe(*batch).gates.detach().mean(dim=0)
+    assert torch.allclose(moe.gate_load, (1 / 3) * 0.9 ** 3 + (1 - 0.9 ** 3) * g, atol=1e-5)
+    moe.eval()
+    load = moe.gate_load.clone()
+    out = moe(*batch)
+    assert torch.equal(moe.gate_load, load)  # evaluation leaves it alone
+    pi = load / load.sum()
+    assert torch.allclose(out.score, torch.einsum("k,kb->b", pi, out.expert_scores), atol=1e-5)
+    assert torch.allclose(moe.last_step_rewards(*batch), out.rewards[:, -1], atol=1e-5)
+    moe.choose_reward("routed")
+    routed = moe(*batch)
+    assert torch.allclose(routed.score, torch.einsum("bk,kb->b", routed.gates, routed.expert_scores), atol=1e-5)
+    assert torch.allclose(moe.last_step_rewards(*batch), routed.rewards[:, -1], atol=1e-5)
+    moe.choose_reward("majority")
+    assert torch.equal(moe(*batch).score, out.expert_scores[int(pi.argmax())])
+    moe.choose_reward("population")
+    assert torch.equal(moe(*batch, gates=torch.eye(3)[[1] * 6]).score, out.expert_scores[1])  # a probe's own gates
+    # its likelihood does not depend on the reward it relabels with
+    assert torch.equal(moe.pair_logits(out), moe.pair_logits(routed))
+    assert MODELS["prefmoe-router-likelihood"].reward_name_problem("routed", 3) is None
+    assert "routed" in MODELS["prefmoe-router-likelihood"].reward_name_problem("expert-3", 3)
+    # the paper router and the variants that mix scores hold one reward and no load buffer
+    paper = PrefMoE(TINY, OBS_DIM, ACT_DIM)
+    assert paper.reward_choices() == () and "gate_load" not in paper.state_dict()
+    assert MODELS["prefmoe"].reward_name_problem("routed") == "it holds a single reward"
 
 
 def test_gates_that_mix_likelihoods_train_through_the_router() -> None:

@@ -43,7 +43,6 @@ the one a label of an unknown annotator is predicted with), `majority`, r^k_t of
 
 from __future__ import annotations
 
-import re
 from typing import Any, ClassVar
 
 import numpy as np
@@ -52,20 +51,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from prefmoe.errors import PrefMoEError
+from prefmoe.models import expert_rewards
 from prefmoe.models.attention import attention_mask
 from prefmoe.models.backbone import IntraModalBackbone
 from prefmoe.models.base import RewardModel, RewardOutput, mixture_pair_logits, register_model
 from prefmoe.models.config import ModelConfig
+from prefmoe.models.expert_rewards import POPULATION
 from prefmoe.models.intermodal import InterModalEncoder
-
-POPULATION = "population"
-MAJORITY = "majority"
-EXPERT = "expert-"
-"""The prefix of one expert's reward name, `expert-k`."""
-
-
-def expert_reward_name(k: int) -> str:
-    return f"{EXPERT}{k}"
 
 
 class AnnotatorOutput(RewardOutput):
@@ -183,29 +175,17 @@ class AnnotatorMixture(RewardModel):
 
     # ----------------------------------------------------------------- rewards
     def reward_choices(self) -> tuple[str, ...]:
-        return (POPULATION, MAJORITY, *(expert_reward_name(k) for k in range(self.config.experts)))
+        return expert_rewards.reward_names(self.config.experts)
 
     @classmethod
     def reward_name_problem(cls, name: str, experts: int | None = None) -> str | None:
-        match = re.fullmatch(rf"{EXPERT}(\d+)", name)
-        if name in (POPULATION, MAJORITY) or (match and (experts is None or int(match[1]) < experts)):
-            return None
-        return f"choose from {POPULATION}, {MAJORITY} or expert-k, k < {'K' if experts is None else experts}"
+        return expert_rewards.reward_name_problem(name, experts)
 
     def reward_weights(self) -> torch.Tensor:
         """(K,) the weights of the chosen reward over the experts: pi, or one expert's indicator (the majority's:
         the largest pi_k, the lowest index on a tie)."""
-        choice = str(self.reward_choice)
-        if choice in (POPULATION, MAJORITY):
-            pi = self.log_population(self.membership_logits.log_softmax(dim=-1)).exp()
-            if choice == POPULATION:
-                return pi
-            k = int(pi.argmax())
-        else:  # `expert-k` (choose_reward checked the name)
-            k = int(choice.removeprefix(EXPERT))
-        w = self.annotator_counts.new_zeros(self.config.experts)
-        w[k] = 1.0
-        return w
+        return expert_rewards.reward_weights(str(self.reward_choice),
+                              self.log_population(self.membership_logits.log_softmax(dim=-1)).exp())
 
     def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
                 mask: torch.Tensor) -> AnnotatorOutput:

@@ -92,7 +92,10 @@ class ModelConfig(ConfigDict):
     """What PrefMoE's gates mix: `scores` (the paper, Eqs. 10-11: rho = sum_k g_k rho_k, one Bradley-Terry model
     of one reward) or `likelihoods` (a pair is labeled by one expert's Bradley-Terry model, chosen with the mean of
     its two segments' gates: P = sum_k g_k(pair) sigmoid(rho_k(sigma_1) - rho_k(sigma_0)), the competitive
-    mixture of Jacobs et al. 1991). The rewards and scores a run relabels with are the gated sums either way."""
+    mixture of Jacobs et al. 1991). A mixture of likelihoods fixes each expert's reward only up to a constant of
+    its own, so the named variant `prefmoe-router-likelihood` relabels with one weighting of the experts for every
+    segment (`population`: the running mean training gate; prefmoe.models.expert_rewards); `prefmoe` with the
+    field set by hand keeps the routed sums sum_k g_k(sigma) r^k_t."""
 
     later_fields: ClassVar[dict[str, Any]] = {"annotators": 0, "membership_lr_scale": 100.0, "membership_init": 1.0,
                                               "membership_entropy": 0.0, "annotator_rationality": False,

@@ -12,12 +12,18 @@ from typing import Any
 import torch
 
 from prefmoe.errors import PrefMoEError
+from prefmoe.models import expert_rewards
 from prefmoe.models.attention import attention_mask
 from prefmoe.models.backbone import IntraModalBackbone
 from prefmoe.models.base import RewardModel, RewardOutput, mixture_pair_logits, register_model
 from prefmoe.models.config import ModelConfig
 from prefmoe.models.intermodal import InterModalEncoder
 from prefmoe.models.router import BALANCE_LOSSES, Router, gate_entropy
+
+ROUTED = "routed"
+"""The reward sum_k g_k(sigma) r^k_t with each segment's own gates (Eq. 10), as a reward name."""
+LOAD_MOMENTUM = 0.1
+"""`gate_load` <- (1 - m) gate_load + m (the training batch's mean gate), as BatchNorm's running statistics."""
 
 
 @register_model("prefmoe")
@@ -37,6 +43,9 @@ class PrefMoE(RewardModel):
                                               c.experts, c.router_temperature, c.gate_noise,
                                               summary="stats" if stats else "mean")
         self.experts = InterModalEncoder(config, experts=config.experts)
+        if c.gate_mixes == "likelihoods":  # only then, so the paper router's checkpoints load as they were saved
+            self.register_buffer("gate_load", torch.full((c.experts,), 1.0 / c.experts))  # (K,) pi
+        self.reward_choice = self.default_reward
 
     def route(self, observations: torch.Tensor, actions: torch.Tensor, xs: torch.Tensor, xa: torch.Tensor,
               mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,18 +66,27 @@ class PrefMoE(RewardModel):
 
     def forward(self, observations: torch.Tensor, actions: torch.Tensor, timesteps: torch.Tensor,
                 mask: torch.Tensor, gates: torch.Tensor | None = None) -> RewardOutput:
-        """`gates` (B, K), when given, replaces the router's output (to probe experts or causality)."""
+        """`gates` (B, K), when given, replaces the router's output (to probe experts or causality), and the rewards
+        and scores are the sums they weight, whichever reward the model has chosen."""
         self.check_inputs(observations, actions, timesteps, mask)
         attn_mask = attention_mask(mask, causal=True)  # (B, 1, T, T)
         obs = self.normalizer(observations)
         xs, xa = self.backbone(obs, actions, timesteps, attn_mask)  # (B, T, d) each
         routed, c = self.route(obs, actions, xs, xa, mask)  # (B, K), (B, d_r)  Eqs. 5-6
         g = routed if gates is None else gates
+        if self.training and gates is None and self.config.gate_mixes == "likelihoods":
+            with torch.no_grad():
+                self.gate_load.lerp_(g.mean(dim=0).to(self.gate_load), LOAD_MOMENTUM)
         # the experts read the shared streams as (1, B, T, d): their first LayerNorms broadcast them to K
         r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask) * mask  # (K, B, T)  Eqs. 7-8
         rho_k = r_k.sum(dim=-1)  # (K, B)  Eq. 9
-        rewards = torch.einsum("bk,kbt->bt", g, r_k)  # (B, T)  Eq. 10
-        score = torch.einsum("bk,kb->b", g, rho_k)  # (B,)  Eq. 11
+        w = self.reward_weights() if gates is None else None  # given gates: the reward they weight
+        if w is None:
+            rewards = torch.einsum("bk,kbt->bt", g, r_k)  # (B, T)  Eq. 10
+            score = torch.einsum("bk,kb->b", g, rho_k)  # (B,)  Eq. 11
+        else:  # one weighting of the experts for every segment (a mixture of likelihoods: expert_rewards)
+            rewards = torch.einsum("k,kbt->bt", w.to(r_k.dtype), r_k)
+            score = torch.einsum("k,kb->b", w.to(rho_k.dtype), rho_k)
         return RewardOutput(rewards=rewards, score=score, aux_loss=self.aux_loss(g), gates=g, expert_scores=rho_k,
                             context=c)
 
@@ -95,7 +113,30 @@ class PrefMoE(RewardModel):
         xs, xa = self.backbone(obs, actions, timesteps, attn_mask)  # (B, T, d) each
         g, _ = self.route(obs, actions, xs, xa, mask)  # (B, K)
         r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask, last_only=True)[..., -1]  # (K, B)
+        w = self.reward_weights()
+        if w is not None:
+            g = w.to(r_k.dtype).expand(r_k.shape[1], -1)  # (B, K)
         return torch.einsum("bk,kb->b", g, r_k) * mask[:, -1]  # (B,)
+
+    # ----------------------------------------------------------------- rewards (gate_mixes = likelihoods)
+    def reward_choices(self) -> tuple[str, ...]:
+        """A variant with a `default_reward` (prefmoe-router-likelihood): `population` (sum_k pi_k r^k, pi =
+        `gate_load`), `routed` (sum_k g_k(sigma) r^k, each segment's own gates, as `prefmoe` reads), `majority`
+        and `expert-k` (prefmoe.models.expert_rewards); otherwise none: the routed reward is the only one."""
+        return () if self.default_reward is None else expert_rewards.reward_names(self.config.experts, (ROUTED,))
+
+    @classmethod
+    def reward_name_problem(cls, name: str, experts: int | None = None) -> str | None:
+        if cls.default_reward is None:
+            return super().reward_name_problem(name, experts)
+        return expert_rewards.reward_name_problem(name, experts, (ROUTED,))
+
+    def reward_weights(self) -> torch.Tensor | None:
+        """(K,) the chosen reward's weights over the experts, the same for every segment; None for the routed
+        reward (each segment's own gates)."""
+        if self.reward_choice is None or self.reward_choice == ROUTED:
+            return None
+        return expert_rewards.reward_weights(self.reward_choice, self.gate_load / self.gate_load.sum())
 
     def optimizer_groups(self) -> list[dict[str, Any]]:
         """One group, or with router_lr_scale != 1 the router's parameters in a group of their own."""

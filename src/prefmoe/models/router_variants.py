@@ -15,7 +15,10 @@ the user's overrides still win). `prefmoe` itself stays the paper's router. What
   instead of their scores (`gate_mixes = likelihoods`): each label is explained by one expert's comparison, the
   gate saying which. Mixed scores are one Bradley-Terry model whatever the gates, so the likelihood does not care
   how the score is split among experts; mixed likelihoods are a different model for every routing, and an expert
-  is rewarded for the pairs it explains best (the competitive mixture of Jacobs et al. 1991).
+  is rewarded for the pairs it explains best (the competitive mixture of Jacobs et al. 1991). Each expert's reward
+  is then fixed only up to a constant of its own, so it relabels with `population` by default, sum_k pi_k r^k_t
+  with pi the running mean of the training batches' gates (`gate_load`); `routed` (each segment's own gates, as
+  `prefmoe` reads), `majority` and `expert-k` are the other choices (`prefmoe relabel --reward`).
 
 The other two mechanisms (`router_lr_scale`, `gate_noise`) are fields without a name: at 30x the learning rate or
 with N(0, 1) logit noise the router sent every segment of the planted feature switch to one expert (routing MI
@@ -27,6 +30,7 @@ from __future__ import annotations
 from typing import Any
 
 from prefmoe.models.base import register_model
+from prefmoe.models.expert_rewards import POPULATION
 from prefmoe.models.prefmoe import PrefMoE
 
 ROUTER_VARIANTS: dict[str, dict[str, Any]] = {
@@ -43,6 +47,7 @@ ROUTER_VARIANTS: dict[str, dict[str, Any]] = {
 for _name, _fields in ROUTER_VARIANTS.items():
     register_model(_name)(type(f"PrefMoE[{_name}]", (PrefMoE,), {
         "model_defaults": dict(_fields),
+        "default_reward": POPULATION if _fields.get("gate_mixes") == "likelihoods" else None,
         "__doc__": f"PrefMoE with {', '.join(f'{k} = {v}' for k, v in _fields.items())} (see the module docstring).",
         "__module__": __name__,
     }))
