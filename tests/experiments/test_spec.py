@@ -182,7 +182,7 @@ def test_router_spec_crosses_the_router_variants_and_references_with_three_crowd
     from prefmoe.models.router_variants import ROUTER_VARIANTS
 
     cells = resolve_cells(load_spec("router"), {"threads": 1})
-    models = {"prefmmt", "prefmoe-uniform", "prefmoe", *ROUTER_VARIANTS}
+    models = {"prefmmt", "prefmoe-uniform", "prefmoe-uniform-likelihood", "prefmoe", *ROUTER_VARIANTS}
     crowds = {("switch", "by-feature"), ("types", "by-content"), ("types", "random")}
     assert len(cells) == len(models) * len(crowds) * 3
     assert {c.config.model for c in cells} == models

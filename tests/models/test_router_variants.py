@@ -191,6 +191,22 @@ def test_the_likelihood_variant_relabels_with_one_weighting_of_its_experts_for_e
     assert MODELS["prefmoe"].reward_name_problem("routed") == "it holds a single reward"
 
 
+def test_the_uniform_likelihood_control_averages_its_experts_probabilities_and_relabels_with_their_mean() -> None:
+    torch.manual_seed(9)
+    moe = build_model("prefmoe-uniform-likelihood", TINY.replace(gate_mixes="likelihoods"), OBS_DIM, ACT_DIM)
+    moe.train()
+    batch = segments(batch=6)
+    moe(*batch)
+    moe.eval()
+    out = moe(*batch)
+    assert torch.allclose(out.gates, torch.full((6, 3), 1 / 3))
+    assert torch.allclose(moe.gate_load, torch.full((3,), 1 / 3))
+    p = torch.sigmoid((out.expert_scores[:, 3:] - out.expert_scores[:, :3]).double()).mean(dim=0)  # (3,)
+    assert torch.allclose(moe.pair_logits(out).double(), torch.log(p / (1 - p)), atol=1e-5)
+    assert torch.allclose(out.score, out.expert_scores.mean(dim=0), atol=1e-6)
+    assert moe.reward_choice == "population" and list(moe.router.parameters()) == []
+
+
 def test_gates_that_mix_likelihoods_train_through_the_router() -> None:
     torch.manual_seed(7)
     moe = PrefMoE(TINY.replace(gate_mixes="likelihoods"), OBS_DIM, ACT_DIM)
