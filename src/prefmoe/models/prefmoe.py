@@ -80,13 +80,9 @@ class PrefMoE(RewardModel):
         # the experts read the shared streams as (1, B, T, d): their first LayerNorms broadcast them to K
         r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask) * mask  # (K, B, T)  Eqs. 7-8
         rho_k = r_k.sum(dim=-1)  # (K, B)  Eq. 9
-        w = self.reward_weights() if gates is None else None  # given gates: the reward they weight
-        if w is None:
-            rewards = torch.einsum("bk,kbt->bt", g, r_k)  # (B, T)  Eq. 10
-            score = torch.einsum("bk,kb->b", g, rho_k)  # (B,)  Eq. 11
-        else:  # one weighting of the experts for every segment (a mixture of likelihoods: expert_rewards)
-            rewards = torch.einsum("k,kbt->bt", w.to(r_k.dtype), r_k)
-            score = torch.einsum("k,kb->b", w.to(rho_k.dtype), rho_k)
+        read = self.reward_gates(g) if gates is None else gates  # given gates: the reward they weight
+        rewards = torch.einsum("bk,kbt->bt", read, r_k)  # (B, T)  Eq. 10
+        score = torch.einsum("bk,kb->b", read, rho_k)  # (B,)  Eq. 11
         return RewardOutput(rewards=rewards, score=score, aux_loss=self.aux_loss(g), gates=g, expert_scores=rho_k,
                             context=c)
 
@@ -113,10 +109,7 @@ class PrefMoE(RewardModel):
         xs, xa = self.backbone(obs, actions, timesteps, attn_mask)  # (B, T, d) each
         g, _ = self.route(obs, actions, xs, xa, mask)  # (B, K)
         r_k = self.experts(xs.unsqueeze(0), xa.unsqueeze(0), attn_mask, last_only=True)[..., -1]  # (K, B)
-        w = self.reward_weights()
-        if w is not None:
-            g = w.to(r_k.dtype).expand(r_k.shape[1], -1)  # (B, K)
-        return torch.einsum("bk,kb->b", g, r_k) * mask[:, -1]  # (B,)
+        return torch.einsum("bk,kb->b", self.reward_gates(g), r_k) * mask[:, -1]  # (B,)
 
     # ----------------------------------------------------------------- rewards (gate_mixes = likelihoods)
     def reward_choices(self) -> tuple[str, ...]:
@@ -130,6 +123,12 @@ class PrefMoE(RewardModel):
         if cls.default_reward is None:
             return super().reward_name_problem(name, experts)
         return expert_rewards.reward_name_problem(name, experts, (ROUTED,))
+
+    def reward_gates(self, g: torch.Tensor) -> torch.Tensor:
+        """(B, K) the weights the chosen reward reads the experts with: the router's gates g (B, K) for the routed
+        reward (the paper's, Eq. 10), else one weighting of the experts for every segment."""
+        w = self.reward_weights()
+        return g if w is None else w.to(g.dtype).expand(g.shape[0], -1)
 
     def reward_weights(self) -> torch.Tensor | None:
         """(K,) the chosen reward's weights over the experts, the same for every segment; None for the routed
