@@ -24,6 +24,7 @@ from prefmoe.data.locate import load_dataset
 from prefmoe.prefs.pool import TIE, PreferencePool
 from prefmoe.training.batches import SegmentBank
 from prefmoe.training.loss import pair_logits
+from prefmoe.training.routing import pair_experts
 from prefmoe.training.run import load_reward_model
 
 
@@ -40,13 +41,14 @@ def main() -> None:
     k = model.config.experts
     with torch.no_grad():
         b = bank.pairs(torch.arange(val.n_labels))
-        routed = model(b.observations, b.actions, b.timesteps, b.mask).gates
+        own = model(b.observations, b.actions, b.timesteps, b.mask)
+    routed = own.gates
+    decided = val.label != TIE
 
     def accuracy(gates: Callable[[int], torch.Tensor]) -> tuple[float, float]:
         with torch.no_grad():
             out = model(b.observations, b.actions, b.timesteps, b.mask, gates=gates(b.observations.shape[0]))
             z = pair_logits(out.score).numpy()
-        decided = val.label != TIE
         known = np.isfinite(val.gt_label) & (val.gt_label != TIE)
         return (float(np.mean((z[decided] > 0) == (val.label[decided] == 1))),
                 float(np.mean((z[known] > 0) == (val.gt_label[known] == 1))))
@@ -61,13 +63,11 @@ def main() -> None:
         one_hot = torch.nn.functional.one_hot(torch.tensor(e), k).float()
         show(f"expert {e} alone", lambda n, g=one_hot: g.expand(n, k))
     with torch.no_grad():
-        out = model(b.observations, b.actions, b.timesteps, b.mask)
-        z = model.pair_logits(out).numpy()  # the model's own label likelihood (a mixture where gates mix them)
-        rho = out.expert_scores.numpy()  # (K, 2M)
-    decided = val.label != TIE
+        z = model.pair_logits(own).numpy()  # the model's own label likelihood (a mixture where gates mix them)
+    rho = own.expert_scores.numpy()  # (K, 2M)
     print(f"the model's likelihood: val {np.mean((z[decided] > 0) == (val.label[decided] == 1)):.3f}")
     m = val.n_labels
-    pair_expert = (0.5 * (routed[:m] + routed[m:])).argmax(dim=1).numpy()  # (M,) as the routing metrics take it
+    pair_expert = pair_experts(torch.stack([routed[:m], routed[m:]], dim=1).numpy())  # (M,) as routing reads it
     types = val.annotator_type if val.annotator_type is not None else np.full(m, -1)
     for e in range(k):
         on = pair_expert == e

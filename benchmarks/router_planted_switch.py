@@ -17,17 +17,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for tests.training.planted
 
-from tests.training.planted import two_criteria  # noqa: E402
-
-from prefmoe.training.metrics import evaluate_reward_model  # noqa: E402
-from prefmoe.training.run import train_reward_model  # noqa: E402
-
-N_TRAIN = 600
+from tests.training.planted import train_and_test, two_criteria  # noqa: E402
 
 
 def main() -> None:
@@ -36,16 +30,12 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     args = parser.parse_args()
     torch.set_num_threads(1)
-    ds, pool = two_criteria(n_pairs=2 * N_TRAIN)
-    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
     with tempfile.TemporaryDirectory() as tmp:
         for model in args.models:
             for seed in args.seeds:
                 start = time.perf_counter()
-                run = train_reward_model(ds, train, model=model, preset="smoke", out=Path(tmp) / f"{model}-{seed}",
-                                         seed=seed, device="cpu", model_overrides={"experts": 2},
-                                         train_overrides={"epochs": 10, "lr": 2e-3})
-                m = evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
+                m = train_and_test(Path(tmp) / f"s{seed}", two_criteria, model, epochs=10, lr=2e-3, seed=seed,
+                                   experts=2)
                 r = m["routing"]
                 print(json.dumps({"model": model, "seed": seed, "accuracy": round(m["val_accuracy"], 3),
                                   "mutual_information": round(r["mutual_information"], 3),

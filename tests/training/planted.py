@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.prefs.pool import PreferencePool
+from prefmoe.training.metrics import evaluate_reward_model
+from prefmoe.training.run import train_reward_model
+
+N_TRAIN = 600
+"""Training pairs of a planted test; as many more are its test pairs."""
 
 
 def episodes_dataset(obs: np.ndarray, act: np.ndarray) -> OfflineDataset:
@@ -134,3 +143,14 @@ def two_groups(n_pairs: int = 600, seg: int = 10, n_annotators: int = 16, n_epis
     """
     return style_groups(np.array([[2.0, 0.0], [-2.0, 0.0]]), np.arange(n_annotators) % 2,
                         np.full(n_annotators, beta), n_pairs, seg, n_episodes, length, seed)
+
+
+def train_and_test(out: Path, make: Callable[..., tuple[OfflineDataset, PreferencePool]], model: str, epochs: int,
+                   lr: float, seed: int = 0, **model_overrides: Any) -> dict[str, Any]:
+    """Test-pair metrics of `model` (smoke preset, `epochs` at `lr`, the overrides) trained from `seed` on the first
+    N_TRAIN pairs of `make(n_pairs=2 * N_TRAIN)`; the run folder is `out / model`."""
+    ds, pool = make(n_pairs=2 * N_TRAIN)
+    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
+    run = train_reward_model(ds, train, model=model, preset="smoke", out=Path(out) / model, seed=seed, device="cpu",
+                             model_overrides=model_overrides, train_overrides={"epochs": epochs, "lr": lr})
+    return evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)

@@ -8,11 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from prefmoe.training.metrics import evaluate_reward_model
-from prefmoe.training.run import train_reward_model
-from tests.training.planted import smoothness, two_criteria, two_groups
-
-N_TRAIN = 600
+from tests.training.planted import N_TRAIN, smoothness, train_and_test, two_criteria, two_groups
 
 
 @pytest.fixture(autouse=True)
@@ -20,28 +16,10 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _train_and_test(tmp_path: Path, make, model: str, epochs: int, lr: float, **model_overrides):
-    ds, pool = make(n_pairs=2 * N_TRAIN)
-    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
-    run = train_reward_model(ds, train, model=model, preset="smoke", out=tmp_path / model, seed=0, device="cpu",
-                             model_overrides=model_overrides, train_overrides={"epochs": epochs, "lr": lr})
-    return evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
-
-
-def _switch_with_two_experts(tmp_path: Path, model: str, seed: int) -> dict:
-    """Test-pair metrics of `model` (K = 2, smoke preset, 10 epochs, lr 2e-3) trained from `seed` on the planted
-    feature switch."""
-    ds, pool = two_criteria(n_pairs=2 * N_TRAIN)
-    train, test = pool.select(np.arange(N_TRAIN)), pool.select(np.arange(N_TRAIN, pool.n_labels))
-    run = train_reward_model(ds, train, model=model, preset="smoke", out=tmp_path / "rm", seed=seed, device="cpu",
-                             model_overrides={"experts": 2}, train_overrides={"epochs": 10, "lr": 2e-3})
-    return evaluate_reward_model(run.model, run.config, ds, test, n_shuffles=200)
-
-
 def test_prefmoe_with_two_experts_learns_feature_dependent_criteria_and_routes_by_the_feature(tmp_path: Path) -> None:
     # Whether the router splits by the feature depends on the seed: the experts can also learn sign(feature) * a0
     # jointly (seed 0: AMI 1.0; seeds 1 and 2: 0.67 and 0.02, all above their null). Seed 0 is pinned.
-    m = _train_and_test(tmp_path, two_criteria, "prefmoe", epochs=10, lr=2e-3, experts=2)
+    m = train_and_test(tmp_path, two_criteria, "prefmoe", epochs=10, lr=2e-3, experts=2)
     assert m["split"] == "all" and m["n_labels"] == N_TRAIN
     assert m["val_accuracy"] > 0.8
     r = m["routing"]
@@ -61,7 +39,7 @@ SWITCH_ROUTERS = [("prefmoe-router-stats-sharp", 0.85, 0.2, 0.3), ("prefmoe-rout
 @pytest.mark.parametrize(("model", "accuracy", "mi", "ami"), SWITCH_ROUTERS)
 def test_a_routing_variant_routes_the_feature_switch_in_every_seed(tmp_path: Path, seed: int, model: str,
                                                                      accuracy: float, mi: float, ami: float) -> None:
-    m = _switch_with_two_experts(tmp_path, model, seed)
+    m = train_and_test(tmp_path, two_criteria, model, epochs=10, lr=2e-3, seed=seed, experts=2)
     r = m["routing"]
     assert m["val_accuracy"] > accuracy
     assert r["mutual_information"] > mi and r["ami_type"] > ami
@@ -69,19 +47,19 @@ def test_a_routing_variant_routes_the_feature_switch_in_every_seed(tmp_path: Pat
 
 
 def test_prefmmt_learns_smoothness_preferences(tmp_path: Path) -> None:
-    m = _train_and_test(tmp_path, smoothness, "prefmmt", epochs=12, lr=3e-3)
+    m = train_and_test(tmp_path, smoothness, "prefmmt", epochs=12, lr=3e-3)
     assert m["val_accuracy"] > 0.72
 
 
 def test_markovian_reward_stays_near_chance_on_smoothness_preferences(tmp_path: Path) -> None:
-    m = _train_and_test(tmp_path, smoothness, "mr", epochs=15, lr=3e-3, mr_hidden=64)
+    m = train_and_test(tmp_path, smoothness, "mr", epochs=15, lr=3e-3, mr_hidden=64)
     assert 0.38 < m["val_accuracy"] < 0.62
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("model", ["prefmoe", "pt"])
 def test_other_sequence_models_learn_smoothness_preferences(tmp_path: Path, model: str) -> None:
-    m = _train_and_test(tmp_path, smoothness, model, epochs=20, lr=3e-3, experts=2)
+    m = train_and_test(tmp_path, smoothness, model, epochs=20, lr=3e-3, experts=2)
     assert m["val_accuracy"] > 0.7
 
 
@@ -89,7 +67,7 @@ def test_annotator_memberships_separate_two_groups_with_opposite_criteria_and_ap
         tmp_path: Path) -> None:
     # The model's defaults (EM steps, rationality): seeds 0-2 all give AMI 1.0, every annotator confident, accuracy
     # 0.86-0.87 (ceiling 0.885); gradient memberships alone gave 0.84-0.87; PrefMMT on the same labels: 0.58.
-    m = _train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2)
+    m = train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2)
     a = m["annotators"]
     assert a["ami_type"] == pytest.approx(1.0) and a["ami_type_null"]["p_value"] <= 0.05
     assert a["confident_share"] >= 0.75 and sorted(a["expert_annotators"]) == [8, 8]
@@ -101,7 +79,7 @@ def test_annotator_memberships_collapse_to_uniform_without_their_learning_rate_s
     # Gradient memberships only (no EM steps): at the network's learning rate the logits move ~lr per step, they
     # stay where they start (here uniform), the model is the uniform mixture and predicts like a content-only model
     # (0.58; PrefMMT 0.58; scale 100: 0.86).
-    m = _train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2,
+    m = train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2,
                         membership_lr_scale=1.0, membership_init=0.0, membership_em_start=0,
                         annotator_rationality=False)
     a = m["annotators"]
