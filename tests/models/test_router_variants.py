@@ -116,6 +116,8 @@ def test_named_variants_are_registered_and_a_run_resolves_their_fields_under_the
         mcfg, _ = resolve_configs(name, "smoke", pool, None, None)
         assert {k: getattr(mcfg, k) for k in fields} == fields, name
         assert isinstance(build_model(name, mcfg, OBS_DIM, ACT_DIM), PrefMoE)
+        # a variant whose gates mix likelihoods relabels with its population mixture, the others with their score
+        assert MODELS[name].default_reward == ("population" if fields.get("gate_mixes") == "likelihoods" else None)
     mcfg, _ = resolve_configs("prefmoe-router-sharp", "smoke", pool, {"router_temperature": 0.5}, None)
     assert mcfg.router_temperature == 0.5
     assert MODELS["prefmoe"].model_defaults == {}

@@ -19,6 +19,10 @@ the user's overrides still win). `prefmoe` itself stays the paper's router. What
   is then fixed only up to a constant of its own, so it relabels with `population` by default, sum_k pi_k r^k_t
   with pi the running mean of the training batches' gates (`gate_load`); `routed` (each segment's own gates, as
   `prefmoe` reads), `majority` and `expert-k` are the other choices (`prefmoe relabel --reward`).
+- `prefmoe-router-likelihood-sharp`: mixed likelihoods with gate temperature 0.25. With the paper's temperature the
+  likelihood variant's gates sharpen slowly on the `types` / `by-content` crowd (routing MI 0.01 at epoch 3, 0.05 by
+  epoch 15), so early stopping ends its runs before they route; the sharper gates route from the first epochs
+  (0.13 at epoch 3 on the same seed: docs/results/router-cpu).
 
 The other two mechanisms (`router_lr_scale`, `gate_noise`) are fields without a name: at 30x the learning rate or
 with N(0, 1) logit noise the router sent every segment of the planted feature switch to one expert (routing MI
@@ -41,6 +45,7 @@ ROUTER_VARIANTS: dict[str, dict[str, Any]] = {
     "prefmoe-router-embed": {"router_input": "embed"},
     "prefmoe-router-stats-sharp": {"router_input": "stats", "router_temperature": 0.25},
     "prefmoe-router-likelihood": {"gate_mixes": "likelihoods"},
+    "prefmoe-router-likelihood-sharp": {"gate_mixes": "likelihoods", "router_temperature": 0.25},
 }
 
 
