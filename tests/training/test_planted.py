@@ -31,8 +31,10 @@ def test_prefmoe_with_two_experts_learns_feature_dependent_criteria_and_routes_b
 # Routing the planted switch in every seed, (model, accuracy, MI and AMI bars), seeds 0 / 1 / 2 measured:
 # - prefmoe-router-stats-sharp: MI 0.36 / 0.69 / 0.68 nats (log 2 = 0.693) and AMI 0.54 / 1.0 / 1.0;
 # - prefmoe-router-likelihood: MI 0.692 and AMI 1.000 in each seed, accuracy 0.943 / 0.935 / 0.933;
+# - prefmoe-router-likelihood-sharp: MI 0.692 and AMI 1.000 in each seed, accuracy 0.943 / 0.937 / 0.932;
 # the paper router (mixing scores) 0.28 / 0.07 / 0.06 and 1.0 / 0.46 / 0.06, gate temperature alone 1.0 / 1.0 / 0.03.
-SWITCH_ROUTERS = [("prefmoe-router-stats-sharp", 0.85, 0.2, 0.3), ("prefmoe-router-likelihood", 0.9, 0.6, 0.9)]
+SWITCH_ROUTERS = [("prefmoe-router-stats-sharp", 0.85, 0.2, 0.3), ("prefmoe-router-likelihood", 0.9, 0.6, 0.9),
+                  ("prefmoe-router-likelihood-sharp", 0.9, 0.6, 0.9)]
 
 
 @pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
