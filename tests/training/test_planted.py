@@ -82,8 +82,8 @@ def test_annotator_memberships_collapse_to_uniform_without_their_learning_rate_s
     # stay where they start (here uniform), the model is the uniform mixture and predicts like a content-only model
     # (0.58; PrefMMT 0.58; scale 100: 0.86).
     m = train_and_test(tmp_path, two_groups, "prefmoe-annotator", epochs=10, lr=2e-3, experts=2,
-                        membership_lr_scale=1.0, membership_init=0.0, membership_em_start=0,
-                        annotator_rationality=False)
+                       membership_lr_scale=1.0, membership_init=0.0, membership_em_start=0,
+                       annotator_rationality=False)
     a = m["annotators"]
     assert a["membership_entropy"] > 0.99 * np.log(2) and a["confident_share"] == 0.0
     assert m["val_accuracy"] < a["population_accuracy"] + 0.03
