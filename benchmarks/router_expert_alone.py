@@ -44,12 +44,12 @@ def main() -> None:
         own = model(b.observations, b.actions, b.timesteps, b.mask)
     routed = own.gates
     decided = val.label != TIE
+    known = np.isfinite(val.gt_label) & (val.gt_label != TIE)
 
     def accuracy(gates: Callable[[int], torch.Tensor]) -> tuple[float, float]:
         with torch.no_grad():
             out = model(b.observations, b.actions, b.timesteps, b.mask, gates=gates(b.observations.shape[0]))
             z = pair_logits(out.score).numpy()
-        known = np.isfinite(val.gt_label) & (val.gt_label != TIE)
         return (float(np.mean((z[decided] > 0) == (val.label[decided] == 1))),
                 float(np.mean((z[known] > 0) == (val.gt_label[known] == 1))))
 
