@@ -4,6 +4,7 @@ import errno
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -109,3 +110,14 @@ def test_a_value_json_cannot_hold_is_refused_and_nothing_is_written(tmp_path: Pa
     with pytest.raises(TypeError):
         write_json(tmp_path / "m.json", {"x": object()})
     assert not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ('{"n": ' + "1" * 5000 + "}", "Exceeds the limit (4300 digits) for integer string conversion"),
+])
+def test_json_nested_too_deeply_or_with_a_number_too_long_to_read_is_one_line_naming_the_file(tmp_path: Path, text,
+                                                                                              problem) -> None:
+    (tmp_path / "m.json").write_text(text)
+    with pytest.raises(PrefMoEError, match=rf"m\.json: not valid JSON \({re.escape(problem)}"):
+        read_json(tmp_path / "m.json")

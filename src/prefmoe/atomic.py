@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, first_line
 
 
 @contextlib.contextmanager
@@ -104,6 +104,20 @@ def read_text(path: str | os.PathLike[str], what: str = "a text file") -> str:
         raise PrefMoEError(f"{path}: not UTF-8 text, expected {what}; truncated or corrupt") from None
 
 
+JSON_ERRORS = (ValueError, RecursionError)
+"""What `json.loads` raises on text it cannot read: a syntax error (JSONDecodeError, a ValueError), an integer of more
+digits than Python reads (ValueError), nesting deeper than the recursion limit (RecursionError)."""
+
+
+def json_problem(exc: Exception) -> str:
+    """What is wrong with the text `json.loads` refused with `exc` (one of JSON_ERRORS), in a few words."""
+    if isinstance(exc, json.JSONDecodeError):
+        return f"{exc.msg} at line {exc.lineno}"
+    if isinstance(exc, RecursionError):
+        return "nested too deeply"
+    return first_line(exc)
+
+
 def read_json(path: str | os.PathLike[str], expect: type = dict) -> Any:
     """The JSON value in `path`, which must be an `expect` (a dict unless told otherwise); a missing, unreadable,
     truncated or garbled file, or another kind of value, is one PrefMoEError naming the file."""
@@ -111,8 +125,8 @@ def read_json(path: str | os.PathLike[str], expect: type = dict) -> Any:
     text = read_text(path, "a JSON file")
     try:
         value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise PrefMoEError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); truncated or corrupt") from None
+    except JSON_ERRORS as exc:
+        raise PrefMoEError(f"{path}: not valid JSON ({json_problem(exc)}); truncated or corrupt") from None
     if not isinstance(value, expect):
         raise PrefMoEError(f"{path}: holds a JSON {_JSON_KINDS.get(type(value), type(value).__name__)}, expected "
                            f"a JSON {_JSON_KINDS.get(expect, expect.__name__)}")

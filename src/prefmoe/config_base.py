@@ -9,6 +9,7 @@ import inspect
 import json
 import math
 import os
+import sys
 import textwrap
 import types
 import typing
@@ -16,7 +17,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Self
 
-from prefmoe.atomic import read_text
+from prefmoe.atomic import JSON_ERRORS, json_problem, read_text
 from prefmoe.errors import InvalidField, PrefMoEError, did_you_mean, unknown_name
 
 SCALAR_TYPES: tuple[type, ...] = (int, float, str, bool)
@@ -71,13 +72,13 @@ def read_config_file(path: str | os.PathLike[str]) -> dict[str, Any]:
                                "as JSON") from None
         try:
             doc = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
+        except (yaml.YAMLError, ValueError, RecursionError) as exc:  # ValueError: an impossible date, a huge int
             raise PrefMoEError(f"{path}: not valid YAML ({' '.join(str(exc).split())[:120]})") from None
     elif path.suffix.lower() == ".json":
         try:
             doc = json.loads(text)
-        except ValueError as exc:
-            raise PrefMoEError(f"{path}: not valid JSON ({exc})") from None
+        except JSON_ERRORS as exc:
+            raise PrefMoEError(f"{path}: not valid JSON ({json_problem(exc)})") from None
     else:
         raise PrefMoEError(f"{path}: a config file is .json, .yaml or .yml")
     if not isinstance(doc, dict):
@@ -193,6 +194,8 @@ class ConfigDict:
             if not _fits(value, base, optional):
                 raise PrefMoEError(f"{path}: {key} must be {base.__name__}{' or null' if optional else ''}, "
                                    f"got {value!r}")
+            if base is float and isinstance(value, int) and abs(value) > sys.float_info.max:
+                raise PrefMoEError(f"{path}: {key} must be a finite number, got an integer too large for a float")
         return {k: float(v) if kinds[k][0] is float and v is not None else v for k, v in values.items()}
 
     def replace(self, **overrides: Any) -> Self:

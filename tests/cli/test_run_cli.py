@@ -59,6 +59,26 @@ def test_a_bad_config_file_is_one_line_naming_the_file(tmp_path, capsys, content
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize(("name", "text", "message"), [
+    ("run.json", '{"flip_rate": 1' + "0" * 400 + "}",
+     "run.json: flip_rate must be a finite number, got an integer too large for a float"),
+    ("run.json", "[" * 100_000 + "]" * 100_000, "run.json: not valid JSON (nested too deeply)"),
+    ("run.yaml", "dataset: 2020-13-45\n", "run.yaml: not valid YAML (month must be in 1..12)"),
+    ("run.yaml", "flip_rate: !!float abc\n", "run.yaml: not valid YAML (could not convert string to float"),
+    ("run.yaml", "pairs: " + "1" * 5000 + "\n", "run.yaml: not valid YAML (Exceeds the limit (4300 digits)"),
+    ("run.yaml", "[" * 5000 + "]" * 5000, "run.yaml: not valid YAML (maximum recursion depth exceeded"),
+])
+def test_a_config_file_of_impossible_values_or_deep_nesting_is_one_line_naming_the_file(tmp_path, capsys, name, text,
+                                                                                       message) -> None:
+    if name.endswith(".yaml"):
+        pytest.importorskip("yaml")
+    (tmp_path / name).write_text(text)
+    assert main(["run", "--config", str(tmp_path / name), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_run_off_a_terminal_draws_no_bar_and_logs_its_stages(button_press, tmp_path, capsys) -> None:  # noqa: F811
     assert main(["run", "--dataset", str(button_press), "--preset", "smoke", "--pairs", "60", "--annotators", "4",
                  "--reward-epochs", "1", "--policy-steps", "20", "--threads", "1", "--device", "cpu", "--out",

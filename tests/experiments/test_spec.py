@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -52,6 +53,16 @@ def test_a_spec_file_with_an_unknown_field_is_refused_naming_the_file(tmp_path):
     path.write_text(json.dumps({"grids": [{"task": "button-press", "modle": "mr"}]}))
     with pytest.raises(PrefMoEError, match=r"mine\.json.*modle"):
         load_spec(path)
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ('{"seeds": [' + "1" * 5000 + "]}", "Exceeds the limit (4300 digits) for integer string conversion"),
+])
+def test_a_spec_file_nested_too_deeply_or_with_a_number_too_long_to_read_is_refused_naming_it(tmp_path, text, problem):
+    (tmp_path / "s.json").write_text(text)
+    with pytest.raises(PrefMoEError, match=rf"s\.json: not valid JSON \({re.escape(problem)}"):
+        load_spec(tmp_path / "s.json")
 
 
 def test_a_user_spec_file_resolves_its_own_grid(tmp_path):

@@ -120,6 +120,8 @@ def test_a_damaged_reward_checkpoint_is_one_line_naming_it(inputs, tmp_path, cap
     (lambda c: c.update(obs_dim=""), "config.json: obs_dim is '', but the dataset the run trained on"),
     (lambda c: c.update(model_config=[1]), "not a reward-model run"),
     (lambda c: c["model_config"].update(width="wide"), "invalid width = 'wide' (width must be an integer)"),
+    (lambda c: c.update(act_dim=float("inf")), "config.json: does not match its checkpoint"),
+    (lambda c: c["model_config"].update(mr_layers=2**63), "config.json: does not match its checkpoint"),
 ])
 def test_a_reward_run_whose_config_holds_values_of_another_kind_is_one_line(inputs, tmp_path, capsys, change, needle):
     run = tmp_path / "run"
@@ -190,7 +192,9 @@ def test_a_file_or_run_of_another_kind_is_one_line(inputs, capsys, command, need
 
 # ----------------------------------------------------------------- sweeps and specs
 @pytest.mark.parametrize(("text", "needle"), [("{}", "not a complete result record"),
-                                              ("{\"cell_id\": ", "not valid JSON"), ("[]", "expected a JSON object")])
+                                              ("{\"cell_id\": ", "not valid JSON"), ("[]", "expected a JSON object"),
+                                              ("[" * 100_000 + "]" * 100_000, "not valid JSON (nested too deeply)"),
+                                              ('{"cell_id": ' + "1" * 5000 + "}", "not valid JSON (Exceeds the limit")])
 def test_report_on_a_damaged_result_record_is_one_line_naming_it(inputs, tmp_path, capsys, text, needle):
     shutil.copytree(inputs["sweep"], tmp_path / "sweep")
     bad = tmp_path / "sweep" / "results" / "bad.json"
@@ -209,6 +213,15 @@ def test_report_on_a_damaged_result_record_is_one_line_naming_it(inputs, tmp_pat
     (lambda r: r["config"].update(annotators={"n": 3}), "annotators is a JSON object, not an integer or null"),
     (lambda r: r["config"].pop("seed"), "its config names no seed"),
     (lambda r: r.update(cell_id=["x"]), "its cell_id and status are not strings"),
+    (lambda r: r["result"]["eval"].update(score=10**400), "its result's eval.score is 1000000"),
+    (lambda r: r["result"]["reward"].update(return_spearman=-(10**400)), "reward.return_spearman is -1000000"),
+    (lambda r: r["result"]["reward"]["routing"].update(ami_type=[[]]), "reward.routing.ami_type is a JSON array, not a "
+                                                                     "number"),
+    (lambda r: r["result"]["reward"]["routing"].update(utilization=[0.5, None]),
+     "reward.routing.utilization is a JSON array, not a list of numbers"),
+    (lambda r: r["result"]["reward"]["routing"].update(utilization=1e300),
+     "reward.routing.utilization is 1e+300, not a list of numbers"),
+    (lambda r: r["result"]["reward"]["routing"].update(experts=None), "reward.routing.experts is None, not an integer"),
 ])
 def test_report_on_a_record_with_a_value_of_the_wrong_kind_is_one_line_naming_it(inputs, tmp_path, capsys, change,
                                                                                   needle):
@@ -218,6 +231,16 @@ def test_report_on_a_record_with_a_value_of_the_wrong_kind_is_one_line_naming_it
     change(record)
     path.write_text(json.dumps(record))
     _one_line_error(capsys, main(["report", str(tmp_path / "sweep"), "--no-plots"]), str(path), needle)
+
+
+def test_report_on_a_missing_cell_record_whose_reason_is_no_text_is_one_line_naming_it(inputs, tmp_path, capsys):
+    shutil.copytree(inputs["sweep"], tmp_path / "sweep")
+    path = tmp_path / "sweep" / "missing" / "antmaze.json"
+    record = json.loads(path.read_text())
+    record["reason"] = ["no AntMaze builder"]
+    path.write_text(json.dumps(record))
+    _one_line_error(capsys, main(["report", str(tmp_path / "sweep"), "--no-plots"]), str(path),
+                    "its reason is a JSON array, not a string")
 
 
 def test_report_on_a_sweep_with_a_garbled_spec_json_is_one_line_naming_it(inputs, tmp_path, capsys):

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -87,6 +88,30 @@ def test_bad_labels_in_a_file_are_refused_on_load(tmp_path):
     save_file(arrays, str(tmp_path / "p.pool"), metadata={HEADER_KEY: json.dumps(header)})
     with pytest.raises(PrefMoEError, match="labels must be"):
         PreferencePool.load(tmp_path / "p.pool")
+
+
+@pytest.mark.parametrize(("header", "problem"), [
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    ('{"format": ' + "1" * 5000 + "}", "Exceeds the limit (4300 digits) for integer string conversion"),
+])
+def test_a_pool_header_nested_too_deeply_or_with_a_number_too_long_to_read_is_refused(tmp_path, header, problem):
+    arrays = {"start0": np.zeros(1, np.int64), "start1": np.ones(1, np.int64), "label": np.zeros(1, np.float32)}
+    save_file(arrays, str(tmp_path / "p.pool"), metadata={HEADER_KEY: header})
+    with pytest.raises(PrefMoEError, match=rf"p\.pool: pool header is not valid JSON \({re.escape(problem)}"):
+        PreferencePool.load(tmp_path / "p.pool")
+
+
+def test_a_segment_start_near_the_largest_int64_is_refused_as_outside_the_dataset(toy_dataset, tmp_path):
+    pool = make_pool(toy_dataset)
+    start1 = pool.start1.copy()
+    start1[3] = 2**63 - 1  # start + segment_len wraps around to a negative number
+    header = {"format": "prefmoe-pool", "format_version": 1, "segment_len": pool.segment_len,
+              "n_labels": pool.n_labels, "metadata": pool.metadata}
+    arrays = {"start0": pool.start0, "start1": start1, "label": pool.label.astype(np.float32)}
+    save_file(arrays, str(tmp_path / "p.pool"), metadata={HEADER_KEY: json.dumps(header)})
+    with pytest.raises(PrefMoEError, match=r"p\.pool: segment 1 of label 3 starts at 9223372036854775807 with "
+                                           r"length 10, outside the dataset's 240 transitions"):
+        PreferencePool.load(tmp_path / "p.pool", toy_dataset)
 
 
 def test_missing_pool_file_is_a_clear_error(tmp_path):

@@ -196,7 +196,7 @@ class OfflineDataset:
         if length < 1:
             raise PrefMoEError(f"{self.source}: {what} length must be positive, got {length}")
         starts = np.asarray(starts, dtype=np.int64).reshape(-1)
-        bad = (starts < 0) | (starts + length > self.n_transitions)
+        bad = (starts < 0) | (starts > self.n_transitions - length)  # not starts + length: it overflows near 2**63
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise PrefMoEError(

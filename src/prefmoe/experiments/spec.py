@@ -19,7 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from prefmoe.atomic import read_text
+from prefmoe.atomic import JSON_ERRORS, json_problem, read_text
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import InvalidField, PrefMoEError
 from prefmoe.experiments.pipeline import REFERENCE_METHODS, PipelineConfig
@@ -79,8 +79,8 @@ def load_spec(name_or_path: str | Path) -> Spec:
         source, raw = str(path), read_text(path, "a spec JSON file")
     try:
         data = json.loads(raw)
-    except json.JSONDecodeError as exc:
-        raise PrefMoEError(f"{source}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    except JSON_ERRORS as exc:
+        raise PrefMoEError(f"{source}: not valid JSON ({json_problem(exc)})") from None
     return parse_spec(data, source)
 
 

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -158,6 +159,9 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
         return f"no {', '.join(missing)}"
     if not isinstance(record["cell_id"], str) or not isinstance(record["status"], str):
         return "its cell_id and status are not strings"
+    for key in ("reason", "error"):  # a failure's or a missing cell's
+        if record.get(key) is not None and not isinstance(record[key], str):
+            return f"its {key} is {_shown(record[key])}, not a string"
     config = record["config"]
     if not isinstance(config, dict) or not all(isinstance(config.get(k), str) for k in ("task", "model")):
         return "its config names no task and model"
@@ -193,8 +197,9 @@ RESULT_NUMBERS: dict[str, tuple[str, ...]] = {
     "eval": ("score", "episodes"),
     "reward": ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman"),
     "relabel": ("spearman_step", "spearman_segment", "spearman_return"),
+    "reward.routing": ("mutual_information", "entropy", "ami_type", "ami_annotator", "ami_corrupted"),
 }
-"""The numbers (or nulls) of those parts that a report computes with."""
+"""The numbers (or nulls) of those parts, and of the reward block's routing, that a report computes with."""
 REWARD_BLOCKS = ("routing", "annotators")
 """The objects (or nulls) inside a result's reward block."""
 
@@ -204,20 +209,38 @@ def _result_problem(result: dict[str, Any]) -> str | None:
     for block in RESULT_BLOCKS:
         if result.get(block) is not None and not isinstance(result[block], dict):
             return f"its result's {block} is {_shown(result[block])}, not an object"
-    for block, keys in RESULT_NUMBERS.items():
-        for key in keys:
-            value = (result.get(block) or {}).get(key)
-            if value is not None and not _is_number(value):
-                return f"its result's {block}.{key} is {_shown(value)}, not a number"
     for key in REWARD_BLOCKS:
         value = (result.get("reward") or {}).get(key)
         if value is not None and not isinstance(value, dict):
             return f"its result's reward.{key} is {_shown(value)}, not an object"
+    for block, keys in RESULT_NUMBERS.items():
+        for key in keys:
+            value = _part(result, block).get(key)
+            if value is not None and not _is_number(value):
+                return f"its result's {block}.{key} is {_shown(value)}, not a number"
+    routing = _part(result, "reward.routing")
+    load = routing.get("utilization")
+    if load is not None and not (isinstance(load, list) and all(_is_number(v) for v in load)):
+        return f"its result's reward.routing.utilization is {_shown(load)}, not a list of numbers"
+    experts = routing.get("experts")
+    if "experts" in routing and (isinstance(experts, bool) or not isinstance(experts, int)):
+        return f"its result's reward.routing.experts is {_shown(experts)}, not an integer"
     return None
 
 
+def _part(result: dict[str, Any], dotted: str) -> dict[str, Any]:
+    """The object at `dotted` (`reward.routing`) of a result whose parts are objects or nulls ({} for a null)."""
+    part = result
+    for name in dotted.split("."):
+        part = part.get(name) or {}
+    return part
+
+
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
+    """A number a report can compute with: not a bool, and not an integer too large for a float (nan and inf are
+    floats)."""
+    return isinstance(value, float) or (isinstance(value, int) and not isinstance(value, bool)
+                                        and abs(value) <= sys.float_info.max)
 
 
 def _shown(value: Any) -> str:

@@ -19,7 +19,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load, save
 
 from prefmoe import digest
-from prefmoe.atomic import json_value, os_error_text, write_bytes
+from prefmoe.atomic import JSON_ERRORS, json_problem, json_value, os_error_text, write_bytes
 from prefmoe.errors import PrefMoEError, first_line
 
 FORMAT = "prefmoe-pool"
@@ -103,8 +103,8 @@ def _header(data: bytes, path: Path) -> dict[str, Any]:
         raise PrefMoEError(f"{path}: a safetensors file but not a prefmoe pool (no '{HEADER_KEY}' header)")
     try:
         header = json.loads(meta[HEADER_KEY])
-    except json.JSONDecodeError as exc:
-        raise PrefMoEError(f"{path}: pool header is not valid JSON ({exc})") from None
+    except JSON_ERRORS as exc:
+        raise PrefMoEError(f"{path}: pool header is not valid JSON ({json_problem(exc)})") from None
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise PrefMoEError(f"{path}: pool header has the wrong format tag")
     version = header.get("format_version")

@@ -249,7 +249,8 @@ def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best",
         net = build_model(config["model"], ModelConfig.from_dict(config["model_config"]), int(config["obs_dim"]),
                           int(config["act_dim"]))
         net.load_state_dict(state["model"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # ValueError: int() of a size that is no number
+    # ValueError: int() of a size that is no number; OverflowError: an infinite size, or one past 2**63
+    except (KeyError, TypeError, ValueError, RuntimeError, OverflowError) as exc:
         raise PrefMoEError(f"{run.config_path}: does not match its checkpoint ({str(exc).splitlines()[0][:120]})"
                            ) from None
     net.to(resolve_device(device)).eval()

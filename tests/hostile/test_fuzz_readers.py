@@ -1,0 +1,47 @@
+"""The reader fuzzer (benchmarks/fuzz_readers.py) over every reader of a user's file, at a small fixed budget: no
+mutated file crashes a reader, and each reader both accepts and refuses some (so the mutations reach it, and it does
+not refuse everything)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+import torch
+
+FUZZER = Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_readers.py"
+ROUNDS = 12
+"""Rounds per reader of the default test (with seed 0 every reader has accepted and refused a file by round 4)."""
+
+
+@pytest.fixture(scope="module")
+def fuzzer() -> ModuleType:
+    """The script, loaded from its path (benchmarks/ is no package) and registered first, as its dataclasses need."""
+    spec = importlib.util.spec_from_file_location("fuzz_readers", FUZZER)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _fuzz(fuzzer: ModuleType, rounds: int, seed: int) -> dict:
+    torch.set_num_threads(1)
+    tallies = fuzzer.fuzz(list(fuzzer.READERS), rounds, seed=seed, log=lambda _line: None)
+    assert [line for tally in tallies.values() for line in tally.crashes] == []
+    assert {name: tally.iterations for name, tally in tallies.items()} == dict.fromkeys(fuzzer.READERS, rounds)
+    return tallies
+
+
+def test_no_mutated_file_crashes_a_reader_and_each_reader_accepts_some_and_refuses_some(fuzzer) -> None:
+    tallies = _fuzz(fuzzer, ROUNDS, seed=0)
+    assert {name: (t.accepted > 0, t.refused > 0) for name, t in tallies.items()} == dict.fromkeys(
+        fuzzer.READERS, (True, True))
+
+
+@pytest.mark.slow
+def test_no_mutated_file_crashes_a_reader_in_300_rounds_each(fuzzer) -> None:
+    _fuzz(fuzzer, 300, seed=1)
