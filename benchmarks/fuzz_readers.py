@@ -55,7 +55,11 @@ if str(ROOT) not in sys.path:
 
 from tests.conftest import make_dataset  # noqa: E402
 from tests.experiments.pipeline_fixtures import tiny_spec  # noqa: E402
-from tests.experiments.report_fixtures import write_table_sweep  # noqa: E402
+from tests.experiments.report_fixtures import (  # noqa: E402
+    write_annotator_sweep,
+    write_router_sweep,
+    write_table_sweep,
+)
 from tests.prefs.unirlhf_files import write_unirlhf  # noqa: E402
 from tests.training.planted import action_sum_pool  # noqa: E402
 
@@ -66,7 +70,8 @@ from prefmoe.data.hdf5 import load_hdf5, save_hdf5  # noqa: E402
 from prefmoe.data.locate import load_dataset  # noqa: E402
 from prefmoe.errors import PrefMoEError, first_line  # noqa: E402
 from prefmoe.experiments.pipeline import PipelineConfig  # noqa: E402
-from prefmoe.experiments.report import write_report  # noqa: E402
+from prefmoe.experiments.report import load_sweep, write_report  # noqa: E402
+from prefmoe.experiments.report_plots import plot_routing  # noqa: E402
 from prefmoe.experiments.spec import SPEC_KEYS, load_spec, resolve_cells  # noqa: E402
 from prefmoe.prefs.csv_io import export_csv, import_csv  # noqa: E402
 from prefmoe.prefs.pool import PreferencePool, dataset_metadata  # noqa: E402
@@ -496,10 +501,25 @@ def spec_reader(seeds: Seeds, folder: Path) -> Reader:
 
 
 def report_reader(seeds: Seeds, folder: Path) -> Reader:
-    """`prefmoe report DIR --no-plots` on a sweep folder, one of its records or its spec.json mutated."""
-    root = write_table_sweep(folder / "sweep")
-    return Reader({p: json_mutation for p in sorted(root.rglob("*.json"))},
-                  lambda _: write_report(root, folder / "report", plots=False))
+    """`prefmoe report DIR --no-plots` on a sweep folder, one of its records or its spec.json mutated: a Table 1
+    sweep, a router sweep (routing diagnostics, expert load per type) and an annotator sweep (memberships, types,
+    relabeling rewards). On the router sweep the routing figure is built too (not drawn: drawing and saving every
+    figure would cost seconds a round)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    roots = [write_table_sweep(folder / "table"), write_router_sweep(folder / "router"),
+             write_annotator_sweep(folder / "annotator", typed=True)]
+
+    def read(path: Path) -> None:
+        root = next(r for r in roots if path.is_relative_to(r))
+        write_report(root, folder / "report", plots=False)
+        if root == roots[1]:
+            plt.close(plot_routing(load_sweep(root)))
+
+    return Reader({p: json_mutation for root in roots for p in sorted(root.rglob("*.json"))}, read)
 
 
 def reward_config_reader(seeds: Seeds, folder: Path) -> Reader:

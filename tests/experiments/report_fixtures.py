@@ -107,3 +107,66 @@ def write_readout_sweep(root: Path) -> Path:
         write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     write_json(root / "spec.json", {"name": "mini-readout", "vary": "readout"})
     return root
+
+
+def routing_block(mi: float, ami: float, p95: float) -> dict[str, Any]:
+    """A router-diagnostics routing block (`training.router_diagnostics`) of a K = 2 model with routing MI `mi` and
+    AMI `ami` with the type and `ami / 2` with the annotator, both nulls' 95th percentile at `p95`."""
+    return {"mutual_information": mi, "ami_type": ami, "ami_type_null": {"null_mean": 0.0, "null_p95": p95},
+            "ami_annotator": ami / 2, "ami_annotator_null": {"null_mean": 0.0, "null_p95": p95},
+            "context_spread": 0.7, "gate_entropy": 1.3, "mean_gate_entropy": 1.3 + mi, "expert_correlation": 0.99,
+            "expert_spread": 0.01, "gradient_norms": {"router": 0.001, "experts": 0.1, "router_to_experts": 0.01},
+            "experts": 2, "utilization": [0.4, 0.6], "load_by_type": {"0": [0.3, 0.7], "1": [0.5, 0.5]}}
+
+
+def write_router_sweep(root: Path) -> Path:
+    """Two crowds x {prefmmt, prefmoe, prefmoe-router-sharp} x 3 seeds: the sharp variant routes on the switch
+    crowd in every seed, on the random crowd in seeds 0 and 1 only (seed 2's AMI is below its null)."""
+    for crowd, assignment in (("switch", "by-feature"), ("types", "random")):
+        for model in ("prefmmt", "prefmoe", "prefmoe-router-sharp"):
+            for seed in range(3):
+                routing = None
+                if model == "prefmoe":
+                    routing = routing_block(0.002, 0.0, 0.01)
+                elif model == "prefmoe-router-sharp":
+                    weak = crowd == "types" and seed == 2
+                    routing = routing_block(0.3, 0.005 if weak else 0.4, 0.01)
+                reward = {"val_accuracy": 0.8, "gt_accuracy": 0.7, "bayes_ceiling": 0.9, "routing": routing}
+                rec = _record("hopper-medium-replay", model, seed, None, {"crowd": crowd, "assignment": assignment},
+                              reward=reward)
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-router"})
+    return root
+
+
+def annotator_reward(val: float, gt: float, annotators: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A reward block with validation accuracy `val`, task-reward accuracy `gt` and, given, an annotators block."""
+    out = {"val_accuracy": val, "gt_accuracy": gt, "bayes_ceiling": 0.94, "return_spearman": 0.7, "routing": None}
+    if annotators is not None:
+        out["annotators"] = annotators
+    return out
+
+
+def write_annotator_sweep(root: Path, ami_by_seed: tuple[float, ...] = (0.6, 0.3, 0.55), typed: bool = False) -> Path:
+    """hopper-medium-replay x crowd 10, 100 x {prefmmt, pt, prefmoe-annotator} x 3 seeds; the annotator-aware
+    model's AMI with the type per seed `ami_by_seed` (null p95 0.4). `typed`: its blocks also name each annotator's
+    type and argmax expert, the population weights and the groups of types, as a simulated crowd's do."""
+    for seed in range(3):
+        for n in (10, 100):
+            for model, val in (("prefmmt", 0.62), ("pt", 0.60)):
+                rec = _record("hopper-medium-replay", model, seed, None, {"annotators": n},
+                              reward=annotator_reward(val, 0.76))
+                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+            block: dict[str, Any] = {
+                "population_accuracy": 0.63, "confident_share": 0.1 * (seed + 1), "ami_type": ami_by_seed[seed],
+                "ami_type_null": {"null_p95": 0.4, "null_mean": 0.0, "p_value": 0.01}, "ami_type_ceiling": 0.52,
+                "rewards": {"population": {"gt_accuracy": 0.95}, "expert-0": {"gt_accuracy": 0.4 + 0.1 * seed}}}
+            if typed:
+                block["rewards"]["expert-1"] = {"gt_accuracy": 0.6}
+                block.update(annotators=[{"id": i, "type": i % 3, "expert": i % 2} for i in range(6)],
+                             population=[0.6, 0.4], type_groups=[0, 0, 1])
+            rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, {"annotators": n},
+                          reward=annotator_reward(0.83, 0.95, block))
+            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
+    write_json(root / "spec.json", {"name": "mini-annotator"})
+    return root

@@ -8,35 +8,11 @@ import pytest
 from prefmoe.atomic import write_json
 from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows, expert_names
 from prefmoe.experiments.report import load_sweep, write_report
-from tests.experiments.report_fixtures import _record
-
-
-def _reward(val: float, gt: float, annotators: dict | None = None) -> dict:
-    out = {"val_accuracy": val, "gt_accuracy": gt, "bayes_ceiling": 0.94, "return_spearman": 0.7, "routing": None}
-    if annotators is not None:
-        out["annotators"] = annotators
-    return out
-
-
-def _write(root, ami_by_seed=(0.6, 0.3, 0.55)):
-    for seed in range(3):
-        for n in (10, 100):
-            for model, val in (("prefmmt", 0.62), ("pt", 0.60)):
-                rec = _record("hopper-medium-replay", model, seed, None, {"annotators": n},
-                              reward=_reward(val, 0.76))
-                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
-            block = {"population_accuracy": 0.63, "confident_share": 0.1 * (seed + 1), "ami_type": ami_by_seed[seed],
-                     "ami_type_null": {"null_p95": 0.4, "null_mean": 0.0, "p_value": 0.01}, "ami_type_ceiling": 0.52,
-                     "rewards": {"population": {"gt_accuracy": 0.95}, "expert-0": {"gt_accuracy": 0.4 + 0.1 * seed}}}
-            rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, {"annotators": n},
-                          reward=_reward(0.83, 0.95, block))
-            write_json(root / "results" / f"{rec['cell_id']}.json", rec)
-    write_json(root / "spec.json", {"name": "mini-annotator"})
-    return root
+from tests.experiments.report_fixtures import _record, annotator_reward, write_annotator_sweep
 
 
 def test_gap_closed_is_measured_against_the_best_content_model_of_the_same_setting(tmp_path):
-    rows = annotator_rows(load_sweep(_write(tmp_path / "sw")))
+    rows = annotator_rows(load_sweep(write_annotator_sweep(tmp_path / "sw")))
     assert {(r.setting, r.model) for r in rows} == {(f"crowd={n}", m) for n in (10, 100)
                                                    for m in ("pt", "prefmmt", "prefmoe-annotator")}
     aware = [r for r in rows if r.aware]
@@ -46,7 +22,7 @@ def test_gap_closed_is_measured_against_the_best_content_model_of_the_same_setti
 
 
 def test_ami_counts_only_the_seeds_above_the_permutation_null(tmp_path):
-    row = next(r for r in annotator_rows(load_sweep(_write(tmp_path / "sw"))) if r.aware)
+    row = next(r for r in annotator_rows(load_sweep(write_annotator_sweep(tmp_path / "sw"))) if r.aware)
     assert row.ami_type == [0.6, 0.3, 0.55] and row.ami_above_null == 2
     assert abs(row.confident_share - 0.2) < 1e-9
     assert row.reward_gt_accuracy == pytest.approx({"population": 0.95, "rank 1": 0.5})
@@ -58,7 +34,7 @@ def test_ami_counts_only_the_seeds_above_the_permutation_null(tmp_path):
 
 def test_a_sweep_without_annotator_aware_cells_has_no_such_section(tmp_path):
     root = tmp_path / "sw"
-    rec = _record("hopper-medium-replay", "prefmmt", 0, None, reward=_reward(0.62, 0.76))
+    rec = _record("hopper-medium-replay", "prefmmt", 0, None, reward=annotator_reward(0.62, 0.76))
     write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     assert annotator_rows(load_sweep(root)) == []
     assert "Annotator-aware models" not in write_report(root, plots=False)["report.md"].read_text()
@@ -74,7 +50,7 @@ def test_experts_are_averaged_under_the_group_of_types_they_hold_not_their_index
         annotators = [{"id": i, "type": i, "expert": e} for i, e in enumerate(experts)]  # annotator i has type i
         block = {"annotators": annotators, "population": [0.6, 0.4], "type_groups": [0, 0, 1],
                  "rewards": {"population": {"gt_accuracy": 0.9}, **{k: {"gt_accuracy": v} for k, v in gt.items()}}}
-        rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, reward=_reward(0.8, 0.9, block))
+        rec = _record("hopper-medium-replay", "prefmoe-annotator", seed, None, reward=annotator_reward(0.8, 0.9, block))
         write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     (row,) = annotator_rows(load_sweep(root))
     assert row.reward_gt_accuracy == pytest.approx({"population": 0.9, "no annotator": 0.5, "types 0+1": 0.8,
@@ -122,8 +98,9 @@ def test_cells_sharing_a_reward_model_count_once_and_shared_rewards_come_first(t
                                                        "majority": {"gt_accuracy": 0.9},
                                                        "expert-0": {"gt_accuracy": 0.9}}}
         for reward in (None, "majority"):  # two IQL cells of one reward model
-            rec = _record("button-press", "prefmoe-annotator", seed, None,
-                          {} if reward is None else {"relabel_reward": reward}, reward=_reward(0.8, 0.8, block))
+            extra = {} if reward is None else {"relabel_reward": reward}
+            rec = _record("button-press", "prefmoe-annotator", seed, None, extra,
+                          reward=annotator_reward(0.8, 0.8, block))
             write_json(root / "results" / f"{rec['cell_id']}.json", rec)
     (row,) = annotator_rows(load_sweep(root))
     assert row.seeds == 2 and row.setting == ""

@@ -22,7 +22,7 @@ from prefmoe.experiments.report import (
 )
 from prefmoe.experiments.report_plots import plot_versus
 from prefmoe.experiments.statistics import paired
-from tests.experiments.report_fixtures import _record, write_noise_sweep, write_table_sweep
+from tests.experiments.report_fixtures import _record, write_noise_sweep, write_router_sweep, write_table_sweep
 
 
 def test_main_table_has_mean_std_over_seeds_bold_best_method_and_domain_averages(tmp_path):
@@ -179,6 +179,18 @@ def test_routing_table_reports_mutual_information_and_the_largest_expert_load_pe
     assert "## Routing" in text and "| button-press | prefmoe | 3 |" in text
     header = written["cells.csv"].read_text().splitlines()[0].split(",")
     assert {"mutual_information", "max_load", "ami_annotator"} <= set(header)
+
+
+def test_the_routing_plot_averages_a_types_load_over_the_seeds_that_record_it_when_seeds_hold_fewer_experts(
+        tmp_path):
+    root = write_router_sweep(tmp_path / "sweep")
+    for path in root.glob("results/*--s1--*.json"):  # a hand-edited seed: fewer experts per type than seed 0
+        record = json.loads(path.read_text())
+        if record["result"]["reward"]["routing"] is not None:
+            record["result"]["reward"]["routing"]["load_by_type"] = {"0": [1.0], "1": [0.2, 0.3, 0.5]}
+            path.write_text(json.dumps(record))
+    written = write_report(root, tmp_path / "out")  # raised IndexError
+    assert "plots/routing.png" in written
 
 
 def test_the_annotator_aware_model_is_paired_with_prefmoe_and_every_readout_with_the_markovian_baseline(tmp_path):

@@ -3,41 +3,12 @@ which models route by issue 19's bar."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from prefmoe.atomic import write_json
 from prefmoe.experiments.report import load_sweep, write_report
 from prefmoe.experiments.router_report import router_rows
-from tests.experiments.report_fixtures import _record
-
-
-def _routing(mi: float, ami: float, p95: float) -> dict:
-    return {"mutual_information": mi, "ami_type": ami, "ami_type_null": {"null_mean": 0.0, "null_p95": p95},
-            "ami_annotator": ami / 2, "ami_annotator_null": {"null_mean": 0.0, "null_p95": p95},
-            "context_spread": 0.7, "gate_entropy": 1.3, "mean_gate_entropy": 1.3 + mi, "expert_correlation": 0.99,
-            "expert_spread": 0.01, "gradient_norms": {"router": 0.001, "experts": 0.1, "router_to_experts": 0.01}}
-
-
-def write_router_sweep(root: Path) -> Path:
-    """Two crowds x {prefmmt, prefmoe, prefmoe-router-sharp} x 3 seeds: the sharp variant routes on the switch
-    crowd in every seed, on the random crowd in seeds 0 and 1 only (seed 2's AMI is below its null)."""
-    for crowd, assignment in (("switch", "by-feature"), ("types", "random")):
-        for model in ("prefmmt", "prefmoe", "prefmoe-router-sharp"):
-            for seed in range(3):
-                routing = None
-                if model == "prefmoe":
-                    routing = _routing(0.002, 0.0, 0.01)
-                elif model == "prefmoe-router-sharp":
-                    weak = crowd == "types" and seed == 2
-                    routing = _routing(0.3, 0.005 if weak else 0.4, 0.01)
-                reward = {"val_accuracy": 0.8, "gt_accuracy": 0.7, "bayes_ceiling": 0.9, "routing": routing}
-                rec = _record("hopper-medium-replay", model, seed, None, {"crowd": crowd, "assignment": assignment},
-                              reward=reward)
-                write_json(root / "results" / f"{rec['cell_id']}.json", rec)
-    write_json(root / "spec.json", {"name": "mini-router"})
-    return root
+from tests.experiments.report_fixtures import _record, routing_block, write_router_sweep
 
 
 def test_router_rows_count_seeds_above_the_null_and_call_routing_only_when_every_seed_routes(tmp_path):
@@ -74,7 +45,7 @@ def test_a_reward_model_shared_by_readout_cells_counts_once_and_other_k_stays_ap
     for seed in range(2):
         for extra in ({"readout": "last"}, {"readout": "window"}, {"experts": 2}):
             reward = {"val_accuracy": 0.8, "gt_accuracy": 0.7, "bayes_ceiling": 0.9,
-                      "routing": _routing(0.002 if "readout" in extra else 0.2, 0.0, 0.01)}
+                      "routing": routing_block(0.002 if "readout" in extra else 0.2, 0.0, 0.01)}
             rec = _record("button-press", "prefmoe", seed, None, {"crowd": "mixed", "assignment": "random", **extra},
                           reward=reward)
             write_json(root / "results" / f"{rec['cell_id']}.json", rec)

@@ -222,6 +222,33 @@ def test_report_on_a_damaged_result_record_is_one_line_naming_it(inputs, tmp_pat
     (lambda r: r["result"]["reward"]["routing"].update(utilization=1e300),
      "reward.routing.utilization is 1e+300, not a list of numbers"),
     (lambda r: r["result"]["reward"]["routing"].update(experts=None), "reward.routing.experts is None, not an integer"),
+    (lambda r: r["result"]["reward"]["routing"].update(expert_correlation=0.9, ami_type_null=3),
+     "reward.routing.ami_type_null is 3, not an object"),  # crashed the router section (AttributeError)
+    (lambda r: r["result"]["reward"]["routing"].update(gradient_norms={"router_to_experts": "x"}),
+     "reward.routing.gradient_norms.router_to_experts is 'x', not a number"),
+    (lambda r: r["result"]["reward"]["routing"].update(load_by_type={"0": [0.5, "a"]}),
+     "reward.routing.load_by_type.0 is a JSON array, not a list of numbers"),
+    (lambda r: r["result"]["reward"]["routing"].update(load_by_type=[[0.5]]),
+     "reward.routing.load_by_type is a JSON array, not an object of lists of numbers"),
+    (lambda r: r["result"]["reward"].update(annotators={"annotators": [{"type": None}], "rewards": {}}),
+     "reward.annotators.annotators[0].type is None, not an integer"),
+    (lambda r: r["result"]["reward"].update(annotators={"annotators": {"0": {"type": 1}}, "rewards": {}}),
+     "reward.annotators.annotators is a JSON object, not a list of objects"),
+    (lambda r: r["result"]["reward"].update(annotators={"rewards": {"expert-x": {"gt_accuracy": 0.5}}}),
+     "reward.annotators.rewards has the key 'expert-x', not expert-<index>"),
+    (lambda r: r["result"]["reward"].update(annotators={"rewards": None}),
+     "reward.annotators.rewards is None, not an object of objects"),
+    (lambda r: r["result"]["reward"].update(annotators={"rewards": {"population": []}}),
+     "reward.annotators.rewards.population is a JSON array, not an object"),
+    (lambda r: r["result"]["reward"].update(annotators={"rewards": {}, "population": [0.5, True]}),
+     "reward.annotators.population is a JSON array, not a list of numbers"),
+    (lambda r: r["result"]["reward"].update(annotators={"rewards": {}, "type_groups": [0, 0.5]}),
+     "reward.annotators.type_groups is a JSON array, not a list of integers"),
+    (lambda r: r["result"]["eval"].update(episodes=1.5), "its result's eval.episodes is 1.5, not an integer"),
+    (lambda r: r["result"]["eval"].update(ci95=[1.0]), "eval.ci95 is a JSON array, not a list of 2 numbers"),
+    (lambda r: r["result"]["eval"].update(evaluations=[{"step": 10}]), "its result's eval.evaluations[0] has no score"),
+    (lambda r: r["result"].update(dataset={"success_rate": "high"}), "dataset.success_rate is 'high', not a number"),
+    (lambda r: r["config"].update(x=[1, 2]), "its config's x is a JSON array, not a single value"),  # a column
 ])
 def test_report_on_a_record_with_a_value_of_the_wrong_kind_is_one_line_naming_it(inputs, tmp_path, capsys, change,
                                                                                   needle):
@@ -266,6 +293,10 @@ def test_an_incomplete_spec_is_one_line_listing_what_is_missing(tmp_path, capsys
     ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}]}, ["--set", "task=7"], "--set task: "),
     ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}]}, ["--set", "flip_rate=Infinity"],
      "flip_rate must be a finite number"),
+    ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}]}, ["--set", "pairs=" + "1" * 5000],
+     "(pairs must be an integer)"),  # past Python's 4300-digit limit: json raises ValueError, read as text
+    ({"grids": [{"task": "hopper-medium-replay", "model": "mr"}]}, ["--set", "pairs=" + "[" * 5000 + "]" * 5000],
+     "(pairs must be an integer)"),  # nested past the recursion limit: RecursionError, read as text
 ])
 def test_a_spec_or_set_value_of_the_wrong_type_is_one_line(tmp_path, capsys, spec, sets, needle):
     (tmp_path / "s.json").write_text(json.dumps(spec))

@@ -142,12 +142,13 @@ def plot_routing(data: SweepData) -> Any:
 
 
 def _plot_load_by_type(ax: Any, groups: dict[str, list[Row]]) -> None:
-    """Stacked expert load per annotator type, averaged over seeds (first run group that records it)."""
+    """Stacked expert load per annotator type, averaged over seeds (first run group that records it; the seeds that
+    record a type's load on an expert: a hand-edited record may hold fewer)."""
     label, rows = next((k, v) for k, v in groups.items() if any(r.reward["routing"].get("load_by_type") for r in v))
     tables = [r.reward["routing"]["load_by_type"] for r in rows if r.reward["routing"].get("load_by_type")]
     types = sorted(tables[0])
-    load = np.array([[np.mean([t[ty][k] for t in tables if ty in t]) for k in range(len(tables[0][types[0]]))]
-                     for ty in types])  # (types, K)
+    load = np.array([[np.mean([t[ty][k] for t in tables if k < len(t.get(ty, ()))] or [np.nan])
+                      for k in range(len(tables[0][types[0]]))] for ty in types])  # (types, K)
     bottom = np.zeros(len(types))
     for k in range(load.shape[1]):
         ax.bar(types, load[:, k], bottom=bottom, label=f"expert {k}")

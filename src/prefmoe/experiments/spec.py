@@ -116,7 +116,8 @@ def parse_spec(data: Any, source: str = "<spec>") -> Spec:
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
-    """`field=value` from `--set`: the value is read as JSON where it parses (numbers, null), else as a string."""
+    """`field=value` from `--set`: the value is read as JSON where it parses (numbers, null), else as a string (also
+    where json refuses it for its size or depth: the config's type check then names what the field takes)."""
     if "=" not in text:
         raise PrefMoEError(f"--set {text!r}: expected FIELD=VALUE")
     key, value = text.split("=", 1)
@@ -125,7 +126,7 @@ def parse_assignment(text: str) -> tuple[str, Any]:
         raise PrefMoEError(f"--set {text!r}: {key!r} is not a settable PipelineConfig field")
     try:
         return key, json.loads(value)
-    except json.JSONDecodeError:
+    except JSON_ERRORS:  # JSONDecodeError is a ValueError
         return key, value
 
 

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -72,6 +71,7 @@ from prefmoe.experiments.pipeline import (
     reward_settings,
     run_pipeline,
 )
+from prefmoe.experiments.record_schema import result_problem, shown
 from prefmoe.experiments.spec import Cell, Spec, digest, reward_id
 from prefmoe.training.run import run_settings
 
@@ -161,7 +161,7 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
         return "its cell_id and status are not strings"
     for key in ("reason", "error"):  # a failure's or a missing cell's
         if record.get(key) is not None and not isinstance(record[key], str):
-            return f"its {key} is {_shown(record[key])}, not a string"
+            return f"its {key} is {shown(record[key])}, not a string"
     config = record["config"]
     if not isinstance(config, dict) or not all(isinstance(config.get(k), str) for k in ("task", "model")):
         return "its config names no task and model"
@@ -169,9 +169,12 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
         return "its config names no seed"
     wrong = PipelineConfig.wrong_type(config)
     if wrong is not None:
-        return f"its config's {wrong.field} is {_shown(wrong.value)}, not {wrong.rule}"
+        return f"its config's {wrong.field} is {shown(wrong.value)}, not {wrong.rule}"
+    nested = next((k for k, v in config.items() if isinstance(v, dict | list)), None)
+    if nested is not None:  # a key no field has (a later version's, a removed one's) may still name a report column
+        return f"its config's {nested} is {shown(config[nested])}, not a single value"
     if isinstance(record.get("result"), dict):
-        problem = _result_problem(record["result"])
+        problem = result_problem(record["result"])
         if problem is not None:
             return problem
     if cell is not None and record["cell_id"] != cell.cell_id:
@@ -189,66 +192,6 @@ def record_problem(record: Any, kind: str = RESULTS, cell: Cell | None = None,
             if stale is not None:
                 return stale[1]
     return None
-
-
-RESULT_BLOCKS = ("eval", "reward", "relabel", "dataset")
-"""The parts of a result a report reads: each an object, or absent."""
-RESULT_NUMBERS: dict[str, tuple[str, ...]] = {
-    "eval": ("score", "episodes"),
-    "reward": ("val_accuracy", "gt_accuracy", "bayes_ceiling", "return_spearman"),
-    "relabel": ("spearman_step", "spearman_segment", "spearman_return"),
-    "reward.routing": ("mutual_information", "entropy", "ami_type", "ami_annotator", "ami_corrupted"),
-}
-"""The numbers (or nulls) of those parts, and of the reward block's routing, that a report computes with."""
-REWARD_BLOCKS = ("routing", "annotators")
-"""The objects (or nulls) inside a result's reward block."""
-
-
-def _result_problem(result: dict[str, Any]) -> str | None:
-    """Why a result's parts are not of the kinds its writers write (a damaged or hand-edited record), or None."""
-    for block in RESULT_BLOCKS:
-        if result.get(block) is not None and not isinstance(result[block], dict):
-            return f"its result's {block} is {_shown(result[block])}, not an object"
-    for key in REWARD_BLOCKS:
-        value = (result.get("reward") or {}).get(key)
-        if value is not None and not isinstance(value, dict):
-            return f"its result's reward.{key} is {_shown(value)}, not an object"
-    for block, keys in RESULT_NUMBERS.items():
-        for key in keys:
-            value = _part(result, block).get(key)
-            if value is not None and not _is_number(value):
-                return f"its result's {block}.{key} is {_shown(value)}, not a number"
-    routing = _part(result, "reward.routing")
-    load = routing.get("utilization")
-    if load is not None and not (isinstance(load, list) and all(_is_number(v) for v in load)):
-        return f"its result's reward.routing.utilization is {_shown(load)}, not a list of numbers"
-    experts = routing.get("experts")
-    if "experts" in routing and (isinstance(experts, bool) or not isinstance(experts, int)):
-        return f"its result's reward.routing.experts is {_shown(experts)}, not an integer"
-    return None
-
-
-def _part(result: dict[str, Any], dotted: str) -> dict[str, Any]:
-    """The object at `dotted` (`reward.routing`) of a result whose parts are objects or nulls ({} for a null)."""
-    part = result
-    for name in dotted.split("."):
-        part = part.get(name) or {}
-    return part
-
-
-def _is_number(value: Any) -> bool:
-    """A number a report can compute with: not a bool, and not an integer too large for a float (nan and inf are
-    floats)."""
-    return isinstance(value, float) or (isinstance(value, int) and not isinstance(value, bool)
-                                        and abs(value) <= sys.float_info.max)
-
-
-def _shown(value: Any) -> str:
-    """A value in an error message: its JSON kind, with short scalars shown as they are."""
-    if isinstance(value, dict | list):
-        return f"a JSON {'object' if isinstance(value, dict) else 'array'}"
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def stale_reason(record: dict[str, Any], cell: Cell, locator: DataLocator | None = None) -> tuple[str, str] | None:
