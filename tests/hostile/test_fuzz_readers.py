@@ -29,8 +29,12 @@ def fuzzer() -> ModuleType:
 
 
 def _fuzz(fuzzer: ModuleType, rounds: int, seed: int) -> dict:
-    torch.set_num_threads(1)
-    tallies = fuzzer.fuzz(list(fuzzer.READERS), rounds, seed=seed, log=lambda _line: None)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the script runs; the suite's own setting comes back after
+    try:
+        tallies = fuzzer.fuzz(list(fuzzer.READERS), rounds, seed=seed, log=lambda _line: None)
+    finally:
+        torch.set_num_threads(threads)
     assert [line for tally in tallies.values() for line in tally.crashes] == []
     assert {name: tally.iterations for name, tally in tallies.items()} == dict.fromkeys(fuzzer.READERS, rounds)
     return tallies
