@@ -98,12 +98,13 @@ def words(kind: Kind, many: bool = False) -> str:
 NUMBER = Scalar("a number", "numbers", is_number)
 INTEGER = Scalar("an integer", "integers", is_integer)
 
+DIAGNOSTICS = ("context_spread", "gate_entropy", "mean_gate_entropy", "expert_correlation", "expert_spread")
+"""The router diagnostics a routing block records (`training.router_diagnostics`) and the router report tabulates."""
 NULL_TEST = Obj({"null_p95": NUMBER})
 """A permutation null of an AMI (`training.routing`): its 95th percentile."""
 ROUTING = Obj({
     **dict.fromkeys(("mutual_information", "entropy", "ami_type", "ami_annotator", "ami_corrupted"), NUMBER),
-    **dict.fromkeys(("context_spread", "gate_entropy", "mean_gate_entropy", "expert_correlation", "expert_spread"),
-                    NUMBER),  # router_report.DIAGNOSTICS
+    **dict.fromkeys(DIAGNOSTICS, NUMBER),
     "ami_type_null": NULL_TEST, "ami_annotator_null": NULL_TEST,
     "utilization": ListOf(NUMBER),
     "experts": INTEGER,

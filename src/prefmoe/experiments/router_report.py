@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from prefmoe.experiments.record_schema import DIAGNOSTICS
 from prefmoe.experiments.report_tables import markdown_section, number
 from prefmoe.experiments.sweep_data import column_label, reward_models
 
@@ -28,7 +29,6 @@ ROUTES_MI = 0.1
 """Routing mutual information (nats) a variant needs in every seed to count as routing (issue 19's bar)."""
 CROWD_FIELDS = ("crowd", "assignment")
 """The settings the crowd column names; the model column names the others that decide the reward model (K, say)."""
-DIAGNOSTICS = ("context_spread", "gate_entropy", "mean_gate_entropy", "expert_correlation", "expert_spread")
 
 
 @dataclass
