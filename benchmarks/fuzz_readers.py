@@ -53,20 +53,19 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # the repository root, for the tests' fixture helpers
 
-from tests.conftest import make_dataset  # noqa: E402
 from tests.experiments.pipeline_fixtures import tiny_spec  # noqa: E402
 from tests.experiments.report_fixtures import (  # noqa: E402
     write_annotator_sweep,
     write_router_sweep,
     write_table_sweep,
 )
+from tests.hostile.toy_inputs import toy_dataset_and_pool  # noqa: E402
 from tests.prefs.unirlhf_files import write_unirlhf  # noqa: E402
-from tests.training.planted import action_sum_pool  # noqa: E402
 
 from prefmoe import digest  # noqa: E402
-from prefmoe.atomic import write_json  # noqa: E402
+from prefmoe.atomic import json_text, write_json  # noqa: E402
 from prefmoe.data.dataset import OfflineDataset  # noqa: E402
-from prefmoe.data.hdf5 import load_hdf5, save_hdf5  # noqa: E402
+from prefmoe.data.hdf5 import save_hdf5  # noqa: E402
 from prefmoe.data.locate import load_dataset  # noqa: E402
 from prefmoe.errors import PrefMoEError, first_line  # noqa: E402
 from prefmoe.experiments.pipeline import PipelineConfig  # noqa: E402
@@ -74,7 +73,7 @@ from prefmoe.experiments.report import load_sweep, write_report  # noqa: E402
 from prefmoe.experiments.report_plots import plot_routing  # noqa: E402
 from prefmoe.experiments.spec import SPEC_KEYS, load_spec, resolve_cells  # noqa: E402
 from prefmoe.prefs.csv_io import export_csv, import_csv  # noqa: E402
-from prefmoe.prefs.pool import PreferencePool, dataset_metadata  # noqa: E402
+from prefmoe.prefs.pool import PreferencePool  # noqa: E402
 from prefmoe.prefs.pool_file import HEADER_KEY  # noqa: E402
 from prefmoe.prefs.safe_pickle import SafeUnpickler, load_array  # noqa: E402
 from prefmoe.prefs.unirlhf import import_unirlhf  # noqa: E402
@@ -439,10 +438,7 @@ class Seeds:
     pool: PreferencePool = field(init=False)
 
     def __post_init__(self) -> None:
-        self.dataset_path = save_hdf5(make_dataset(n_episodes=6, length=30), self.folder / "toy.hdf5")
-        self.dataset = load_hdf5(self.dataset_path)
-        self.pool = action_sum_pool(self.dataset, n_pairs=60, seg=8, noise=0.1)
-        self.pool.metadata = dataset_metadata(self.dataset)
+        self.dataset_path, self.dataset, self.pool = toy_dataset_and_pool(self.folder)
 
 
 def _loaded(value: Any) -> Any:
@@ -602,10 +598,11 @@ def fuzz_reader(name: str, reader: Reader, iterations: int, seed: int, keep: Pat
     tally = Tally()
     start = time.perf_counter()
     files = sorted(reader.files)
+    originals = {path: path.read_bytes() for path in files}  # every round restores its file to these
     for i in range(iterations):
         rng = random.Random(f"{seed}:{name}:{i}")
         target = rng.choice(files)
-        original = target.read_bytes()
+        original = originals[target]
         mutated, how = mutate(original, rng, reader.files[target])
         target.write_bytes(mutated)
         try:
@@ -679,8 +676,8 @@ def main() -> None:
     log = (lambda line: print(line, file=sys.stderr)) if args.json else print
     tallies = fuzz(args.readers, args.iterations, args.seed, args.keep, log, args.traceback, args.timeout)
     if args.json:
-        print(json.dumps({"seed": args.seed, "iterations": args.iterations,
-                          "readers": {k: asdict(t) for k, t in tallies.items()}}, indent=1))
+        print(json_text({"seed": args.seed, "iterations": args.iterations,
+                         "readers": {k: asdict(t) for k, t in tallies.items()}}))
     else:
         print(table(tallies))
     sys.exit(1 if any(t.crashed for t in tallies.values()) else 0)

@@ -16,11 +16,10 @@ import torch
 from prefmoe.cli.main import main
 from prefmoe.data.hdf5 import load_hdf5, save_hdf5
 from prefmoe.prefs.csv_io import export_csv
-from prefmoe.prefs.pool import PreferencePool, dataset_metadata
+from prefmoe.prefs.pool import PreferencePool
 from prefmoe.rl.config import preset_config
 from prefmoe.rl.policy_run import train_policy
 from prefmoe.training.run import train_reward_model
-from tests.conftest import make_dataset
 from tests.experiments.report_fixtures import write_table_sweep
 from tests.hostile.filesystems import (
     leftovers,
@@ -29,9 +28,9 @@ from tests.hostile.filesystems import (
     read_only_folder,
     small_filesystem,
 )
+from tests.hostile.toy_inputs import toy_dataset_and_pool
 from tests.prefs.unirlhf_files import write_unirlhf
 from tests.rl.conftest import _one_thread, hopper_random_dataset  # noqa: F401  (_one_thread: autouse here too)
-from tests.training.planted import action_sum_pool
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +39,7 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     and a sweep folder."""
     torch.set_num_threads(1)
     t = tmp_path_factory.mktemp("inputs")
-    toy = save_hdf5(make_dataset(n_episodes=6, length=30), t / "toy.hdf5")
-    ds = load_hdf5(toy)
-    pool = action_sum_pool(ds, n_pairs=60, seg=8, noise=0.1)
-    pool.metadata = dataset_metadata(ds)
+    toy, ds, pool = toy_dataset_and_pool(t)
     pool.save(t / "p.pool")
     export_csv(PreferencePool.load(t / "p.pool"), t / "p.csv")
     write_unirlhf(t / "uni", ds, n=30, segment_len=8, teacher=False)
