@@ -1,19 +1,23 @@
-"""Cost estimates of a sweep's unfinished cells from finished records' stage times, and `bench --list` showing
-them, with `reuse` for cells a --reuse folder holds."""
+"""Cost estimates of a sweep's unfinished cells from finished records' stage times, `bench --list` showing them
+(with `reuse` for cells a --reuse folder holds), and a runner's deadline (`bench --until`) starting only the cells
+whose estimate ends by it."""
 
 from __future__ import annotations
 
+import datetime
 import json
 import re
 from pathlib import Path
 
 import pytest
 
-from prefmoe.cli.sweep import run_spec_command
-from prefmoe.experiments.cost import StageEstimate, StageTimes, cell_cost, hours
+from prefmoe.cli.sweep import parse_until, run_spec_command
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments import sweep as sweep_module
+from prefmoe.experiments.cost import Deadline, StageEstimate, StageTimes, cell_cost, hours
 from prefmoe.experiments.pipeline import PipelineConfig
 from prefmoe.experiments.spec import resolve_cells
-from prefmoe.experiments.sweep import run_sweep
+from prefmoe.experiments.sweep import SweepLayout, load_records, run_sweep
 from tests.experiments.pipeline_fixtures import local_locator, quiet, tiny_spec
 
 
@@ -112,3 +116,77 @@ def test_the_sweep_status_line_gives_the_time_left_at_the_current_pace_as_the_es
     progress.update("done", "a")
     clock[0] += 1800  # one cell in 30 min, 9 to go: 4.5 h
     assert progress.line() == "3/12 done (2 reused), 0 running, 0 failed, 0 missing; 4.5 h left"
+
+
+def test_a_deadline_admits_a_cell_only_when_its_estimate_ends_by_it() -> None:
+    times = StageTimes.from_records([_record("button-press", "oracle", 0, {"policy": 1800.0}),
+                                     _record("button-press", "pt", 0, {"shared reward": 240.0}, algo=None)])
+    cell = PipelineConfig(task="button-press", model="pt", preset="cpu", seed=1)
+    deadline = Deadline(until=10_000.0, times=times)
+    assert deadline.fits(cell, reward_pending=True, now=10_000.0 - 2040.0)
+    assert not deadline.fits(cell, reward_pending=True, now=10_000.0 - 2039.0)
+    assert deadline.fits(cell, reward_pending=False, now=10_000.0 - 2039.0)  # its reward model is trained already
+    unknown = PipelineConfig(task="window-close", model="mr", preset="cpu", stage="reward")
+    assert deadline.fits(unknown, reward_pending=True, now=9_999.0)  # no estimate: not judged
+
+
+def _finished(cell) -> dict:
+    return {"cell_id": cell.cell_id, "status": "done", "config": cell.config.to_dict(),
+            "result": {"config": cell.config.to_dict(), "eval": {"score": 50.0}}, "timings": {}}
+
+
+def _timed_record(cell, reward_s: float, policy_s: float) -> dict:
+    """A finished record of `cell` whose reward model and IQL took these seconds."""
+    record = _finished(cell)
+    record["result"]["policy_config"] = {"algo": "iql", "steps": cell.config.policy_steps}
+    record["timings"] = {"machine": "AMD EPYC, 2 cores",
+                         "stages": {"shared reward": {"seconds": reward_s}, "policy": {"seconds": policy_s}}}
+    return record
+
+
+def test_a_runner_with_a_deadline_defers_the_cells_that_would_end_after_it_and_a_later_call_runs_them(
+        button_press, tmp_path, monkeypatch) -> None:
+    spec = tiny_spec(button_press, [{"model": ["mr", "pt"]}], seeds=[0, 1])
+    cells = resolve_cells(spec)
+    past = {c.config.model: c for c in cells if c.config.seed == 1}  # their records: MR quick, PT slow
+    (tmp_path / "past" / "results").mkdir(parents=True)
+    for model, (reward_s, policy_s) in {"mr": (100.0, 200.0), "pt": (5000.0, 200.0)}.items():
+        (tmp_path / "past" / "results" / f"{past[model].cell_id}.json").write_text(
+            json.dumps(_timed_record(past[model], reward_s, policy_s)))
+    todo = [c for c in cells if c.config.seed == 0]
+    ran: list[str] = []
+    monkeypatch.setattr(sweep_module, "run_cell", lambda cell, root, locator: ran.append(cell.config.model) or
+                        _finished(cell))
+    until = sweep_module.time.time() + 1000.0  # MR's 300 s fit, PT's 5200 s do not
+    summary = run_sweep(spec, todo, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet,
+                        reuse=[tmp_path / "past"], until=until)
+    pt = next(c for c in todo if c.config.model == "pt")
+    assert ran == ["mr"] and summary.deferred == [pt.cell_id] and summary.failed == []
+    assert not SweepLayout(tmp_path / "sw").result(pt.cell_id).exists()
+    assert load_records(tmp_path / "sw", "failures") == []
+    later = run_sweep(spec, todo, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet,
+                      reuse=[tmp_path / "past"], until=until + 5000.0)
+    assert ran == ["mr", "pt"] and later.done == [pt.cell_id] and later.skipped == 1 and later.deferred == []
+
+
+def test_until_takes_a_clock_time_today_or_a_date_and_refuses_a_past_or_unreadable_time() -> None:
+    now = datetime.datetime(2026, 12, 24, 10, 0, tzinfo=datetime.UTC)
+    assert parse_until("12:30", now) == datetime.datetime(2026, 12, 24, 12, 30, tzinfo=datetime.UTC
+                                                          ).timestamp()
+    assert parse_until("2026-12-25T06:00", now) == now.timestamp() + 20 * 3600
+    assert parse_until("2026-12-24T12:00+01:00", now) == now.timestamp() + 3600
+    with pytest.raises(PrefMoEError, match=r"--until 09:30: that time has passed .* e\.g\. 2026-12-25T09:30"):
+        parse_until("09:30", now)
+    for bad in ("noon", "25:00", "12:3x", "2026-13-01T00:00"):
+        with pytest.raises(PrefMoEError, match=f"--until {re.escape(bad)}: not a time"):
+            parse_until(bad, now)
+
+
+def test_bench_with_a_past_until_stops_before_running_anything(button_press, tmp_path) -> None:
+    path = tmp_path / "spec.json"
+    spec = tiny_spec(button_press, [{"model": "mr"}])
+    path.write_text(json.dumps({"name": "tiny", "defaults": spec.defaults, "grids": list(spec.grids)}))
+    with pytest.raises(PrefMoEError, match="--until 2000-01-01T00:00: that time has passed"):
+        run_spec_command(str(path), ["--out", str(tmp_path / "sw"), "--preset", "smoke", "--until",
+                                     "2000-01-01T00:00"])
+    assert not (tmp_path / "sw").exists()

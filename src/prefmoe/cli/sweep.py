@@ -9,6 +9,7 @@ adds `prefmoe bench <packaged spec>` and `prefmoe bench spec PATH`.
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import sys
 from collections.abc import Sequence
@@ -75,6 +76,9 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reuse", nargs="+", default=[], metavar="FOLDER", help="other sweep folders whose finished "
                    "cells this sweep shares (same cell id = same run): their records are copied here instead of "
                    "running the cells again, e.g. Table 1's oracle, zero and BC from the headroom sweep")
+    p.add_argument("--until", default=None, metavar="TIME", help="start a cell only if its estimate (as --list "
+                   "gives it) ends by TIME: HH:MM today or an ISO date and time (2026-12-25T12:30), local time "
+                   "unless it names an offset; cells that would end later are deferred to a later call")
     p.add_argument("--list", action="store_true", help="print the resolved cells and their state; run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar; one line per finished cell")
 
@@ -86,15 +90,14 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
     """One line per cell on stdout: its state (`sweep.cell_state`, or `reuse` where a --reuse folder holds its
     record), id, distinguishing settings and, for a cell to run, its estimated time; the total on stderr
     (experiments.cost)."""
-    from prefmoe.experiments.cost import StageTimes, cell_cost, hours
+    from prefmoe.experiments.cost import cell_cost, hours
     from prefmoe.experiments.pipeline import REWARD_METRICS
     from prefmoe.experiments.spec import reward_id
-    from prefmoe.experiments.sweep import cell_state, load_records, reusable_record
+    from prefmoe.experiments.sweep import cell_state, reusable_record, stage_times
     from prefmoe.experiments.sweep_data import cell_labels
 
     labels = cell_labels(cells)
-    times = StageTimes.from_records(record for folder in (layout.root, *map(Path, reuse))
-                                    for record in load_records(folder, skip_damaged=True))
+    times = stage_times([layout.root, *reuse])
     counted: set[str] = set()  # reward models already in some cell's estimate
     left, unknown, borrowed, running, total = 0, 0, 0, 0, 0.0
     for cell in cells:
@@ -121,6 +124,29 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
               + (f"; {running} running now, not counted" if running else ""), file=sys.stderr)
 
 
+def parse_until(text: str, now: datetime.datetime | None = None) -> float:
+    """`--until`: `HH:MM` today or an ISO date and time, in local time unless it names an offset, as seconds since
+    the epoch; a time already past is refused."""
+    from prefmoe.errors import PrefMoEError
+
+    now = now or datetime.datetime.now().astimezone()
+    try:
+        if len(text) <= 5 and ":" in text:
+            hour, minute = (int(part) for part in text.split(":"))
+            when = now.replace(hour=hour, minute=minute, second=0, microsecond=0)
+        else:
+            when = datetime.datetime.fromisoformat(text)
+            when = when if when.tzinfo is not None else when.replace(tzinfo=now.tzinfo)
+    except ValueError:
+        raise PrefMoEError(f"--until {text}: not a time (give HH:MM or a date and time such as "
+                           "2026-12-25T12:30)") from None
+    if when <= now:
+        raise PrefMoEError(f"--until {text}: that time has passed ({now:%Y-%m-%d %H:%M %Z} now); give a date for a "
+                           "time after midnight, e.g. " + (now + datetime.timedelta(days=1)).strftime("%Y-%m-%dT")
+                           + f"{when:%H:%M}")
+    return when.timestamp()
+
+
 def run_spec_command(target: str, argv: Sequence[str]) -> int:
     """Parse the options after `prefmoe bench SPEC` and run the sweep; 1 when any cell failed."""
     args = build_spec_parser().parse_args(list(argv))
@@ -144,6 +170,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     cells = resolve_cells(spec, overrides, tasks=args.tasks, seeds=args.seeds, models=args.models)
     if not cells:
         raise PrefMoEError(f"{spec.source}: no cells left after --tasks/--models filters")
+    until = None if args.until is None else parse_until(args.until)
     if args.list:
         print_listing(cells, SweepLayout(Path(args.out)), DataLocator.from_env(os.environ), args.reuse or [])
         return 0
@@ -151,7 +178,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     summary = run_sweep(spec, cells, args.out, DataLocator.from_env(os.environ), backend=args.backend,
                         address=args.address, gpus_per_cell=args.gpus_per_cell, progress=show,
                         write=lambda m: print(m, file=sys.stderr, flush=True), overrides=overrides,
-                        reuse=args.reuse)
+                        reuse=args.reuse, until=until)
     print(f"prefmoe bench {spec.name}: {summary.total} cells; {summary.skipped} already done, {len(summary.done)} "
           f"run now, {len(summary.failed)} failed, {len(summary.missing)} missing a dataset -> {args.out}")
     if summary.reused:
@@ -162,6 +189,9 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
         print(f"  missing (reason in {args.out}/missing/<cell>.json): {len(summary.missing)} cells")
     if summary.elsewhere:
         print(f"  left to another runner of this folder (held or finished meanwhile): {', '.join(summary.elsewhere)}")
+    if summary.deferred:
+        print(f"  deferred (estimated to end after --until {args.until}; a later call runs them): "
+              f"{len(summary.deferred)} cells")
     print(f"  report: prefmoe report {args.out}")
     return 1 if summary.failed else 0
 

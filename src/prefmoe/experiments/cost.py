@@ -16,11 +16,17 @@ An estimate taken from other tasks or from another model is named so (`--list` p
 `reward: prefmoe's`). Relabeling and pools take seconds and are left out. Record times were measured under whatever
 load their runners had (their `timings.machine` names the machine), so an estimate is a planning number, not a
 benchmark.
+
+The same estimate decides what a runner with a deadline starts (`bench SPEC --until`, a `Deadline`): a cell starts
+only when now plus its estimate ends by the deadline, so a session's runners stop in time for its results to be
+committed; a stage without an estimate counts as no time (it cannot be judged), and a cell that resumes a half-run
+stage is judged as if it ran the whole stage.
 """
 
 from __future__ import annotations
 
 import statistics
+import time
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -135,6 +141,20 @@ def cell_cost(config: PipelineConfig, times: StageTimes, reward_pending: bool) -
     return CellCost(sum(s.seconds for s in parts.values() if s is not None),
                     tuple(name for name, s in parts.items() if s is None),
                     tuple((name, s.borrowed) for name, s in parts.items() if s is not None and s.borrowed))
+
+
+@dataclass(frozen=True)
+class Deadline:
+    """A time a runner must be done by, and the stage times its cells' estimates come from."""
+
+    until: float
+    """Seconds since the epoch."""
+    times: StageTimes
+
+    def fits(self, config: PipelineConfig, reward_pending: bool, now: float | None = None) -> bool:
+        """Whether `config`, started `now` (default: this moment), is estimated to end by the deadline."""
+        cost = cell_cost(config, self.times, reward_pending)
+        return (time.time() if now is None else now) + cost.seconds <= self.until
 
 
 def hours(seconds: float) -> str:

@@ -28,6 +28,8 @@ finished run; a record that does not parse or lacks its result is reported and t
 resumes, and its stages are reused only where their outputs verify).
 Several runners may share one folder (two `prefmoe bench` calls with overlapping cells, or machines on a shared
 disk): a cell another runner holds, or finishes meanwhile, is left to it and counted as `elsewhere`.
+A runner with a deadline (`until`, cost.Deadline) starts a cell only when its estimate from the finished records
+here and in the --reuse folders ends by then; the others are counted as `deferred` and left for a later call.
 A result holds nothing that depends on where or when it ran except `timings` (which name the machine); the local
 and Ray backends write the same bytes elsewhere.
 
@@ -59,10 +61,11 @@ from prefmoe.device import machine_name
 from prefmoe.envs.tasks import get_task
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.cell_lock import cell_lock, is_held
-from prefmoe.experiments.cost import hours
+from prefmoe.experiments.cost import Deadline, StageTimes, hours
 from prefmoe.experiments.pipeline import (
     REFERENCE_METHODS,
     REWARD_DIR,
+    REWARD_METRICS,
     PipelineConfig,
     data_recipe,
     find_dataset,
@@ -126,12 +129,15 @@ class SweepSummary:
     missing: list[str] = field(default_factory=list)
     elsewhere: list[str] = field(default_factory=list)
     """Cells another runner of the same folder held, or finished, when this call came to them."""
+    deferred: list[str] = field(default_factory=list)
+    """Cells not started because their estimate would end after the deadline (`until`)."""
     reused: list[str] = field(default_factory=list)
     """Cells whose record was copied from another sweep folder (`reuse`); also counted in `skipped`."""
 
     def to_json(self) -> dict[str, Any]:
         return {"total": self.total, "skipped": self.skipped, "done": self.done, "failed": self.failed,
-                "missing": self.missing, "elsewhere": self.elsewhere, "reused": self.reused}
+                "missing": self.missing, "elsewhere": self.elsewhere, "deferred": self.deferred,
+                "reused": self.reused}
 
 
 def missing_reason(config: PipelineConfig, locator: DataLocator) -> str | None:
@@ -433,6 +439,17 @@ def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[st
         return _run_held_cell(cell, layout, locator)
 
 
+def run_cell_by(cell: Cell, sweep_dir: str | Path, locator: DataLocator, until: Deadline | None
+                ) -> dict[str, Any]:
+    """`run_cell`, unless `until` is given and the cell's estimate, judged now, ends after it: then status
+    `deferred` (not stored). Its reward model counts when the shared reward folder holds no trained one yet."""
+    if until is not None:
+        pending = not (SweepLayout(Path(sweep_dir)).reward_dir(reward_id(cell.config)) / REWARD_METRICS).exists()
+        if not until.fits(cell.config, pending):
+            return {"cell_id": cell.cell_id, "status": "deferred"}
+    return run_cell(cell, sweep_dir, locator)
+
+
 def _run_held_cell(cell: Cell, layout: SweepLayout, locator: DataLocator) -> dict[str, Any]:
     out = layout.cell_dir(cell.cell_id)
     t0 = time.time()
@@ -504,12 +521,17 @@ def load_records(sweep_dir: str | Path, kind: str = RESULTS, skip_damaged: bool 
     return records
 
 
+def stage_times(folders: Sequence[str | Path]) -> StageTimes:
+    """The stage times of the finished records in these sweep folders (damaged records left out)."""
+    return StageTimes.from_records(record for folder in folders for record in load_records(folder, skip_damaged=True))
+
+
 class Progress:
     """A live status line: cells done / running / failed / missing and the time left at the current pace."""
 
     def __init__(self, total: int, skipped: int, show: bool, write: Callable[[str], None]) -> None:
         self.total, self.skipped, self.show, self.write = total, skipped, show, write
-        self.done = self.failed = self.missing = self.running = self.elsewhere = 0
+        self.done = self.failed = self.missing = self.running = self.elsewhere = self.deferred = 0
         self.t0 = time.time()
         self.bar = None
         if show:
@@ -519,15 +541,16 @@ class Progress:
 
     def line(self) -> str:
         finished = self.done + self.failed
-        todo = self.total - self.skipped - self.missing - self.elsewhere - finished
+        todo = self.total - self.skipped - self.missing - self.elsewhere - self.deferred - finished
         elapsed = time.time() - self.t0
         left = f"{hours(elapsed / finished * todo)} left" if finished else "time left unknown"
-        other = f", {self.elsewhere} left to another runner" if self.elsewhere else ""
+        other = (f", {self.elsewhere} left to another runner" if self.elsewhere else "") + (
+            f", {self.deferred} deferred past the deadline" if self.deferred else "")
         return (f"{self.skipped + self.done}/{self.total} done ({self.skipped} reused), {self.running} running, "
                 f"{self.failed} failed, {self.missing} missing{other}; {left}")
 
     def update(self, event: str, cell_id: str = "") -> None:
-        ended = event in ("done", "failed", "elsewhere")  # a started cell that is no longer running here
+        ended = event in ("done", "failed", "elsewhere", "deferred")  # a started cell no longer running here
         counted = ended or event == "missing"
         if counted:
             setattr(self, event, getattr(self, event) + 1)
@@ -588,9 +611,10 @@ def reuse_record(layout: SweepLayout, cell: Cell, sources: Sequence[str | Path],
 def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocator, backend: str = "local",
               address: str | None = None, gpus_per_cell: float | None = None, progress: bool = True,
               write: Callable[[str], None] = print, overrides: dict[str, Any] | None = None,
-              reuse: Sequence[str | Path] = ()) -> SweepSummary:
+              reuse: Sequence[str | Path] = (), until: float | None = None) -> SweepSummary:
     """Run every cell without a result into `out`; failures and missing datasets are recorded, not raised. A cell
-    with a record in one of the sweep folders `reuse` takes a copy of it instead of running (`reuse_record`)."""
+    with a record in one of the sweep folders `reuse` takes a copy of it instead of running (`reuse_record`).
+    With `until` (seconds since the epoch), a cell starts only if its estimate ends by then (`run_cell_by`)."""
     if backend not in BACKENDS:
         raise PrefMoEError(f"unknown backend {backend!r} (choose from {', '.join(BACKENDS)})")
     layout = SweepLayout(Path(out))
@@ -630,9 +654,10 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
         write(f"[sweep] {len(summary.missing)} cells have no dataset here (reasons in {layout.root / MISSING})")
     try:
         run = _run_ray if backend == "ray" else _run_local
-        for record in run(todo, layout, locator, address, gpus_per_cell, bar):
-            if record["status"] == "elsewhere":
-                summary.elsewhere.append(record["cell_id"])
+        deadline = None if until is None else Deadline(until, stage_times([layout.root, *reuse]))
+        for record in run(todo, layout, locator, address, gpus_per_cell, bar, deadline):
+            if record["status"] in ("elsewhere", "deferred"):
+                getattr(summary, record["status"]).append(record["cell_id"])
             else:
                 store_record(layout, record)
                 (summary.done if record["status"] == "done" else summary.failed).append(record["cell_id"])
@@ -643,15 +668,16 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
 
 
 def _run_local(cells: list[Cell], layout: SweepLayout, locator: DataLocator, _address: str | None,
-               _gpus: float | None, bar: Progress) -> Iterator[dict[str, Any]]:
+               _gpus: float | None, bar: Progress, until: Deadline | None) -> Iterator[dict[str, Any]]:
     for cell in cells:
         bar.update("start", cell.cell_id)
-        yield run_cell(cell, layout.root, locator)
+        yield run_cell_by(cell, layout.root, locator, until)
 
 
 def _run_ray(cells: list[Cell], layout: SweepLayout, locator: DataLocator, address: str | None,
-             gpus_per_cell: float | None, bar: Progress) -> Iterator[dict[str, Any]]:
-    """Each cell a Ray task asking for its thread count in CPUs and, for cells on cuda, a GPU."""
+             gpus_per_cell: float | None, bar: Progress, until: Deadline | None) -> Iterator[dict[str, Any]]:
+    """Each cell a Ray task asking for its thread count in CPUs and, for cells on cuda, a GPU; the deadline is
+    judged when the task starts."""
     try:
         import ray
     except ImportError:
@@ -660,12 +686,12 @@ def _run_ray(cells: list[Cell], layout: SweepLayout, locator: DataLocator, addre
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     try:
-        remote = ray.remote(run_cell)
+        remote = ray.remote(run_cell_by)
         pending = {}
         for cell in cells:
             gpus = gpus_per_cell if gpus_per_cell is not None else _default_gpus(cell.config.device)
             options = {"num_cpus": cell.config.threads or 1, "num_gpus": gpus, "max_retries": 0}
-            pending[remote.options(**options).remote(cell, str(layout.root), locator)] = cell
+            pending[remote.options(**options).remote(cell, str(layout.root), locator, until)] = cell
             bar.update("start", cell.cell_id)
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
