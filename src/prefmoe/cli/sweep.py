@@ -91,7 +91,6 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
     record), id, distinguishing settings and, for a cell to run, its estimated time; the total on stderr
     (experiments.cost)."""
     from prefmoe.experiments.cost import cell_cost, hours
-    from prefmoe.experiments.pipeline import REWARD_METRICS
     from prefmoe.experiments.spec import reward_id
     from prefmoe.experiments.sweep import cell_state, reusable_record, stage_times
     from prefmoe.experiments.sweep_data import cell_labels
@@ -107,7 +106,7 @@ def print_listing(cells: list[Cell], layout: SweepLayout, locator: DataLocator, 
             state = "reuse"
         if state in RUNS_AGAIN:
             rid = reward_id(cell.config)
-            pending = rid not in counted and not (layout.reward_dir(rid) / REWARD_METRICS).exists()
+            pending = rid not in counted and not layout.reward_trained(rid)
             counted.add(rid)
             cost = cell_cost(cell.config, times, pending)
             left, total = left + 1, total + cost.seconds

@@ -113,6 +113,10 @@ class SweepLayout:
     def reward_dir(self, reward_id: str) -> Path:
         return self.root / REWARDS / reward_id
 
+    def reward_trained(self, reward_id: str) -> bool:
+        """Whether the shared reward folder holds a trained model's evaluation (its reward stage is done)."""
+        return (self.reward_dir(reward_id) / REWARD_METRICS).exists()
+
     def stale_dir(self, cell_id: str, tag: str) -> Path:
         return self.root / STALE / f"{cell_id}--{tag}"
 
@@ -439,13 +443,13 @@ def run_cell(cell: Cell, sweep_dir: str | Path, locator: DataLocator) -> dict[st
         return _run_held_cell(cell, layout, locator)
 
 
-def run_cell_by(cell: Cell, sweep_dir: str | Path, locator: DataLocator, until: Deadline | None
+def run_cell_by(cell: Cell, sweep_dir: str | Path, locator: DataLocator, deadline: Deadline | None
                 ) -> dict[str, Any]:
-    """`run_cell`, unless `until` is given and the cell's estimate, judged now, ends after it: then status
+    """`run_cell`, unless `deadline` is given and the cell's estimate, judged now, ends after it: then status
     `deferred` (not stored). Its reward model counts when the shared reward folder holds no trained one yet."""
-    if until is not None:
-        pending = not (SweepLayout(Path(sweep_dir)).reward_dir(reward_id(cell.config)) / REWARD_METRICS).exists()
-        if not until.fits(cell.config, pending):
+    if deadline is not None:
+        pending = not SweepLayout(Path(sweep_dir)).reward_trained(reward_id(cell.config))
+        if not deadline.fits(cell.config, pending):
             return {"cell_id": cell.cell_id, "status": "deferred"}
     return run_cell(cell, sweep_dir, locator)
 
@@ -668,14 +672,14 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
 
 
 def _run_local(cells: list[Cell], layout: SweepLayout, locator: DataLocator, _address: str | None,
-               _gpus: float | None, bar: Progress, until: Deadline | None) -> Iterator[dict[str, Any]]:
+               _gpus: float | None, bar: Progress, deadline: Deadline | None) -> Iterator[dict[str, Any]]:
     for cell in cells:
         bar.update("start", cell.cell_id)
-        yield run_cell_by(cell, layout.root, locator, until)
+        yield run_cell_by(cell, layout.root, locator, deadline)
 
 
 def _run_ray(cells: list[Cell], layout: SweepLayout, locator: DataLocator, address: str | None,
-             gpus_per_cell: float | None, bar: Progress, until: Deadline | None) -> Iterator[dict[str, Any]]:
+             gpus_per_cell: float | None, bar: Progress, deadline: Deadline | None) -> Iterator[dict[str, Any]]:
     """Each cell a Ray task asking for its thread count in CPUs and, for cells on cuda, a GPU; the deadline is
     judged when the task starts."""
     try:
@@ -691,7 +695,7 @@ def _run_ray(cells: list[Cell], layout: SweepLayout, locator: DataLocator, addre
         for cell in cells:
             gpus = gpus_per_cell if gpus_per_cell is not None else _default_gpus(cell.config.device)
             options = {"num_cpus": cell.config.threads or 1, "num_gpus": gpus, "max_retries": 0}
-            pending[remote.options(**options).remote(cell, str(layout.root), locator, until)] = cell
+            pending[remote.options(**options).remote(cell, str(layout.root), locator, deadline)] = cell
             bar.update("start", cell.cell_id)
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
