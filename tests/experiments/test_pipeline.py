@@ -362,6 +362,24 @@ def test_a_relabeled_dataset_made_by_another_reward_model_is_not_reused(button_p
     assert second["relabel"] == first["relabel"]
 
 
+def test_a_policy_run_on_another_relabeled_dataset_is_set_aside_and_trains_from_the_start(button_press, tmp_path):
+    # what a fresh machine meets: the reward model trained again to other weights, and the cell's interrupted
+    # policy run holds the fingerprint of the data the earlier model relabeled
+    config, logs = _config(button_press, model="pt"), []
+    first = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
+    policy = tmp_path / "run" / "policy"
+    doc = json.loads((policy / "config.json").read_text())
+    (policy / "config.json").write_text(json.dumps({**doc, "dataset_fingerprint": "0ther0data000000"}))
+    (policy / "result.json").unlink()
+    second = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=logs.append, progress=False)
+    assert any(m.startswith("[policy] ") and "0ther0data000000" in m and "set aside" in m for m in logs), logs
+    stale = json.loads((tmp_path / "run" / "policy.stale" / "config.json").read_text())
+    assert stale["dataset_fingerprint"] == "0ther0data000000"  # kept, not deleted
+    assert json.loads((policy / "config.json").read_text())["dataset_fingerprint"] == doc["dataset_fingerprint"]
+    assert second["eval"]["score"] == first["eval"]["score"]  # the same seed trains the same policy again
+    assert json.loads((tmp_path / "run" / "stages.json").read_text())["policy"].get("earlier_sessions_s") is None
+
+
 # ----------------------------------------------------------------- reuse only what verifies
 def test_a_stage_is_reused_when_its_output_loads(tmp_path):
     from prefmoe.experiments.pipeline import Stages

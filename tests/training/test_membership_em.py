@@ -78,11 +78,17 @@ def test_only_an_annotator_model_that_asks_for_em_gets_the_hook() -> None:
 
 
 def test_em_memberships_separate_the_planted_groups(tmp_path) -> None:
+    # EM alone: every annotator of this pool labels with the same beta, so rationality has nothing to fit. With it
+    # on (the model's default) a clean annotator's beta can fall to near 0 in the first epoch and stay there, its
+    # membership then drifting to the prior: seeds 0-5 gave beta 0.03 and 0.10 with max q 0.90 and 0.80 (seed 3:
+    # AMI 0.54), the weight of seed 0's annotator 5 landing on either side of the 0.9 threshold by CPU. EM alone:
+    # AMI 1.0 and every max q 1.00 in 6 of 6 seeds (AMD EPYC Zen 2).
     torch.set_num_threads(1)
     ds, pool = two_groups(n_pairs=1200)
     train, test = pool.select(np.arange(600)), pool.select(np.arange(600, 1200))
     run = train_reward_model(ds, train, model="prefmoe-annotator", preset="smoke", out=tmp_path / "r", seed=0,
-                             device="cpu", model_overrides={"experts": 2, "membership_em_start": 2},
+                             device="cpu", model_overrides={"experts": 2, "membership_em_start": 2,
+                                                            "annotator_rationality": False},
                              train_overrides={"epochs": 10, "lr": 2e-3})
     changed = [row["em/changed"] for row in RunDir(run.path).metrics_rows()]
     assert changed[0] == "" or changed[0] == "nan"  # no E-step before epoch 2

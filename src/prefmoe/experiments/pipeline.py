@@ -43,9 +43,9 @@ from prefmoe.relabel.relabel import READOUTS, config_hash, relabel_dataset
 from prefmoe.result_dict import ResultDict
 from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
-from prefmoe.rl.policy_run import POLICY, RESULT, run_status, train_policy
+from prefmoe.rl.policy_run import POLICY, RESULT, PolicyRunDir, run_status, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
-from prefmoe.run_folder import RunFolder, setting_changes
+from prefmoe.run_folder import CONFIG, RunFolder, setting_changes
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import pool_fingerprint, preset_settings, run_settings, train_reward_model
 from prefmoe.training.run_dir import RunDir
@@ -296,6 +296,16 @@ def free_name(target: Path) -> Path:
     return free
 
 
+def set_aside_other_data(run: RunFolder, this: dict[str, Any]) -> list[str]:
+    """The changes from the data `run`'s config.json names to `this` (fingerprints, e.g. `dataset_fingerprint`); when
+    there are any, the run's folder is first moved to `<name>.stale` (a free name): a run trained on other data is
+    not this stage's, and it is set aside rather than deleted."""
+    changes = setting_changes(run.read_config(), this, identity=tuple(this))
+    if changes:
+        run.path.replace(free_name(run.path.with_name(run.path.name + ".stale")))
+    return changes
+
+
 class OutputsNotKept(PrefMoEError):
     """A finished stage whose large outputs are not here (checkpoints, which results folders do not commit): the
     stage runs again from the same seed, with nothing set aside."""
@@ -439,9 +449,8 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             def reward_outputs() -> dict[str, Any]:
                 run = RunDir(reward_dir)
                 this = {"dataset_fingerprint": dataset.fingerprint(), "pool_fingerprint": pool_fingerprint(pool)}
-                changes = setting_changes(run.read_config(), this, identity=tuple(this))
+                changes = set_aside_other_data(run, this)
                 if changes:  # a dataset replaced in place: the pool was rebuilt, the model it trained is not this one
-                    run.path.replace(free_name(run.path.with_name(run.path.name + ".stale")))
                     raise PrefMoEError(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside, "
                                        "training again")
                 if not run.has_best():
@@ -491,6 +500,13 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         load_checkpoint(policy_dir / POLICY)
         return read_json(policy_dir / RESULT)
 
+    # a policy run on other data: the reward model trained again (its checkpoints were not kept) to other weights,
+    # on another machine, and relabeled the dataset anew; checked first, so its time does not count as this stage's
+    if (policy_dir / CONFIG).exists():
+        changes = set_aside_other_data(PolicyRunDir(policy_dir), {"dataset_fingerprint": policy_data.fingerprint()})
+        if changes:
+            log(f"[policy] {policy_dir}: a run on other data ({'; '.join(changes)}); set aside as "
+                f"{POLICY_DIR}.stale, training from the start")
     result["eval"] = stages.run(
         "policy", policy_dir / RESULT,
         lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress, log=log,

@@ -41,7 +41,8 @@ recipe of a dataset the pipeline builds on demand (MetaWorld's `TASK_PRESETS`) n
 unset (IQL's steps, a task's beta, a reward model's epochs), so a record names the file it used and the reward-model
 and policy settings it trained with, and a record made from another recipe, or with other settings, than the presets
 now give is stale: set aside, and the cell runs again. A shared reward folder trained with other settings is set
-aside the same way, and a relabeled dataset is reused only with the reward model that made it.
+aside the same way, a relabeled dataset is reused only with the reward model that made it, and a policy run
+only on the relabeled dataset it trained on (a reward model trained again, on another machine, relabels anew).
 """
 
 from __future__ import annotations

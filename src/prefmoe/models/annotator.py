@@ -27,6 +27,14 @@ with only q_a an annotator's noise level can be fitted only by an expert of its 
 A learned beta_a per annotator, P = sum_k q_a(k) sigmoid(beta_a Delta_k), lets a noisy annotator join the expert
 of its criterion. The label-weighted mean of log beta_a is held at 0, since a common scale of beta and rho is not
 identified.
+A known trap: with beta at `membership_lr_scale` (100) times the network's rate, a clean annotator's beta can fall
+near 0 in the first epochs, before the experts differ, and stay there, its membership then drifting to the prior.
+On the planted two-group pool (16 annotators, all beta = 4; tests/training/test_membership_em.py) that happened in
+3 of seeds 0-5 (beta 0.03, 0.10, 0.08; the first two memberships drifted to max q 0.90 and 0.80, and the
+second run lost the grouping, AMI 0.54). The same runs with beta learned at
+a tenth of that rate (an experiment, no setting) kept every beta at 0.76 or more (the truth: 1) and the grouping in
+6 of 6, but lost the grouping in 1 of 3 seeds of a pool with two noisy annotators (beta 0.7) that the default
+grouped in 3 of 3; the default stays until a study settles it.
 
 Why both are the defaults (`model_defaults`; `types` crowd, 10 annotators, cpu preset, docs/results/annotator-cpu):
 with gradient memberships alone the energy annotator shared the posture expert in 3 of 3 seeds and a noisy type-5
