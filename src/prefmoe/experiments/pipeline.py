@@ -45,7 +45,7 @@ from prefmoe.rl.config import PRESETS as IQL_PRESETS
 from prefmoe.rl.config import IQLConfig, preset_config, resolve_config
 from prefmoe.rl.policy_run import POLICY, RESULT, PolicyRunDir, run_status, train_policy
 from prefmoe.rl.policy_run import resume_point as policy_resume_point
-from prefmoe.run_folder import CONFIG, RunFolder, setting_changes
+from prefmoe.run_folder import RunFolder, setting_changes
 from prefmoe.training.metrics import evaluate_reward_model
 from prefmoe.training.run import pool_fingerprint, preset_settings, run_settings, train_reward_model
 from prefmoe.training.run_dir import RunDir
@@ -502,8 +502,9 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
 
     # a policy run on other data: the reward model trained again (its checkpoints were not kept) to other weights,
     # on another machine, and relabeled the dataset anew; checked first, so its time does not count as this stage's
-    if (policy_dir / CONFIG).exists():
-        changes = set_aside_other_data(PolicyRunDir(policy_dir), {"dataset_fingerprint": policy_data.fingerprint()})
+    policy_run = PolicyRunDir(policy_dir)
+    if policy_run.config_path.exists():
+        changes = set_aside_other_data(policy_run, {"dataset_fingerprint": policy_data.fingerprint()})
         if changes:
             log(f"[policy] {policy_dir}: a run on other data ({'; '.join(changes)}); set aside as "
                 f"{POLICY_DIR}.stale, training from the start")
