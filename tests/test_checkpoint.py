@@ -10,7 +10,7 @@ import torch
 from safetensors.torch import save_file
 
 from prefmoe import digest
-from prefmoe.checkpoint import flatten_state, load_checkpoint, save_checkpoint
+from prefmoe.checkpoint import checkpoint_digest, flatten_state, load_checkpoint, save_checkpoint
 from prefmoe.errors import PrefMoEError
 
 
@@ -116,6 +116,24 @@ def test_a_checkpoint_written_before_checksums_still_loads(tmp_path: Path) -> No
     (tmp_path / "old.json").write_text(json.dumps({"skeleton": skeleton, "meta": {"epoch": 1}}))
     state, meta = load_checkpoint(tmp_path / "old")
     assert _equal(state, _state()) and meta == {"epoch": 1}
+
+
+def test_the_digest_tells_other_weights_apart_and_reads_a_file_without_a_recorded_one(tmp_path: Path) -> None:
+    save_checkpoint(tmp_path / "a", _state())
+    save_checkpoint(tmp_path / "same", _state())
+    other = _state()
+    other["w"][0, 0] += 1e-6  # one weight a rounding away, as a model trained again on another machine has
+    save_checkpoint(tmp_path / "b", other)
+    assert checkpoint_digest(tmp_path / "a") == checkpoint_digest(tmp_path / "same")
+    assert checkpoint_digest(tmp_path / "a") != checkpoint_digest(tmp_path / "b")
+    tensors, skeleton = flatten_state(_state())  # written before checksums: the digest is computed
+    save_file(tensors, str(tmp_path / "old.safetensors"))
+    assert checkpoint_digest(tmp_path / "old") == digest.content_digest((tmp_path / "old.safetensors").read_bytes())
+    with pytest.raises(PrefMoEError, match="missing.safetensors"):
+        checkpoint_digest(tmp_path / "missing")
+    (tmp_path / "junk.safetensors").write_bytes(b"\x05")
+    with pytest.raises(PrefMoEError, match="junk.safetensors: unreadable checkpoint"):
+        checkpoint_digest(tmp_path / "junk")
 
 
 def test_a_skeleton_that_points_nowhere_is_a_corrupt_checkpoint(tmp_path: Path) -> None:

@@ -113,6 +113,19 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
         raise PrefMoEError(f"{base}: corrupt checkpoint ({first[:120]})") from None
 
 
+def checkpoint_digest(path: str | os.PathLike[str]) -> str:
+    """The SHA-256 of a pair's safetensors content (the one it records, else computed; digest.py), read without
+    loading the tensors into a model: what tells two checkpoints of one run apart (a run trained again to other
+    weights, say). A missing or unreadable file raises PrefMoEError."""
+    st = Path(path).with_name(Path(path).name + ".safetensors")
+    try:
+        data = st.read_bytes()
+        return digest.metadata(data).get(digest.DIGEST_KEY) or digest.content_digest(data)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise PrefMoEError(f"{st}: unreadable checkpoint ({first[:120]})") from None
+
+
 def checkpoint_exists(path: str | os.PathLike[str]) -> bool:
     base = Path(path)
     return base.with_name(base.name + ".json").exists() and base.with_name(base.name + ".safetensors").exists()

@@ -362,6 +362,26 @@ def test_a_relabeled_dataset_made_by_another_reward_model_is_not_reused(button_p
     assert second["relabel"] == first["relabel"]
 
 
+def test_a_relabeled_dataset_from_another_checkpoint_of_the_same_run_is_not_reused(button_press, tmp_path):
+    # what one machine meets after the reward model trained again: the same config (hash), other weights
+    from prefmoe.checkpoint import checkpoint_digest
+    from prefmoe.data.hdf5 import save_hdf5
+
+    config, logs = _config(button_press, model="pt"), []
+    first = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=lambda _m: None, progress=False)
+    relabeled = tmp_path / "run" / "relabeled.hdf5"
+    data = load_dataset(relabeled)
+    weights = checkpoint_digest(tmp_path / "run" / "reward" / "checkpoints" / "best")
+    assert data.metadata["relabel"]["checkpoint_sha256"] == weights
+    data.metadata["relabel"]["checkpoint_sha256"] = "0ther0weights000" + weights[16:]
+    save_hdf5(data, relabeled)
+    (tmp_path / "run" / "policy" / "result.json").unlink()
+    second = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=logs.append, progress=False)
+    assert any("[relabel] not reused" in m and "0ther0weights000" in m and "trained again" in m for m in logs), logs
+    assert load_dataset(relabeled).metadata["relabel"]["checkpoint_sha256"] == weights
+    assert second["relabel"] == first["relabel"]
+
+
 def test_a_policy_run_on_another_relabeled_dataset_is_set_aside_and_trains_from_the_start(button_press, tmp_path):
     # what a fresh machine meets: the reward model trained again to other weights, and the cell's interrupted
     # policy run holds the fingerprint of the data the earlier model relabeled
@@ -375,6 +395,15 @@ def test_a_policy_run_on_another_relabeled_dataset_is_set_aside_and_trains_from_
     assert any(m.startswith("[policy] ") and "0ther0data000000" in m and "set aside" in m for m in logs), logs
     stale = json.loads((tmp_path / "run" / "policy.stale" / "config.json").read_text())
     assert stale["dataset_fingerprint"] == "0ther0data000000"  # kept, not deleted
+    # a second set-aside goes beside the first, and the log names where
+    doc = json.loads((policy / "config.json").read_text())
+    (policy / "config.json").write_text(json.dumps({**doc, "dataset_fingerprint": "an0ther0data0000"}))
+    (policy / "result.json").unlink()
+    logs.clear()
+    run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=logs.append, progress=False)
+    assert any(m.startswith("[policy] ") and "set aside as policy.stale-2," in m for m in logs), logs
+    assert json.loads((tmp_path / "run" / "policy.stale-2" / "config.json").read_text())["dataset_fingerprint"] == (
+        "an0ther0data0000")
     assert json.loads((policy / "config.json").read_text())["dataset_fingerprint"] == doc["dataset_fingerprint"]
     assert second["eval"]["score"] == first["eval"]["score"]  # the same seed trains the same policy again
     assert json.loads((tmp_path / "run" / "stages.json").read_text())["policy"].get("earlier_sessions_s") is None

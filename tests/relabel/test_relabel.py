@@ -93,6 +93,7 @@ def test_relabel_dataset_keeps_true_rewards_and_records_provenance(data) -> None
     assert meta["dataset_fingerprint"] == data.fingerprint()
     assert meta["readout"] == "last"
     assert set(meta["fidelity"]) == {"spearman_step", "spearman_return", "spearman_segment"}
+    assert meta["checkpoint_sha256"] is None  # no checkpoint named: a model built here
     # relabeling a relabeled file keeps the original truth, not the first model's rewards
     again = relabel_dataset(net, config, out)
     np.testing.assert_array_equal(again.infos[TRUE_REWARD], data.rewards)

@@ -79,6 +79,7 @@ def run_relabel(args: argparse.Namespace) -> int:
     from prefmoe.data.hdf5 import save_hdf5
     from prefmoe.relabel.relabel import relabel_dataset
     from prefmoe.training.run import load_reward_model
+    from prefmoe.training.run_dir import RunDir
 
     for flag in ("batch_size", "stride"):
         value = getattr(args, flag)
@@ -104,7 +105,8 @@ def run_relabel(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         out = relabel_dataset(model, config, dataset, run_dir=args.run, batch_size=args.batch_size,
-                              stride=args.stride, progress=bar, readout=args.readout)
+                              stride=args.stride, progress=bar, readout=args.readout,
+                              checkpoint=RunDir(args.run).checkpoint_path(args.checkpoint))
     finally:
         if bar is not None:
             bar.close()

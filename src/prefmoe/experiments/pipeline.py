@@ -21,7 +21,7 @@ import torch
 
 from prefmoe import __version__
 from prefmoe.atomic import read_json, write_json
-from prefmoe.checkpoint import load_checkpoint
+from prefmoe.checkpoint import checkpoint_digest, load_checkpoint
 from prefmoe.config_base import ConfigDict
 from prefmoe.data.build_metaworld import build_metaworld
 from prefmoe.data.build_metaworld import default_config as metaworld_config
@@ -296,14 +296,17 @@ def free_name(target: Path) -> Path:
     return free
 
 
-def set_aside_other_data(run: RunFolder, this: dict[str, Any]) -> list[str]:
-    """The changes from the data `run`'s config.json names to `this` (fingerprints, e.g. `dataset_fingerprint`); when
-    there are any, the run's folder is first moved to `<name>.stale` (a free name): a run trained on other data is
-    not this stage's, and it is set aside rather than deleted."""
+def set_aside_other_data(run: RunFolder, this: dict[str, Any]) -> tuple[list[str], Path | None]:
+    """(the changes from the data `run`'s config.json names to `this` (fingerprints, e.g. `dataset_fingerprint`),
+    where the run's folder went). When there are changes, the folder is first moved to `<name>.stale` (a free name:
+    `.stale-2` beside an earlier one): a run trained on other data is not this stage's, and it is set aside rather
+    than deleted."""
     changes = setting_changes(run.read_config(), this, identity=tuple(this))
-    if changes:
-        run.path.replace(free_name(run.path.with_name(run.path.name + ".stale")))
-    return changes
+    if not changes:
+        return changes, None
+    aside = free_name(run.path.with_name(run.path.name + ".stale"))
+    run.path.replace(aside)
+    return changes, aside
 
 
 class OutputsNotKept(PrefMoEError):
@@ -449,10 +452,10 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             def reward_outputs() -> dict[str, Any]:
                 run = RunDir(reward_dir)
                 this = {"dataset_fingerprint": dataset.fingerprint(), "pool_fingerprint": pool_fingerprint(pool)}
-                changes = set_aside_other_data(run, this)
-                if changes:  # a dataset replaced in place: the pool was rebuilt, the model it trained is not this one
-                    raise PrefMoEError(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside, "
-                                       "training again")
+                changes, aside = set_aside_other_data(run, this)
+                if aside is not None:  # a dataset replaced in place: the pool was rebuilt, its model is not this one
+                    raise PrefMoEError(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside as "
+                                       f"{aside.name}, training again")
                 if not run.has_best():
                     raise OutputsNotKept(f"{reward_dir}: no checkpoint (its small files only, as a results folder "
                                          "keeps them)")
@@ -479,14 +482,20 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
             if config.relabel_reward is not None:
                 model.choose_reward(config.relabel_reward)
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
-                                      stride=config.relabel_stride, readout=config.relabel_readout), relabeled)
+                                      stride=config.relabel_stride, readout=config.relabel_readout,
+                                      checkpoint=RunDir(reward_dir).best_path), relabeled)
 
         def relabel_outputs() -> OfflineDataset:
             data = load_dataset(relabeled)
-            made_by = data.metadata.get("relabel", {}).get("config_hash")
-            if made_by != config_hash(reward_run):
-                raise PrefMoEError(f"{relabeled}: relabeled by reward model {made_by}, not by the one in "
-                                   f"{reward_dir} ({config_hash(reward_run)})")
+            made = data.metadata.get("relabel", {})
+            if made.get("config_hash") != config_hash(reward_run):
+                raise PrefMoEError(f"{relabeled}: relabeled by reward model {made.get('config_hash')}, not by the "
+                                   f"one in {reward_dir} ({config_hash(reward_run)})")
+            # the same run trained again (its checkpoints not kept) has the same config and other weights
+            weights = checkpoint_digest(RunDir(reward_dir).best_path)
+            if made.get("checkpoint_sha256") != weights:
+                raise PrefMoEError(f"{relabeled}: relabeled from checkpoint {str(made.get('checkpoint_sha256'))[:16]}"
+                                   f", not from {reward_dir}'s best ({weights[:16]}): the model trained again")
             return data
 
         policy_data = stages.run("relabel", relabeled, relabel_stage, load=relabel_outputs)
@@ -504,10 +513,10 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
     # on another machine, and relabeled the dataset anew; checked first, so its time does not count as this stage's
     policy_run = PolicyRunDir(policy_dir)
     if policy_run.config_path.exists():
-        changes = set_aside_other_data(policy_run, {"dataset_fingerprint": policy_data.fingerprint()})
-        if changes:
-            log(f"[policy] {policy_dir}: a run on other data ({'; '.join(changes)}); set aside as "
-                f"{POLICY_DIR}.stale, training from the start")
+        changes, aside = set_aside_other_data(policy_run, {"dataset_fingerprint": policy_data.fingerprint()})
+        if aside is not None:
+            log(f"[policy] {policy_dir}: a run on other data ({'; '.join(changes)}); set aside as {aside.name}, "
+                "training from the start")
     result["eval"] = stages.run(
         "policy", policy_dir / RESULT,
         lambda: train_policy(policy_data, policy_dir, iql, task=task, progress=progress, log=log,

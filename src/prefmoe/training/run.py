@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from prefmoe import __version__
+from prefmoe.checkpoint import checkpoint_exists, load_checkpoint
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.device import resolve_device
@@ -240,11 +241,10 @@ def load_reward_model(run_dir: str | os.PathLike[str], checkpoint: str = "best",
     if dataset is not None and dataset.obs_dim != config.get("obs_dim"):
         raise PrefMoEError(f"{run.config_path}: obs_dim is {config.get('obs_dim')!r}, but the dataset the run "
                            f"trained on ({dataset.source}) has {dataset.obs_dim}; the file was altered")
-    if checkpoint not in ("best", "last"):
-        raise PrefMoEError(f"unknown checkpoint {checkpoint!r} (best or last)")
-    if not (run.has_best() if checkpoint == "best" else run.has_last()):
+    path = run.checkpoint_path(checkpoint)
+    if not checkpoint_exists(path):
         raise PrefMoEError(f"{run.path}: no {checkpoint} checkpoint yet (has training run one epoch?)")
-    state, _ = run.load_best() if checkpoint == "best" else run.load_last()
+    state, _ = load_checkpoint(path)
     try:
         net = build_model(config["model"], ModelConfig.from_dict(config["model_config"]), int(config["obs_dim"]),
                           int(config["act_dim"]))

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 from prefmoe.atomic import read_json, write_json
@@ -63,6 +64,13 @@ class RunDir(RunFolder):
 
     def load_best(self) -> tuple[Any, dict[str, Any]]:
         return load_checkpoint(self.best_path)
+
+    def checkpoint_path(self, which: str) -> Path:
+        """The `best` or `last` checkpoint's path (without its suffixes); another name raises PrefMoEError."""
+        paths = {"best": self.best_path, "last": self.last_path}
+        if which not in paths:
+            raise PrefMoEError(f"unknown checkpoint {which!r} (best or last)")
+        return paths[which]
 
     def resume_point(self) -> str:
         """Where rerunning this run's training starts: its last checkpoint's epoch, in words."""
