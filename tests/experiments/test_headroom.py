@@ -105,3 +105,19 @@ def test_a_method_that_only_failed_is_left_out_of_the_paired_headroom_as_of_the_
     row = headroom_rows(load_sweep(root))[0]
     assert row.estimates["bc"] is None and row.headroom == pytest.approx(190.0 / 3 - 24.0)
     assert row.paired is not None and row.paired.seeds == 3 and row.paired.mean == pytest.approx(row.headroom)
+
+
+def test_a_success_rates_seed_interval_stays_within_0_and_100_and_a_normalized_score_is_not_cut():
+    from prefmoe.experiments.headroom import estimate
+    from prefmoe.experiments.sweep_data import Row
+
+    def rows(metric: str, scores: list[float]) -> list[Row]:
+        return [Row(f"c{i}", "done", {}, score=s, evaluation={"metric": metric, "score": s, "episodes": 50})
+                for i, s in enumerate(scores)]
+
+    rate = estimate(rows("success_rate", [0.0, 0.0, 60.0]))  # t interval 20 +- 86: past both ends
+    assert rate.mean == pytest.approx(20.0) and (rate.lo, rate.hi) == (0.0, 100.0)
+    top = estimate(rows("success_rate", [100.0, 100.0, 88.0]))
+    assert top.hi == 100.0 and top.lo == pytest.approx(96.0 - 17.21, abs=0.01)
+    score = estimate(rows("normalized_score", [0.0, 0.0, 60.0]))
+    assert score.lo == pytest.approx(20.0 - 86.05, abs=0.01)  # a normalized score can fall below 0

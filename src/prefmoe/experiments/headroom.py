@@ -5,9 +5,9 @@ needs no reward: IQL on a constant reward (`zero`: what the data's terminals and
 cloning (`bc`). Per task, headroom = oracle - max(zero, BC) in points of the task's metric. A task below
 HEADROOM_THRESHOLD ranks noise; one within HEADROOM_MARGIN of it on fewer than three seeds gets seeds 1-2 before
 it is called either way. Intervals: one seed gives its final evaluation's 95% interval (over episodes); several
-give a t interval over the seeds' scores. Seeds share more than their scores' spread shows (the data, the
-evaluation's starts), so the headroom is also paired by seed: oracle_s - max(zero_s, BC_s) on each seed that has all
-three, with its t interval over those seeds.
+give a t interval over the seeds' scores (a success rate's cut to 0-100). Seeds share more than their scores' spread
+shows (the data, the evaluation's starts), so the headroom is also paired by seed: oracle_s - max(zero_s, BC_s) on
+each seed that has all three, with its t interval over those seeds.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 from scipy import stats
 
 from prefmoe.data.summary import behaviour_score
-from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, get_task
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, SUCCESS_RATE, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
 from prefmoe.experiments.report_tables import markdown_section, number
 from prefmoe.experiments.statistics import paired
@@ -62,7 +62,9 @@ class HeadroomRow:
 
 
 def estimate(rows: list[Row]) -> Estimate | None:
-    """Mean and 95% interval of finished runs' final scores (one seed: the evaluation's own interval)."""
+    """Mean and 95% interval of finished runs' final scores (one seed: the evaluation's own interval). A success
+    rate's t interval is cut to 0-100, where its mean lies: with three seeds the t interval of scattered rates
+    reaches past both ends (the cut only removes values the mean cannot take, so its coverage is not less)."""
     done = [r for r in rows if r.score is not None]
     if not done:
         return None
@@ -71,13 +73,17 @@ def estimate(rows: list[Row]) -> Estimate | None:
     if len(done) == 1:
         ci = done[0].evaluation.get("ci95") or [scores[0], scores[0]]
         return Estimate(float(scores[0]), float(ci[0]), float(ci[1]), 1, episodes)
-    return _t_estimate(scores, episodes)
+    rates = all(r.evaluation.get("metric") == SUCCESS_RATE for r in done)
+    return _t_estimate(scores, episodes, bounds=(0.0, 100.0) if rates else None)
 
 
-def _t_estimate(values: np.ndarray, episodes: int) -> Estimate:
+def _t_estimate(values: np.ndarray, episodes: int, bounds: tuple[float, float] | None = None) -> Estimate:
     half = float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values)))
     mean = float(values.mean())
-    return Estimate(mean, mean - half, mean + half, len(values), episodes)
+    lo, hi = mean - half, mean + half
+    if bounds is not None:
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return Estimate(mean, lo, hi, len(values), episodes)
 
 
 def paired_headroom(methods: dict[str, list[Row]]) -> Estimate | None:

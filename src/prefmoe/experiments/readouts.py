@@ -96,7 +96,8 @@ def readout_markdown(rows: list[ReadoutRow]) -> list[str]:
                      diff, ci])
     return markdown_section(
         "Readouts",
-        "Policy score per task, model and readout (mean over seeds, 95% interval), the relabeled rewards' "
+        "Policy score per task, model and readout (mean over seeds, 95% t interval over them, cut to 0-100 for a "
+        "success rate; one seed: its evaluation's interval), the relabeled rewards' "
         "Spearman correlation with the true reward (per step / per training-length segment / per episode "
         "return, mean over seeds) and the paired difference against `last` over matched seeds (the same "
         "reward model relabeled two ways; 95% percentile bootstrap).",
