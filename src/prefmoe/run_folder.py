@@ -29,26 +29,46 @@ CONFIG = "config.json"
 METRICS = "metrics.csv"
 
 
-def setting_changes(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any] | None = None,
-                    identity: Sequence[str] | None = None, ignore: Collection[str] = (), prefix: str = ""
-                    ) -> list[str]:
-    """`name was -> now` for each setting of `now` that differs from `stored` (nested dicts field by field, named
-    `key.field`): only the `identity` keys (default: every key of either), none whose dotted name is in `ignore`; a
-    setting that one side lacks counts as its value in `defaults` (nested alike): a config written before the
-    setting existed, or one that leaves a setting at its default out (ConfigDict.later_fields), means the default."""
+def setting_diff(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any] | None = None,
+                 identity: Sequence[str] | None = None, ignore: Collection[str] = (), ignore_keys: Collection[str] = (),
+                 only_now: bool = False, prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    """{name: (stored value, value now)} for each setting that differs between `stored` and `now`, nested dicts field
+    by field (named `key.field`).
+
+    Judged: the `identity` keys (default: every key of either side; with `only_now`, only the keys `now` has, at every
+    level), none whose dotted name is in `ignore` or whose key is in `ignore_keys` (at any depth). A setting that one
+    side lacks counts as its value in `defaults` (nested alike): a config written before the setting existed, or one
+    that leaves a setting at its default out (ConfigDict.later_fields), means the default.
+
+    Two readings, one rule: a resume (`setting_changes`) has the config class's defaults for a field either side
+    lacks; a sweep record held against what the presets give now (`only_now`: `experiments.sweep.changed_settings`)
+    has no such class, so a field only the record has (since removed, or a later field left out at its default) is
+    no evidence that the record is another run."""
     defaults = defaults or {}
-    changes = []
-    keys = identity if identity is not None else [*now, *(k for k in stored if k not in now)]
+    diff: dict[str, tuple[Any, Any]] = {}
+    if identity is not None:
+        keys = list(identity)
+    else:
+        keys = [*now, *(() if only_now else (k for k in stored if k not in now))]
     for key in keys:
         name = prefix + key
-        if name in ignore:
+        if name in ignore or key in ignore_keys:
             continue
         was, new = stored.get(key, defaults.get(key)), now.get(key, defaults.get(key))
-        if isinstance(was, dict) and isinstance(new, dict):
-            changes += setting_changes(was, new, defaults.get(key), sorted(set(was) | set(new)), ignore, f"{name}.")
+        if isinstance(new, dict) and (isinstance(was, dict) or only_now):
+            inner = list(new) if only_now else sorted(set(was) | set(new))
+            diff.update(setting_diff(was if isinstance(was, dict) else {}, new, defaults.get(key), inner, ignore,
+                                     ignore_keys, only_now, f"{name}."))
         elif was != new:
-            changes.append(f"{name} {_short(was)} -> {_short(new)}")
-    return changes
+            diff[name] = (was, new)
+    return diff
+
+
+def setting_changes(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any] | None = None,
+                    identity: Sequence[str] | None = None, ignore: Collection[str] = ()) -> list[str]:
+    """`name was -> now` for each setting that differs (`setting_diff`, both sides judged): what a resume reports."""
+    return [f"{name} {_short(was)} -> {_short(new)}"
+            for name, (was, new) in setting_diff(stored, now, defaults, identity, ignore).items()]
 
 
 class RunFolder:

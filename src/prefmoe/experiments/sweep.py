@@ -77,6 +77,7 @@ from prefmoe.experiments.pipeline import (
 )
 from prefmoe.experiments.record_schema import result_problem, shown
 from prefmoe.experiments.spec import Cell, Spec, digest, reward_id
+from prefmoe.run_folder import setting_diff
 from prefmoe.training.run import run_settings
 
 BACKENDS = ("local", "ray")
@@ -248,25 +249,11 @@ def stale_settings(record: dict[str, Any], cell: Cell) -> tuple[str, dict[str, t
 
 
 def changed_settings(used: Any, now: dict[str, Any] | None) -> dict[str, tuple[Any, Any]]:
-    """Fields (nested ones as `part.field`) whose value in `now` differs from `used`'s; {} when either is missing.
-
-    Only the fields `now` has are judged: a field the record has and the presets no longer give (removed, or a
-    later field left out at its default) is not evidence that the record is another run. This differs on purpose
-    from a resume's check (`run_folder.setting_changes`), which has the config class's defaults to stand in for a
-    missing field on either side; the presets' settings of a sweep cell have no such class."""
+    """Fields (nested ones as `part.field`) whose value in `now` differs from `used`'s, only the fields `now` has
+    judged (`run_folder.setting_diff` with `only_now`), none of `UNCOMPARED_SETTINGS`; {} when either is missing."""
     if not isinstance(used, dict) or now is None:
         return {}
-    changed: dict[str, tuple[Any, Any]] = {}
-    for key, value in now.items():
-        if key in UNCOMPARED_SETTINGS:
-            continue
-        old = used.get(key)
-        if isinstance(value, dict):
-            inner = changed_settings(old if isinstance(old, dict) else {}, value)
-            changed.update({f"{key}.{k}": v for k, v in inner.items()})
-        elif old != value:
-            changed[key] = (old, value)
-    return changed
+    return setting_diff(used, now, ignore_keys=UNCOMPARED_SETTINGS, only_now=True)
 
 
 def changed_words(changed: dict[str, tuple[Any, Any]]) -> str:
