@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -88,10 +89,14 @@ def test_the_readout_choice_is_the_best_mean_and_sequence_models_are_held_agains
         ("prefmoe", "window", None)]
     (gap,) = choice.mr_gaps  # window 70 / 71 / 72 against MR's 90 on the same seeds
     assert (gap.task, gap.model, gap.readout, gap.matched) == ("button-press", "prefmoe", "window", 3)
-    assert gap.gap == pytest.approx(-19.0) and not gap.within
+    assert gap.gap == pytest.approx(-19.0) and not gap.within and gap.verdict == "no: below"
     assert gap.ci[0] == pytest.approx(-20.0, abs=0.01) and gap.ci[1] == pytest.approx(-18.0, abs=0.01)
     md = write_report(tmp_path, tmp_path / "r", plots=False)["report.md"].read_text()
     assert "the data choose **`window`**" in md and "| button-press | prefmoe | window | 71.0 | 90.0 | -19.0 | 3" in md
+    assert md.count("| no: below |") == 1
+    above = dataclasses.replace(gap, score=gap.mr + 10.7)  # more than 10 above MR is no shortfall, and says so
+    assert (above.within, above.verdict) == (False, "no: above")
+    assert dataclasses.replace(gap, score=gap.mr - 10.0).verdict == "yes"
 
 
 def test_a_model_keeps_its_own_readout_only_where_it_beats_the_overall_choice_over_matched_runs(tmp_path):

@@ -149,6 +149,13 @@ class MRGap:
     def within(self) -> bool:
         return abs(self.gap) <= MR_MARGIN
 
+    @property
+    def verdict(self) -> str:
+        """`yes` within MR_MARGIN of MR; otherwise `no: above` or `no: below` (a gap above MR is no shortfall)."""
+        if self.within:
+            return "yes"
+        return "no: above" if self.gap > 0 else "no: below"
+
 
 @dataclass
 class ReadoutChoice:
@@ -244,5 +251,5 @@ def readout_choice_markdown(choice: ReadoutChoice) -> list[str]:
             f"seeds, and whether the gap is within {MR_MARGIN:g} points.",
             ["task", "model", "readout", "score", "MR", "gap", "matched", "95% CI", f"within {MR_MARGIN:g}"],
             [[g.task, g.model, g.readout, f"{g.score:.1f}", f"{g.mr:.1f}", f"{g.gap:+.1f}", str(g.matched),
-              _ci(g.ci), "yes" if g.within else "no"] for g in choice.mr_gaps])
+              _ci(g.ci), g.verdict] for g in choice.mr_gaps])
     return md
