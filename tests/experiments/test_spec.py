@@ -15,10 +15,12 @@ def test_packaged_specs_are_table1_experts_noise_and_annotators():
     assert {"table1", "experts", "noise", "annotators"} <= set(spec_names())
 
 
-def test_table1_crosses_13_tasks_eight_methods_and_three_seeds_with_the_papers_crowd_sizes():
+def test_table1_crosses_13_tasks_eleven_methods_and_three_seeds_with_the_papers_crowd_sizes():
     cells = resolve_cells(load_spec("table1"), {"preset": "smoke", "threads": 1})
-    assert len(cells) == 13 * 8 * 3
-    assert {c.config.model for c in cells} == {"mr", "rime", "pt", "prefmmt", "prefmoe", "oracle", "bc", "zero"}
+    assert len(cells) == 13 * 11 * 3
+    assert {c.config.model for c in cells} == {"mr", "rime", "pt", "prefmmt", "prefmoe", "prefmoe-annotator",
+                                               "prefmoe-router-likelihood-sharp", "prefmoe-uniform-likelihood",
+                                               "oracle", "bc", "zero"}
     from prefmoe.envs.tasks import get_task
 
     sizes = {get_task(c.config.task).domain: c.config.crowd_size(get_task(c.config.task)) for c in cells}
@@ -110,7 +112,8 @@ def test_set_assignment_reads_json_values_and_rejects_unknown_fields():
 
 def test_reward_stage_leaves_out_oracle_zero_and_bc_which_train_no_reward_model():
     cells = resolve_cells(load_spec("table1"), {"stage": "reward", "threads": 1}, seeds=[0])
-    assert {c.config.model for c in cells} == {"mr", "rime", "pt", "prefmmt", "prefmoe"}
+    assert {c.config.model for c in cells} == {"mr", "rime", "pt", "prefmmt", "prefmoe", "prefmoe-annotator",
+                                               "prefmoe-router-likelihood-sharp", "prefmoe-uniform-likelihood"}
 
 
 def test_cell_labels_name_the_settings_that_tell_cells_apart():

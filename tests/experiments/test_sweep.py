@@ -139,7 +139,7 @@ def test_register_spec_runner_adds_packaged_specs_and_a_spec_path_subcommand_to_
     register_spec_runner(parser.add_subparsers(dest="bench_command"))
     args = parser.parse_args(["table1", "--out", str(tmp_path), "--seeds", "0", "--tasks", "door-open", "--list"])
     assert args.func(args) == 0
-    assert len(capsys.readouterr().out.strip().splitlines()) == 8  # 5 reward models + oracle, zero, BC
+    assert len(capsys.readouterr().out.strip().splitlines()) == 11  # 8 reward models + oracle, zero, BC
     args = parser.parse_args(["spec", "noise", "--out", str(tmp_path), "--seeds", "0", "--tasks",
                               "hopper-medium-replay", "--models", "mr", "--list"])
     assert args.func(args) == 0

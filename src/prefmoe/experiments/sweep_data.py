@@ -37,10 +37,12 @@ MODEL_FIELDS = {"experts", "balance_coef"}
 PLOTTED_FIELDS = ("experts", "flip_rate", "subsample")
 """The ablated settings whose trend the report plots and states."""
 PREFMOE = "prefmoe"
-PROPOSED = (PREFMOE, "prefmoe-annotator")
-"""The models whose paired differences a report gives: PrefMoE against every baseline, then the annotator-aware
-model against those and PrefMoE (`statistics.paired_comparisons`)."""
+PROPOSED = (PREFMOE, "prefmoe-router-likelihood-sharp", "prefmoe-annotator")
+"""The models whose paired differences a report gives, in order: PrefMoE against every baseline; the routed
+likelihood mixture (the router issue's variant) against those, PrefMoE and its control without routing
+(`prefmoe-uniform-likelihood`); then the annotator-aware model against all of them (`statistics.paired_comparisons`)."""
 MODEL_ORDER = ("mr", "pt", "rime", "mr-ensemble", "prefmmt", "prefmmt-wide", "prefmoe-uniform", PREFMOE,
+               "prefmoe-uniform-likelihood", "prefmoe-router-likelihood-sharp", "prefmoe-annotator",
                *REFERENCE_METHODS)
 
 
