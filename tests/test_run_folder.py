@@ -41,6 +41,27 @@ def test_a_setting_left_out_at_its_default_on_either_side_is_the_same_setting() 
     assert setting_changes({"a": 1, "gone": 3}, {"a": 1}) == ["gone 3 -> null"]  # a stored-only entry counts too
 
 
+def test_only_now_judges_the_keys_now_has_at_every_level_and_ignore_keys_at_any_depth() -> None:
+    from prefmoe.run_folder import setting_diff
+
+    stored = {"a": 1, "gone": 3, "n": {"x": 1, "old": 2, "log_every": 5}}
+    now = {"a": 2, "n": {"x": 1, "new": 4, "log_every": 6}, "d": {"y": 1}}
+    assert setting_diff(stored, now, only_now=True, ignore_keys=("log_every",)) == {
+        "a": (1, 2), "n.new": (None, 4), "d.y": (None, 1)}  # `gone` and `n.old` are the record's alone
+    both = setting_diff(stored, now, ignore=("n.log_every",))
+    assert both == {"a": (1, 2), "n.new": (None, 4), "n.old": (2, None), "d": (None, {"y": 1}), "gone": (3, None)}
+
+
+def test_a_sweep_record_is_held_against_the_fields_the_presets_give_now() -> None:
+    from prefmoe.experiments.sweep import changed_settings
+
+    used = {"steps": 100, "removed": 1, "inner": {"lr": 0.1, "checkpoint_every": 10}}
+    assert changed_settings(used, {"steps": 100, "inner": {"lr": 0.1, "checkpoint_every": 99}}) == {}
+    assert changed_settings(used, {"steps": 200, "inner": {"lr": 0.2}}) == {"steps": (100, 200),
+                                                                          "inner.lr": (0.1, 0.2)}
+    assert changed_settings(None, {"steps": 1}) == {} and changed_settings(used, None) == {}
+
+
 def test_ignored_and_non_identity_entries_may_change_and_the_rest_may_not(tmp_path: Path) -> None:
     folder = _Kind(tmp_path)
     folder.claim(_config())

@@ -43,7 +43,8 @@ def setting_diff(stored: dict[str, Any], now: dict[str, Any], defaults: dict[str
     Two readings, one rule: a resume (`setting_changes`) has the config class's defaults for a field either side
     lacks; a sweep record held against what the presets give now (`only_now`: `experiments.sweep.changed_settings`)
     has no such class, so a field only the record has (since removed, or a later field left out at its default) is
-    no evidence that the record is another run."""
+    no evidence that the record is another run. Names are unique in the result: a duplicated `identity` key, or a
+    top-level key `a.b` beside a nested `a` with field `b`, gives one entry (the last)."""
     defaults = defaults or {}
     diff: dict[str, tuple[Any, Any]] = {}
     if identity is not None:

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from prefmoe.checkpoint import checkpoint_digest
 from prefmoe.cli.main import main
 from prefmoe.data.hdf5 import load_hdf5, save_hdf5
+from prefmoe.errors import PrefMoEError
 from prefmoe.relabel.relabel import TRUE_REWARD, relabel_rewards
 from prefmoe.training.run import load_reward_model, train_reward_model
+from prefmoe.training.run_dir import RunDir
 from tests.cli.conftest import write_toy_files
 from tests.conftest import make_dataset
 from tests.training.planted import action_sum_pool
@@ -42,6 +45,17 @@ def test_relabel_writes_learned_rewards_true_rewards_and_provenance(trained, tmp
     assert meta["run_dir"] == str(run) and meta["model"] == "prefmoe" and meta["horizon"] == 8
     assert meta["dataset_fingerprint"] == src.fingerprint() and meta["prefmoe_version"]
     assert -1 <= meta["fidelity"]["spearman_step"] <= 1
+    assert meta["checkpoint_sha256"] == checkpoint_digest(run / "checkpoints" / "best")  # the weights it read
+
+
+def test_relabel_from_the_last_checkpoint_names_that_checkpoints_weights(trained, tmp_path, capsys) -> None:
+    data, run = trained
+    out = tmp_path / "from-last.hdf5"
+    assert main(["relabel", str(run), "--dataset", str(data), "--out", str(out), "--checkpoint", "last",
+                 "--device", "cpu", "--quiet"]) == 0
+    assert load_hdf5(out).metadata["relabel"]["checkpoint_sha256"] == checkpoint_digest(run / "checkpoints" / "last")
+    with pytest.raises(PrefMoEError, match="unknown checkpoint 'first' \\(best or last\\)"):
+        RunDir(run).checkpoint_path("first")
 
 
 def test_relabel_with_stride_records_the_approximation_in_json(trained, tmp_path, capsys) -> None:

@@ -380,6 +380,21 @@ def test_a_relabeled_dataset_from_another_checkpoint_of_the_same_run_is_not_reus
     assert any("[relabel] not reused" in m and "0ther0weights000" in m and "trained again" in m for m in logs), logs
     assert load_dataset(relabeled).metadata["relabel"]["checkpoint_sha256"] == weights
     assert second["relabel"] == first["relabel"]
+    # set aside as made from other inputs, not as corrupt
+    stale = load_dataset(tmp_path / "run" / "relabeled.hdf5.stale")
+    assert stale.metadata["relabel"]["checkpoint_sha256"].startswith("0ther0weights000")
+    assert not (tmp_path / "run" / "relabeled.hdf5.corrupt").exists()
+    # one made before relabeled files named their checkpoint: relabeled again, set aside beside the first
+    data = load_dataset(relabeled)
+    del data.metadata["relabel"]["checkpoint_sha256"]
+    save_hdf5(data, relabeled)
+    (tmp_path / "run" / "policy" / "result.json").unlink()
+    logs.clear()
+    third = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=logs.append, progress=False)
+    assert any("[relabel] not reused" in m and "made before relabeled files named the checkpoint" in m
+               and "relabeled.hdf5.stale-2" in m for m in logs), logs
+    assert load_dataset(relabeled).metadata["relabel"]["checkpoint_sha256"] == weights
+    assert third["relabel"] == first["relabel"]
 
 
 def test_a_policy_run_on_another_relabeled_dataset_is_set_aside_and_trains_from_the_start(button_press, tmp_path):

@@ -33,6 +33,15 @@ def test_sweep_writes_one_result_per_cell_and_a_rerun_runs_nothing(button_press,
     assert all(r["result"]["eval"]["metric"] == "success_rate" for r in results)
     assert all(r["timings"]["machine"].endswith("cores") for r in results)  # every timing names its machine
     assert (tmp_path / "sw" / ".gitignore").read_text().startswith("# Written by prefmoe")
+    # an older runner's .gitignore is brought up to date; one of the user's own is left as it is
+    from prefmoe.experiments.sweep import GITIGNORE
+
+    (tmp_path / "sw" / ".gitignore").write_text(GITIGNORE.replace("*.hdf5.*\n", ""))
+    run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
+    assert (tmp_path / "sw" / ".gitignore").read_text() == GITIGNORE
+    (tmp_path / "sw" / ".gitignore").write_text("mine\n")
+    run_sweep(spec, cells, tmp_path / "sw", local_locator(tmp_path), progress=False, write=quiet)
+    assert (tmp_path / "sw" / ".gitignore").read_text() == "mine\n"
     missing = load_records(tmp_path / "sw", "missing")
     assert "prefmoe data build antmaze-medium-play" in missing[0]["reason"]
     before = {p: p.stat().st_mtime_ns for p in (tmp_path / "sw" / "results").iterdir()}
@@ -178,7 +187,8 @@ def test_a_sweep_folder_ignores_its_large_files_for_git(tmp_path):
             root / "cells" / "c" / "log.txt", root / "cells" / "c" / "policy" / "policy.json"]
     dropped = [root / "cells" / "c" / "policy" / "checkpoints" / "latest.json",
                root / "cells" / "c" / "policy" / "policy.safetensors", root / "cells" / "c" / "relabeled.hdf5",
-               root / "cells" / "c" / "pool.safetensors", root / "cells" / "c" / ".lock"]
+               root / "cells" / "c" / "pool.safetensors", root / "cells" / "c" / ".lock",
+               root / "cells" / "c" / "relabeled.hdf5.stale", root / "cells" / "c" / "relabeled.hdf5.corrupt-2"]
     for path in kept + dropped:
         path.write_text("x")
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)

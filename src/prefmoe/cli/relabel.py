@@ -74,6 +74,7 @@ def _same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
 
 
 def run_relabel(args: argparse.Namespace) -> int:
+    from prefmoe.checkpoint import checkpoint_digest
     from prefmoe.cli.dataset_arg import open_dataset
     from prefmoe.cli.run_arg import reward_run
     from prefmoe.data.hdf5 import save_hdf5
@@ -91,6 +92,7 @@ def run_relabel(args: argparse.Namespace) -> int:
         raise PrefMoEError(f"{args.out}: is a folder, give a file name for the relabeled dataset")
     if args.expert is not None and args.reward is not None:
         raise PrefMoEError("give --reward or --expert, not both")
+    weights = checkpoint_digest(RunDir(args.run).checkpoint_path(args.checkpoint))  # before loading it: what it reads
     model, config = load_reward_model(args.run, checkpoint=args.checkpoint, device=args.device)
     reward = f"expert-{args.expert}" if args.expert is not None else args.reward
     if reward is not None:
@@ -105,8 +107,7 @@ def run_relabel(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         out = relabel_dataset(model, config, dataset, run_dir=args.run, batch_size=args.batch_size,
-                              stride=args.stride, progress=bar, readout=args.readout,
-                              checkpoint=RunDir(args.run).checkpoint_path(args.checkpoint))
+                              stride=args.stride, progress=bar, readout=args.readout, checkpoint_sha256=weights)
     finally:
         if bar is not None:
             bar.close()

@@ -166,9 +166,10 @@ def headroom_markdown(rows: list[HeadroomRow]) -> list[str]:
         f"Headroom = oracle - max(zero, BC), in points of the task's metric (success % on MetaWorld, normalized "
         f"score elsewhere); a task needs {HEADROOM_THRESHOLD:g} points before its policy scores can rank reward "
         f"models. Each method: final score, 95% interval (one seed: over its evaluation episodes; several: a t "
-        f"interval over seeds), seeds. 'separated': the oracle's interval lies above the better no-reward "
-        f"method's. 'paired by seed': oracle - max(zero, BC) seed by seed, its mean and t interval over the seeds "
-        f"that have all three (where the oracle's interval overlaps, a paired interval above 0 still ranks).",
+        f"interval over seeds, a success rate's cut to 0-100), seeds. 'separated': the oracle's interval lies "
+        f"above the better no-reward method's. 'paired by seed': oracle - max(zero, BC) seed by seed, its mean "
+        f"and t interval over the seeds that have all three (where the oracle's interval overlaps, a paired "
+        f"interval above 0 still ranks).",
         ["task", "behaviour data", "oracle", "zero", "BC", "headroom", "paired by seed", "separated", "verdict"],
         [[r.task, number(r.behaviour), *(cell(r.estimates.get(m)) for m in METHODS),
           "-" if r.headroom is None else f"**{r.headroom:+.1f}**",

@@ -314,10 +314,17 @@ class OutputsNotKept(PrefMoEError):
     stage runs again from the same seed, with nothing set aside."""
 
 
+class OutputsStale(PrefMoEError):
+    """A finished stage's outputs that load but were made from other inputs (a relabeled dataset of another reward
+    model, or of other weights of the same run): set aside as `<marker>.stale` (a free name), not called corrupt,
+    and the stage runs again."""
+
+
 class Stages:
     """Runs named stages once. A stage is reused when stages.json records it, its marker file exists and `load`
     reads its outputs back (checksums included); an output that does not load is set aside as `<marker>.corrupt`
-    and the stage runs again (`OutputsNotKept`: runs again, nothing set aside). Timings go to stages.json; an
+    (`OutputsStale`, one made from other inputs: `<marker>.stale`), each a free name, and the stage runs again
+    (`OutputsNotKept`: runs again, nothing set aside). Timings go to stages.json; an
     unreadable stages.json leaves every stage to `load`."""
 
     def __init__(self, root: Path, log: Callable[[str], None]) -> None:
@@ -344,7 +351,8 @@ class Stages:
             except OutputsNotKept as exc:
                 self.log(f"[{name}] not reused: {exc}; running the stage again")
             except PrefMoEError as exc:
-                aside = marker.with_name(marker.name + ".corrupt")
+                suffix = ".stale" if isinstance(exc, OutputsStale) else ".corrupt"
+                aside = free_name(marker.with_name(marker.name + suffix))
                 marker.replace(aside)
                 self.log(f"[{name}] not reused: {exc}; moved {marker.relative_to(self.root)} to {aside.name} and "
                          "running the stage again")
@@ -478,24 +486,28 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
         def relabel_stage() -> None:
             from prefmoe.training.run import load_reward_model
 
+            weights = checkpoint_digest(RunDir(reward_dir).best_path)  # before loading: the weights it relabels with
             model, model_config = load_reward_model(reward_dir, device=config.device)
             if config.relabel_reward is not None:
                 model.choose_reward(config.relabel_reward)
             save_hdf5(relabel_dataset(model, model_config, dataset, run_dir=reward_dir,
                                       stride=config.relabel_stride, readout=config.relabel_readout,
-                                      checkpoint=RunDir(reward_dir).best_path), relabeled)
+                                      checkpoint_sha256=weights), relabeled)
 
         def relabel_outputs() -> OfflineDataset:
             data = load_dataset(relabeled)
             made = data.metadata.get("relabel", {})
             if made.get("config_hash") != config_hash(reward_run):
-                raise PrefMoEError(f"{relabeled}: relabeled by reward model {made.get('config_hash')}, not by the "
+                raise OutputsStale(f"{relabeled}: relabeled by reward model {made.get('config_hash')}, not by the "
                                    f"one in {reward_dir} ({config_hash(reward_run)})")
             # the same run trained again (its checkpoints not kept) has the same config and other weights
-            weights = checkpoint_digest(RunDir(reward_dir).best_path)
-            if made.get("checkpoint_sha256") != weights:
-                raise PrefMoEError(f"{relabeled}: relabeled from checkpoint {str(made.get('checkpoint_sha256'))[:16]}"
-                                   f", not from {reward_dir}'s best ({weights[:16]}): the model trained again")
+            weights, used = checkpoint_digest(RunDir(reward_dir).best_path), made.get("checkpoint_sha256")
+            if used is None:
+                raise OutputsStale(f"{relabeled}: made before relabeled files named the checkpoint they read, so "
+                                   f"it may not be from {reward_dir}'s best ({weights[:16]})")
+            if used != weights:
+                raise OutputsStale(f"{relabeled}: relabeled from checkpoint {str(used)[:16]}, not from "
+                                   f"{reward_dir}'s best ({weights[:16]}): the model trained again")
             return data
 
         policy_data = stages.run("relabel", relabeled, relabel_stage, load=relabel_outputs)

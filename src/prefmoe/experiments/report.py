@@ -80,9 +80,11 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
     if paired:
         md += markdown_section(
             "Paired comparisons",
-            "Differences in the main metric between PrefMoE (and the annotator-aware model, where the sweep has it) "
-            "and each baseline over runs matched by task, seed and every other setting that means something for both "
-            "(a Markovian model's cells hold for every readout); 95% percentile bootstrap over the matched runs.",
+            "Differences in the main metric between each proposed model the sweep has (PrefMoE, the routed likelihood "
+            "mixture prefmoe-router-likelihood-sharp, the annotator-aware model, in that order) and each baseline "
+            "and earlier proposed model over runs matched by task, seed and every other setting that means something "
+            "for both (a Markovian model's cells hold for every readout); 95% percentile bootstrap over the matched "
+            "runs.",
             ["model", "baseline", "mean difference", "95% CI", "matched runs", "tasks higher"],
             [[p["model"], p["baseline"], f"{p['mean_diff']:+.2f}", _ci_text(p["ci95"]), str(p["n_pairs"]),
               f"{p['tasks_won']} / {p['n_tasks']}"] for p in paired])

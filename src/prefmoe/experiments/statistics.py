@@ -1,5 +1,6 @@
 """Statistics the reports share: mean and std over seeds, the bootstrap interval of a mean difference over matched
-runs, and the paired comparisons of the proposed models (PrefMoE, the annotator-aware model) with each baseline."""
+runs, and the paired comparisons of the proposed models (`sweep_data.PROPOSED`: PrefMoE, the routed likelihood
+mixture, the annotator-aware model) with each baseline."""
 
 from __future__ import annotations
 

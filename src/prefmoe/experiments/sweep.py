@@ -89,9 +89,13 @@ GITIGNORE = """# Written by prefmoe's sweep runner: records and the cells' small
 **/checkpoints/
 *.safetensors
 *.hdf5
+*.safetensors.*
+*.hdf5.*
 .lock
 events.out.tfevents.*
 """
+"""A sweep folder's .gitignore (`*.hdf5.*`: set-aside copies such as `relabeled.hdf5.stale`). The runner writes it
+where there is none and brings up to date one an older runner wrote (same first line); any other is the user's."""
 
 
 @dataclass(frozen=True)
@@ -614,8 +618,10 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
         if not (source / RESULTS).is_dir():
             raise PrefMoEError(f"{source}: not a sweep folder (no {RESULTS}/ inside) to reuse cells from")
     layout.root.mkdir(parents=True, exist_ok=True)
-    if not (layout.root / ".gitignore").exists():
-        write_text(layout.root / ".gitignore", GITIGNORE)
+    ignore = layout.root / ".gitignore"
+    if not ignore.exists() or (ignore.read_text().startswith(GITIGNORE.splitlines()[0]) and
+                               ignore.read_text() != GITIGNORE):
+        write_text(ignore, GITIGNORE)
     asked = list(dict.fromkeys(_cells_asked_before(layout.root / "spec.json") + [c.cell_id for c in cells]))
     write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {}, "cells": asked})
     summary = SweepSummary(total=len(cells))

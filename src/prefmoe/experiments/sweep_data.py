@@ -176,7 +176,8 @@ class SweepData:
         return "policy score" if self.stage == "all" else "task-reward accuracy of the reward model (%)"
 
     def columns(self) -> list[str]:
-        """Method columns in a fixed model order (baselines first, PrefMoE last), then oracle, zero and BC."""
+        """Method columns in a fixed model order (`MODEL_ORDER`: baselines, PrefMoE, then the models this project
+        added), then oracle, zero and BC."""
         keys = {r.column: (model_rank(r.model), json.dumps(r.context, default=str), r.column) for r in self.rows}
         return sorted(keys, key=keys.__getitem__)
 

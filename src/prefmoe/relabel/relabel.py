@@ -38,7 +38,6 @@ import numpy as np
 import torch
 
 from prefmoe import __version__
-from prefmoe.checkpoint import checkpoint_digest
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.summary import infer_task
 from prefmoe.errors import PrefMoEError, unknown_name
@@ -209,14 +208,15 @@ def _task_name(dataset: OfflineDataset) -> str | None:
 def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: OfflineDataset,
                     run_dir: str | Path | None = None, batch_size: int = 256, stride: int = 1,
                     progress: Progress | None = None, readout: str | None = None,
-                    checkpoint: str | Path | None = None) -> OfflineDataset:
+                    checkpoint_sha256: str | None = None) -> OfflineDataset:
     """`dataset` with the learned rewards of `model` (config: its run's config.json) read out by `readout` (None:
     the model's `default_readout`), the true rewards kept in `infos/true_reward`, and metadata `relabel` =
     provenance (the readout used, by name) and fidelity (and `task`, where it can be told).
 
-    `checkpoint`: the checkpoint `model` was loaded from; its content digest goes in the provenance
-    (`checkpoint_sha256`). The config hash names the run, the digest its weights: a run trained again (on another
-    machine, its checkpoints not kept) has the same config and other weights.
+    `checkpoint_sha256`: the content digest of the checkpoint `model` was loaded from
+    (`prefmoe.checkpoint.checkpoint_digest`, read before loading it), kept in the provenance. The config hash names
+    the run, the digest its weights: a run trained again (on another machine, its checkpoints not kept) has the same
+    config and other weights.
 
     A model that holds several rewards relabels with its chosen one (`model.choose_reward`), named in `reward`, its
     weights over the model's experts in `reward_weights`."""
@@ -229,7 +229,7 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
         "run_dir": None if run_dir is None else str(run_dir),
         "model": config.get("model", type(model).__name__),
         "config_hash": config_hash(config),
-        "checkpoint_sha256": None if checkpoint is None else checkpoint_digest(checkpoint),
+        "checkpoint_sha256": checkpoint_sha256,
         "horizon": 1 if model.markovian else horizon,
         "stride": 1 if model.markovian else stride,
         "readout": "markovian" if model.markovian else readout,
