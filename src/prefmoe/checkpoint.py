@@ -25,7 +25,7 @@ from safetensors.torch import load, save
 
 from prefmoe import digest
 from prefmoe.atomic import atomic_path, json_text, write_bytes
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import PrefMoEError, first_line
 
 _TENSOR = "__tensor__"
 _FLOAT = "__float__"
@@ -109,8 +109,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
         doc = json.loads(text)
         return unflatten_state(tensors, doc["skeleton"]), doc.get("meta", {})
     except (OSError, ValueError, KeyError, TypeError, AttributeError, SafetensorError) as exc:
-        first = (str(exc).splitlines() or [type(exc).__name__])[0]
-        raise PrefMoEError(f"{base}: corrupt checkpoint ({first[:120]})") from None
+        raise PrefMoEError(f"{base}: corrupt checkpoint ({first_line(exc)[:120]})") from None
 
 
 def checkpoint_digest(path: str | os.PathLike[str]) -> str:
@@ -122,8 +121,7 @@ def checkpoint_digest(path: str | os.PathLike[str]) -> str:
         data = st.read_bytes()
         return digest.metadata(data).get(digest.DIGEST_KEY) or digest.content_digest(data)
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        first = (str(exc).splitlines() or [type(exc).__name__])[0]
-        raise PrefMoEError(f"{st}: unreadable checkpoint ({first[:120]})") from None
+        raise PrefMoEError(f"{st}: unreadable checkpoint ({first_line(exc)[:120]})") from None
 
 
 def checkpoint_exists(path: str | os.PathLike[str]) -> bool:

@@ -619,8 +619,8 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
             raise PrefMoEError(f"{source}: not a sweep folder (no {RESULTS}/ inside) to reuse cells from")
     layout.root.mkdir(parents=True, exist_ok=True)
     ignore = layout.root / ".gitignore"
-    if not ignore.exists() or (ignore.read_text().startswith(GITIGNORE.splitlines()[0]) and
-                               ignore.read_text() != GITIGNORE):
+    current = ignore.read_text() if ignore.exists() else None
+    if current is None or (current != GITIGNORE and current.startswith(GITIGNORE.splitlines()[0])):
         write_text(ignore, GITIGNORE)
     asked = list(dict.fromkeys(_cells_asked_before(layout.root / "spec.json") + [c.cell_id for c in cells]))
     write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {}, "cells": asked})
