@@ -27,6 +27,12 @@ class InvalidField(PrefMoEError):
         return f"{self.config}: invalid {self.field} = {self.value!r} ({flag} must be {self.rule})"
 
 
+class OutputsStale(PrefMoEError):
+    """A file that reads back intact but was made from other inputs than the ones it is now asked to go with (a
+    pool built for another dataset, a relabeled dataset of another reward model or of other weights): the pipeline
+    sets it aside as `<name>.stale`, not `.corrupt`, and makes it again."""
+
+
 def close_matches(name: str, choices: Iterable[str], n: int = 3, cutoff: float = 0.6) -> list[str]:
     """The choices closest to `name` (difflib's ratio, best first; none below `cutoff`)."""
     return difflib.get_close_matches(name, list(choices), n=n, cutoff=cutoff)

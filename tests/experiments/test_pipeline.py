@@ -69,6 +69,10 @@ def test_a_dataset_replaced_in_place_retrains_the_reward_model_instead_of_reusin
     again = run_pipeline(config, tmp_path / "run", local_locator(tmp_path), log=messages.append, progress=False)
     assert any(m.startswith("[reward] not reused") and "dataset_fingerprint" in m for m in messages)
     assert (tmp_path / "run" / "reward.stale" / "config.json").exists()  # the old model is kept, not deleted
+    # made from other inputs, not damaged: its marker is set aside as stale, never called corrupt
+    assert (tmp_path / "run" / "reward_metrics.json.stale").exists()
+    assert (tmp_path / "run" / "pool.safetensors.stale").exists()  # the pool of the old dataset, kept
+    assert not list((tmp_path / "run").glob("*.corrupt*"))
     trained = json.loads((tmp_path / "run" / "reward" / "config.json").read_text())
     assert trained["dataset_fingerprint"] == load_dataset(data).fingerprint() != old.fingerprint()
     assert again["reward"] == json.loads((tmp_path / "run" / "reward_metrics.json").read_text())  # the new model's

@@ -30,7 +30,7 @@ from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.locate import DataLocator, cache_path, load_dataset
 from prefmoe.data.summary import summarize
 from prefmoe.envs.tasks import METAWORLD, TaskSpec, get_task
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import OutputsStale, PrefMoEError
 from prefmoe.experiments.cell_lock import held_lock
 from prefmoe.models.registry import default_readout, default_reward, model_names, reward_name_problem
 from prefmoe.prefs.corruption import flip_labels
@@ -314,12 +314,6 @@ class OutputsNotKept(PrefMoEError):
     stage runs again from the same seed, with nothing set aside."""
 
 
-class OutputsStale(PrefMoEError):
-    """A finished stage's outputs that load but were made from other inputs (a relabeled dataset of another reward
-    model, or of other weights of the same run): set aside as `<marker>.stale` (a free name), not called corrupt,
-    and the stage runs again."""
-
-
 class Stages:
     """Runs named stages once. A stage is reused when stages.json records it, its marker file exists and `load`
     reads its outputs back (checksums included); an output that does not load is set aside as `<marker>.corrupt`
@@ -462,7 +456,7 @@ def run_pipeline(config: PipelineConfig, out: str | Path, locator: DataLocator,
                 this = {"dataset_fingerprint": dataset.fingerprint(), "pool_fingerprint": pool_fingerprint(pool)}
                 changes, aside = set_aside_other_data(run, this)
                 if aside is not None:  # a dataset replaced in place: the pool was rebuilt, its model is not this one
-                    raise PrefMoEError(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside as "
+                    raise OutputsStale(f"{reward_dir}: trained on other data ({'; '.join(changes)}); set aside as "
                                        f"{aside.name}, training again")
                 if not run.has_best():
                     raise OutputsNotKept(f"{reward_dir}: no checkpoint (its small files only, as a results folder "

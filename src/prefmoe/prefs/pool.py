@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from prefmoe.errors import PrefMoEError
+from prefmoe.errors import OutputsStale, PrefMoEError
 from prefmoe.prefs.pool_file import OPTIONAL_ARRAYS, read_pool_file, write_pool_file
 
 if TYPE_CHECKING:
@@ -138,7 +138,7 @@ class PreferencePool:
         actual = dataset.fingerprint()
         if recorded is not None and recorded != actual:
             built_for = self.metadata.get("dataset_source") or self.metadata.get("env_id") or "?"
-            raise PrefMoEError(
+            raise OutputsStale(
                 f"pool {self.source} was built for dataset {built_for} (fingerprint {recorded}), "
                 f"not {dataset.source} ({actual})"
             )
