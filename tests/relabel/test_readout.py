@@ -24,6 +24,44 @@ def test_window_readout_is_each_windows_score_over_its_real_steps(name: str, dat
 
 
 @pytest.mark.parametrize("name", SEQUENCE_MODELS)
+def test_window_full_readout_reads_an_episodes_first_steps_from_its_first_full_window(name: str, data) -> None:
+    net = tiny_model(name, data)
+    got = relabel_rewards(net, data, H, batch_size=4, readout="window-full")
+    window = relabel_rewards(net, data, H, readout="window")
+    start = np.repeat(data.episode_starts, data.episode_lengths)
+    position = np.arange(len(data)) - start
+    assert data.episode_lengths.min() >= H  # every episode of the fixture has a full window
+    with torch.no_grad():
+        first = [net(*hand_window(data, int(s) + H - 1, H)).score.item() / H for s in data.episode_starts]
+    np.testing.assert_allclose(got[position >= H - 1], window[position >= H - 1], rtol=1e-5, atol=1e-6)  # full: as is
+    episode = np.searchsorted(data.episode_starts, np.arange(len(data)), side="right") - 1
+    early = position < H - 1
+    np.testing.assert_allclose(got[early], np.asarray(first)[episode[early]], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got[early], window[early])  # the short start windows read otherwise
+
+
+def test_window_full_gives_every_step_of_an_episode_shorter_than_the_window_its_whole_window() -> None:
+    short = make_dataset(n_episodes=3, length=4)
+    net = tiny_model("prefmoe", short)
+    got = relabel_rewards(net, short, H, readout="window-full")
+    with torch.no_grad():
+        whole = [net(*hand_window(short, e * 4 + 3, H)).score.item() / 4 for e in range(3)]
+    np.testing.assert_allclose(got, np.repeat(whole, 4), rtol=1e-5, atol=1e-6)
+
+
+def test_window_full_reports_progress_for_every_transition(data) -> None:
+    class Count:
+        n = 0
+
+        def update(self, k: int) -> None:
+            self.n += k
+
+    bar = Count()
+    relabel_rewards(tiny_model("pt", data), data, H, batch_size=3, readout="window-full", progress=bar)
+    assert bar.n == len(data)
+
+
+@pytest.mark.parametrize("name", SEQUENCE_MODELS)
 def test_covering_readout_averages_every_covering_windows_output_at_that_position(name: str, data) -> None:
     net = tiny_model(name, data)
     got = relabel_rewards(net, data, H, batch_size=7, readout="covering")

@@ -16,6 +16,13 @@ one position carries an offset the data never pinned down. The readouts (`READOU
   in an episode's first H - 1 steps, whose shorter windows are left-padded as training segments at an episode start
   are). A moving average of the learned per-step reward over the last H steps; its only free constant is the
   segment score's, one number for every t.
+- `window-full`: `window` in which no window is shorter than the episode allows: each of an episode's first H - 1
+  steps takes the score of its first full window (steps 1..H) over H, so every transition's reward is a full,
+  training-like window's score over H and carries the one constant of the segment score. Training segments are
+  always H real steps inside an episode (`prefs.sampling`), so `window`'s shorter start windows are inputs the model
+  never saw, and their score over n carries the mean of the first n positions' free offsets, which differs with n
+  (measured on the readout sweep's files: mean z-scores of the first positions' rewards of -14 to +14 against 0 to
+  0.1 from position 49 on). An episode shorter than H is one short window, as in `tiled`.
 - `covering`: the mean over every window covering t (those ending at t .. t + H - 1 inside the episode) of that
   window's output at t's position; the position offsets average into one constant, and each output keeps its own
   position's content. One window per transition, as `last`.
@@ -46,7 +53,7 @@ from prefmoe.relabel.windows import iter_windows, stride_targets
 from prefmoe.training.metrics import spearman
 
 TRUE_REWARD = "true_reward"  # infos key the relabeled file keeps the dataset's own rewards under
-READOUTS = ("last", "tiled", "window", "covering")
+READOUTS = ("last", "tiled", "window", "window-full", "covering")
 
 
 class Progress(Protocol):
@@ -112,16 +119,32 @@ def relabel_rewards(model: RewardModel, dataset: OfflineDataset, horizon: int, b
             if progress is not None:
                 progress.update(wb.targets.size)
         return out
-    if readout == "window":
-        for wb in iter_windows(dataset, horizon, batch_size=batch_size):
+    if readout in ("window", "window-full"):
+        ends = np.arange(dataset.n_transitions) if readout == "window" else full_window_ends(dataset, horizon)
+        unique, which, serves = np.unique(ends, return_inverse=True, return_counts=True)
+        per_end = np.empty(unique.size, dtype=np.float32)
+        lo = 0
+        for wb in iter_windows(dataset, horizon, batch_size=batch_size, targets=unique):
             score = model(*wb.tensors(device)).score.float().cpu().numpy()  # (B,)
-            out[wb.targets] = score / wb.mask.sum(axis=1)
+            per_end[lo : lo + wb.targets.size] = score / wb.mask.sum(axis=1)
             if progress is not None:
-                progress.update(wb.targets.size)
+                progress.update(int(serves[lo : lo + wb.targets.size].sum()))
+            lo += wb.targets.size
+        out[:] = per_end[which]
         return out
     if readout == "covering":
         return _covering(model, dataset, horizon, batch_size, device, progress)
     return _strided(model, dataset, horizon, batch_size, stride, device, progress, out)
+
+
+def full_window_ends(dataset: OfflineDataset, horizon: int) -> np.ndarray:
+    """(N,) the transition whose trailing window `window-full` reads for each transition: itself from an episode's
+    H-th step on, the episode's H-th step before it (its first full window), the last step in an episode shorter
+    than H."""
+    start = np.repeat(dataset.episode_starts, dataset.episode_lengths)
+    length = np.repeat(dataset.episode_lengths, dataset.episode_lengths)
+    t = np.arange(dataset.n_transitions)
+    return np.maximum(t, start + np.minimum(length, horizon) - 1)
 
 
 def _strided(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int, stride: int,
@@ -233,7 +256,7 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
         "horizon": 1 if model.markovian else horizon,
         "stride": 1 if model.markovian else stride,
         "readout": "markovian" if model.markovian else readout,
-        "exact": model.markovian or (stride == 1 and readout != "tiled"),
+        "exact": model.markovian or (stride == 1 and readout not in ("tiled", "window-full")),
         "dataset": str(dataset.source),
         "dataset_fingerprint": dataset.fingerprint(),
         "trained_on_fingerprint": config.get("dataset_fingerprint"),
