@@ -31,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--readout", default=None, choices=READOUTS,
                    help="how a sequence model's window outputs become per-step rewards: last (the output at the "
                         "window's last position), tiled (training-length windows tiling each episode), window (the "
-                        "window's score over its steps), covering (the mean over the windows covering a step); "
+                        "window's score over its steps), window-full (window, an episode's first steps read from "
+                        "its first full window), covering (the mean over the windows covering a step); "
                         f"default: the model's own ({_readout_defaults()})")
     p.add_argument("--stride", type=int, default=1, metavar="S",
                    help="approximate, sequence models only: one window per S steps gives its last S rewards "

@@ -114,9 +114,9 @@ class PipelineConfig(ConfigDict):
     segment length tiles episodes into training-like segments (`prefmoe relabel --stride`)."""
 
     readout: str | None = None
-    """How a sequence model's window outputs become per-step rewards: `last`, `tiled`, `window` or `covering` (see
-    prefmoe.relabel.relabel; Markovian models ignore it). Unset: the model's own (its class's `default_readout`);
-    the cell id and the record name the readout that was used either way."""
+    """How a sequence model's window outputs become per-step rewards: `last`, `tiled`, `window`, `window-full` or
+    `covering` (see prefmoe.relabel.relabel; Markovian models ignore it). Unset: the model's own (its class's
+    `default_readout`); the cell id and the record name the readout that was used either way."""
 
     relabel_reward: str | None = None
     """Which reward of a model that holds several relabels the data (prefmoe-annotator: `population`, `majority`,
