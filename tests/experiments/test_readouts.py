@@ -120,6 +120,22 @@ def test_an_own_best_readout_that_is_not_clearly_better_gives_way_to_the_overall
     assert choice.best == "window" and pt.own_best == "last" and pt.against_best[1][0] <= 0 and pt.chosen == "window"
 
 
+def test_the_choice_compares_the_grids_readouts_and_names_a_trial_beyond_them(tmp_path):
+    root = write_readout_sweep(tmp_path)  # prefmoe: last 40, window 70-72
+    _add(root, "button-press", "prefmoe", {"window-full": [99.0]})  # one trial cell, outside the grid
+    write_json(root / "spec.json", {"name": "mini-readout", "vary": "readout",
+                                    "grids": [{"task": ["button-press"], "readout": ["last", "window"]}]})
+    choice = readout_choice(load_sweep(root))
+    assert choice.pairs == 1 and set(choice.means) == {"last", "window"} and choice.beyond == ["window-full"]
+    assert choice.best == "window"
+    md = write_report(root, tmp_path / "r", plots=False)["report.md"].read_text()
+    assert "Left out: `window-full` (cells run beyond the spec's grid" in md
+    assert "| button-press | prefmoe | window-full | 1 | 99.0" in md  # still in the readout table
+    write_json(root / "spec.json", {"name": "mini-readout", "vary": "readout"})  # no grid: every readout counts
+    unbounded = readout_choice(load_sweep(root))
+    assert set(unbounded.means) == {"last", "window", "window-full"} and unbounded.beyond == []
+
+
 def test_no_readout_choice_without_a_pair_that_has_every_readout(tmp_path):
     _add(tmp_path, "button-press", "pt", {"last": [90.0]})
     _add(tmp_path, "button-press", "prefmoe", {"window": [70.0]})

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -169,6 +169,14 @@ class ReadoutChoice:
     best: str
     models: list[ModelChoice]
     mr_gaps: list[MRGap]
+    beyond: list[str] = field(default_factory=list)
+    """Readouts with finished cells that the spec's grids do not name (a trial run with `--set readout=...`):
+    shown in the readout table, left out of the choice, which compares the grid's readouts."""
+
+
+def grid_readouts(spec: dict[str, Any]) -> set[str]:
+    """The readouts a sweep spec's grids vary (none: the spec names no readout grid)."""
+    return {r for grid in spec.get("grids", []) for r in grid.get("readout", [])}
 
 
 def _by_task_seed(cells: dict[tuple[str, str, str], dict[int, float]], tasks: list[str], model: str,
@@ -178,10 +186,13 @@ def _by_task_seed(cells: dict[tuple[str, str, str], dict[int, float]], tasks: li
 
 
 def readout_choice(data: SweepData) -> ReadoutChoice | None:
-    """The readout choice of a readout sweep; None where no (task, sequence model) pair has every readout."""
+    """The readout choice of a readout sweep over the readouts its spec's grids vary (all it has, where the spec
+    names none); None where no (task, sequence model) pair has every one of them."""
     groups = _groups(data)
-    cells = {key: _seed_scores(rows) for key, rows in groups.items()}
-    readouts = sorted({r for (_, _, r) in cells if r != NO_READOUT}, key=lambda r: (r != BASE_READOUT, r))
+    found = {r for (_, _, r) in groups if r != NO_READOUT}
+    compared = found & grid_readouts(data.spec) or found
+    cells = {key: _seed_scores(rows) for key, rows in groups.items() if key[2] in compared | {NO_READOUT}}
+    readouts = sorted(compared, key=lambda r: (r != BASE_READOUT, r))
     sequence = sorted({m for (_, m, r) in cells if r != NO_READOUT})
     pairs = sorted({(t, m) for (t, m, r) in cells if r != NO_READOUT
                     and all((t, m, other) in cells for other in readouts)})
@@ -220,7 +231,7 @@ def readout_choice(data: SweepData) -> ReadoutChoice | None:
                 diff = paired(mine, mr)
                 gaps.append(MRGap(task, choice.model, choice.chosen, float(np.mean(list(mine.values()))),
                                   float(np.mean(list(mr.values()))), diff.n, diff.ci))
-    return ReadoutChoice(len(pairs), means, best, models, gaps)
+    return ReadoutChoice(len(pairs), means, best, models, gaps, sorted(found - compared))
 
 
 def _ci(ci: tuple[float, float] | None) -> str:
@@ -240,7 +251,9 @@ def readout_choice_markdown(choice: ReadoutChoice) -> list[str]:
         f"The readout with the best mean IQL score over the {choice.pairs} (task, sequence model) pairs that have "
         f"every readout (mean over seeds, then over pairs): {ranking}; the data choose **`{choice.best}`**. A model "
         "keeps its own best readout only where it beats that one over matched (task, seed) runs with a 95% "
-        "bootstrap interval above 0 (the models differ); otherwise it takes the overall choice.",
+        "bootstrap interval above 0 (the models differ); otherwise it takes the overall choice."
+        + ("" if not choice.beyond else " Left out: " + ", ".join(f"`{r}`" for r in choice.beyond)
+           + " (cells run beyond the spec's grid; the readout table shows them)."),
         ["model", "tasks", *(f"`{r}`" for r in readouts), "its best", "minus the overall best", "95% CI",
          "chosen"], body)
     if choice.mr_gaps:
