@@ -13,16 +13,17 @@ one position carries an offset the data never pinned down. The readouts (`READOU
   the last H steps of the episode (the final full window, overlapping the one before it), so each of those steps
   also sits in a full, training-like window; an episode shorter than H is one short window with timesteps 1..L.
 - `window`: the trained quantity itself, r_t = score(window ending at t) / n, n = the window's real steps (H, except
-  in an episode's first H - 1 steps, whose shorter windows are left-padded as training segments at an episode start
-  are). A moving average of the learned per-step reward over the last H steps; its only free constant is the
+  in an episode's first H - 1 steps, whose shorter windows are left-padded, windows.py). A moving average of the
+  learned per-step reward over the last H steps; from an episode's H-th step on its only free constant is the
   segment score's, one number for every t.
 - `window-full`: `window` in which no window is shorter than the episode allows: each of an episode's first H - 1
   steps takes the score of its first full window (steps 1..H) over H, so every transition's reward is a full,
   training-like window's score over H and carries the one constant of the segment score. Training segments are
   always H real steps inside an episode (`prefs.sampling`), so `window`'s shorter start windows are inputs the model
   never saw, and their score over n carries the mean of the first n positions' free offsets, which differs with n
-  (measured on the readout sweep's files: mean z-scores of the first positions' rewards of -14 to +14 against 0 to
-  0.1 from position 49 on). An episode shorter than H is one short window, as in `tiled`.
+  (on the readout sweep's relabeled files the rewards' mean z-score at an episode's first step ranges from -14 to
+  +20, the true reward's over its first five steps from -0.7 to -2.9: benchmarks/readout_start_offsets.py). An
+  episode shorter than H is one short window, as in `tiled`.
 - `covering`: the mean over every window covering t (those ending at t .. t + H - 1 inside the episode) of that
   window's output at t's position; the position offsets average into one constant, and each output keeps its own
   position's content. One window per transition, as `last`.

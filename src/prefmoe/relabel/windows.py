@@ -2,7 +2,9 @@
 
 The window of transition t is the last H transitions of its episode ending at t. In an episode's first H - 1 steps
 the window is left-padded (mask 0, timestep 0, zero observations and actions) and the real steps keep timesteps
-1..n, exactly as in a training segment that starts at the episode's first step; a full window has timesteps 1..H.
+1..n, the timesteps of the first n steps of a training segment that starts at the episode's first step; a full
+window has timesteps 1..H. Training segments themselves are never shorter than H (the `window-full` readout reads
+only full windows where the episode has H steps).
 Offline relabeling (iter_windows) and the online wrapper (pad_window) build the same windows.
 """
 
