@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from prefmoe.data.locate import load_dataset
+from prefmoe.relabel.relabel import true_rewards
 
 POSITIONS = (0, 1, 2, 5, 10, 20, 48)
 
@@ -32,8 +33,8 @@ def profile(path: Path, horizon: int) -> dict[str, object]:
     z = (rewards - rewards.mean()) / rewards.std()
     position = np.arange(data.n_transitions) - np.repeat(data.episode_starts, data.episode_lengths)
     early = position < horizon - 1
-    true = np.asarray(data.infos["true_reward"], dtype=np.float64)
-    true_z = (true - true.mean()) / true.std()
+    true = true_rewards(data)  # the task's rewards a relabeled file keeps (None: constant, nothing to compare)
+    true_z = np.zeros_like(rewards) if true is None else (true - true.mean()) / true.std()
     record = path.parent.parent.parent / "results" / f"{path.parent.name}.json"
     score = json.loads(record.read_text())["result"]["eval"]["score"] if record.exists() else None
     return {"cell": path.parent.name, "readout": data.metadata.get("relabel", {}).get("readout", "?"),

@@ -56,8 +56,11 @@ def main() -> None:
     features = criteria.totals[:, [criteria.names.index(c) for c in args.criteria]]
     window = starts[:, None] + np.arange(h)
     rows = [("true reward", "-", base.rewards.astype(np.float64))]
+    fingerprint = base.fingerprint()
     for path in args.files:
         data = load_dataset(path)
+        if data.metadata.get("relabel", {}).get("dataset_fingerprint") != fingerprint:
+            parser.error(f"{path}: not a relabel of {args.dataset} (its dataset fingerprint differs)")
         rows.append((path.parent.name, data.metadata.get("relabel", {}).get("readout", "?"),
                      data.rewards.astype(np.float64)))
     print(f"{len(starts)} segments of {h} steps; corr({args.criteria[0]}, {args.criteria[1]}) = "
