@@ -31,7 +31,7 @@ def profile(path: Path, horizon: int) -> dict[str, object]:
     data = load_dataset(path)
     rewards = data.rewards.astype(np.float64)
     z = (rewards - rewards.mean()) / rewards.std()
-    position = np.arange(data.n_transitions) - np.repeat(data.episode_starts, data.episode_lengths)
+    position = data.step_in_episode()
     early = position < horizon - 1
     true = true_rewards(data)  # the task's rewards a relabeled file keeps (None: constant, nothing to compare)
     true_z = np.zeros_like(rewards) if true is None else (true - true.mean()) / true.std()

@@ -28,15 +28,13 @@ def test_window_full_readout_reads_an_episodes_first_steps_from_its_first_full_w
     net = tiny_model(name, data)
     got = relabel_rewards(net, data, H, batch_size=4, readout="window-full")
     window = relabel_rewards(net, data, H, readout="window")
-    start = np.repeat(data.episode_starts, data.episode_lengths)
-    position = np.arange(len(data)) - start
+    position = data.step_in_episode()
     assert data.episode_lengths.min() >= H  # every episode of the fixture has a full window
     with torch.no_grad():
         first = [net(*hand_window(data, int(s) + H - 1, H)).score.item() / H for s in data.episode_starts]
     np.testing.assert_allclose(got[position >= H - 1], window[position >= H - 1], rtol=1e-5, atol=1e-6)  # full: as is
-    episode = np.searchsorted(data.episode_starts, np.arange(len(data)), side="right") - 1
     early = position < H - 1
-    np.testing.assert_allclose(got[early], np.asarray(first)[episode[early]], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got[early], np.asarray(first)[data.episode_index()[early]], rtol=1e-5, atol=1e-6)
     assert not np.allclose(got[early], window[early])  # the short start windows read otherwise
 
 

@@ -121,18 +121,18 @@ def relabel_rewards(model: RewardModel, dataset: OfflineDataset, horizon: int, b
                 progress.update(wb.targets.size)
         return out
     if readout in ("window", "window-full"):
-        ends = np.arange(dataset.n_transitions) if readout == "window" else full_window_ends(dataset, horizon)
-        unique, which, serves = np.unique(ends, return_inverse=True, return_counts=True)
-        per_end = np.empty(unique.size, dtype=np.float32)
-        lo = 0
-        for wb in iter_windows(dataset, horizon, batch_size=batch_size, targets=unique):
+        ends = full_window_ends(dataset, horizon) if readout == "window-full" else None
+        targets = None if ends is None else np.unique(ends)  # window-full scores only the windows it reads
+        for wb in iter_windows(dataset, horizon, batch_size=batch_size, targets=targets):
             score = model(*wb.tensors(device)).score.float().cpu().numpy()  # (B,)
-            per_end[lo : lo + wb.targets.size] = score / wb.mask.sum(axis=1)
+            out[wb.targets] = score / wb.mask.sum(axis=1)
             if progress is not None:
-                progress.update(int(serves[lo : lo + wb.targets.size].sum()))
-            lo += wb.targets.size
-        out[:] = per_end[which]
-        return out
+                progress.update(wb.targets.size)
+        if ends is None:
+            return out
+        if progress is not None:  # an episode's first steps take a window scored above
+            progress.update(dataset.n_transitions - targets.size)
+        return out[ends]
     if readout == "covering":
         return _covering(model, dataset, horizon, batch_size, device, progress)
     return _strided(model, dataset, horizon, batch_size, stride, device, progress, out)
@@ -142,10 +142,9 @@ def full_window_ends(dataset: OfflineDataset, horizon: int) -> np.ndarray:
     """(N,) the transition whose trailing window `window-full` reads for each transition: itself from an episode's
     H-th step on, the episode's H-th step before it (its first full window), the last step in an episode shorter
     than H."""
-    start = np.repeat(dataset.episode_starts, dataset.episode_lengths)
-    length = np.repeat(dataset.episode_lengths, dataset.episode_lengths)
     t = np.arange(dataset.n_transitions)
-    return np.maximum(t, start + np.minimum(length, horizon) - 1)
+    length = dataset.episode_lengths[dataset.episode_index()]
+    return np.maximum(t, t - dataset.step_in_episode() + np.minimum(length, horizon) - 1)
 
 
 def _strided(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int, stride: int,
