@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from prefmoe.errors import PrefMoEError
-from prefmoe.relabel.relabel import READOUTS, relabel_dataset, relabel_fidelity, relabel_rewards, segment_returns
+from prefmoe.relabel.relabel import (
+    READOUTS,
+    relabel_dataset,
+    relabel_fidelity,
+    relabel_rewards,
+    tiled_segment_returns,
+)
 from tests.conftest import make_dataset
 from tests.relabel.relabel_fixtures import H, hand_window, tiny_model
 
@@ -140,12 +148,23 @@ def test_a_relabel_that_names_no_readout_reads_the_model_with_its_classs_default
     np.testing.assert_array_equal(relabel_rewards(net, data, H), out.rewards)
 
 
-def test_segment_returns_sum_each_episodes_full_segments_and_leave_the_remainder_out() -> None:
+def test_tiled_segment_returns_sum_each_episodes_full_segments_and_leave_the_remainder_out() -> None:
     ds = make_dataset(n_episodes=2, length=14)
     r = np.arange(28, dtype=np.float64)
     # horizon 6: each episode of 14 gives segments [0..5], [6..11]; its last 2 steps are left out
     want = [r[0:6].sum(), r[6:12].sum(), r[14:20].sum(), r[20:26].sum()]
-    np.testing.assert_allclose(segment_returns(ds, r, 6), want)
+    np.testing.assert_allclose(tiled_segment_returns(ds, r, 6), want)
+
+
+def test_tiled_segment_returns_follow_unequal_episodes_and_skip_one_shorter_than_a_segment() -> None:
+    base = make_dataset(n_episodes=1, length=30)
+    timeouts = np.zeros(30, bool)
+    timeouts[[12, 16, 29]] = True  # episodes of 13, 4 and 13 steps
+    ds = dataclasses.replace(base, timeouts=timeouts, terminals=np.zeros(30, bool))
+    r = np.arange(30, dtype=np.float64)
+    want = [r[0:6].sum(), r[6:12].sum(), r[17:23].sum(), r[23:29].sum()]
+    np.testing.assert_allclose(tiled_segment_returns(ds, r, 6), want)
+    assert tiled_segment_returns(ds, r, 14).size == 0
 
 
 def test_segment_fidelity_of_the_true_rewards_is_one(data) -> None:

@@ -188,21 +188,21 @@ def true_rewards(dataset: OfflineDataset) -> np.ndarray | None:
     return None if np.ptp(r) == 0 else r
 
 
-def segment_returns(dataset: OfflineDataset, rewards: np.ndarray, horizon: int) -> np.ndarray:
+def tiled_segment_returns(dataset: OfflineDataset, rewards: np.ndarray, horizon: int) -> np.ndarray:
     """(S,) sums of `rewards` over each episode's consecutive full segments of `horizon` steps from its first step
     (training-length segments; an episode's remainder shorter than `horizon` is left out)."""
-    starts = np.repeat(dataset.episode_starts, dataset.episode_lengths)
-    position = np.arange(dataset.n_transitions) - starts  # step within its episode
-    length = np.repeat(dataset.episode_lengths, dataset.episode_lengths)
-    full = position < (length // horizon) * horizon
-    segment = np.cumsum(np.r_[True, np.diff(starts[full] + position[full] // horizon * horizon) != 0]) - 1
+    position = dataset.step_in_episode()
+    episode = dataset.episode_index()
+    full = position < (dataset.episode_lengths // horizon * horizon)[episode]
+    block, episode = position[full] // horizon, episode[full]
+    segment = np.cumsum(np.r_[True, (np.diff(episode) != 0) | (np.diff(block) != 0)]) - 1
     return np.bincount(segment, weights=np.asarray(rewards, dtype=np.float64)[full]) if full.any() else np.empty(0)
 
 
 def relabel_fidelity(dataset: OfflineDataset, learned: np.ndarray, reference: np.ndarray | None = None,
                      horizon: int | None = None) -> dict[str, float | None]:
     """Spearman correlation of `learned` per-step rewards vs `reference` (default: the true rewards), of the episode
-    returns and, given `horizon`, of the returns over training-length segments (`segment_returns`: what the
+    returns and, given `horizon`, of the returns over training-length segments (`tiled_segment_returns`: what the
     preferences compared); None where undefined (constant rewards, fewer than 3 episodes or segments)."""
     ref = true_rewards(dataset) if reference is None else np.asarray(reference, dtype=np.float64)
     if ref is None:
@@ -216,8 +216,8 @@ def relabel_fidelity(dataset: OfflineDataset, learned: np.ndarray, reference: np
         "spearman_return": spearman(dataset.episode_returns(learned), dataset.episode_returns(ref)),
     }
     if horizon is not None:
-        fidelity["spearman_segment"] = spearman(segment_returns(dataset, learned, horizon),
-                                                segment_returns(dataset, ref, horizon))
+        fidelity["spearman_segment"] = spearman(tiled_segment_returns(dataset, learned, horizon),
+                                                tiled_segment_returns(dataset, ref, horizon))
     return fidelity
 
 

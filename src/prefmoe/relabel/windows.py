@@ -47,7 +47,7 @@ def iter_windows(dataset: OfflineDataset, horizon: int, batch_size: int = 1024,
     O(batch_size * H) on top of the dataset, flat in dataset size."""
     if horizon < 1 or batch_size < 1:
         raise PrefMoEError(f"window horizon and batch size must be positive, got {horizon} and {batch_size}")
-    starts_of = np.repeat(dataset.episode_starts, dataset.episode_lengths)  # (N,) episode start per transition
+    starts_of = dataset.episode_starts[dataset.episode_index()]  # (N,) episode start per transition
     all_targets = np.arange(dataset.n_transitions) if targets is None else np.asarray(targets, dtype=np.int64)
     for lo in range(0, all_targets.size, batch_size):
         tgt = all_targets[lo : lo + batch_size]
