@@ -15,6 +15,7 @@ if anything crashed. The default budget runs in about a minute on one core.
 
     PYTHONPATH=src .venv/bin/python benchmarks/fuzz_readers.py --iterations 300 --keep /tmp/fuzz-crashes
     PYTHONPATH=src .venv/bin/python benchmarks/fuzz_readers.py --readers csv pool --iterations 1000 --seed 3
+    PYTHONPATH=src .venv/bin/python benchmarks/fuzz_readers.py --readers hdf5 --first 2562 --iterations 1 --keep K
 """
 
 from __future__ import annotations
@@ -594,12 +595,13 @@ def read_in_child(read: Callable[[Path], Any], target: Path, tracebacks: bool, t
 
 
 def fuzz_reader(name: str, reader: Reader, iterations: int, seed: int, keep: Path | None = None,
-                log: Callable[[str], None] = print, tracebacks: bool = False, timeout: float = 10.0) -> Tally:
+                log: Callable[[str], None] = print, tracebacks: bool = False, timeout: float = 10.0,
+                first: int = 0) -> Tally:
     tally = Tally()
     start = time.perf_counter()
     files = sorted(reader.files)
     originals = {path: path.read_bytes() for path in files}  # every round restores its file to these
-    for i in range(iterations):
+    for i in range(first, first + iterations):
         rng = random.Random(f"{seed}:{name}:{i}")
         target = rng.choice(files)
         original = originals[target]
@@ -628,8 +630,9 @@ def fuzz_reader(name: str, reader: Reader, iterations: int, seed: int, keep: Pat
 
 
 def fuzz(readers: Sequence[str], iterations: int, seed: int = 0, keep: Path | None = None,
-         log: Callable[[str], None] = print, tracebacks: bool = False, timeout: float = 10.0) -> dict[str, Tally]:
-    """Build each reader's seed in a temporary folder and fuzz it; {reader: Tally}.
+         log: Callable[[str], None] = print, tracebacks: bool = False, timeout: float = 10.0, first: int = 0
+         ) -> dict[str, Tally]:
+    """Build each reader's seed in a temporary folder and fuzz it from round `first` on; {reader: Tally}.
 
     The folder is the working directory meanwhile and every path is relative to it, so that no seed file holds the
     folder's random name: the same seed gives the same rounds on every run."""
@@ -644,7 +647,7 @@ def fuzz(readers: Sequence[str], iterations: int, seed: int = 0, keep: Path | No
             folder = Path(name)
             folder.mkdir()
             tallies[name] = fuzz_reader(name, READERS[name](seeds, folder), iterations, seed, keep, log,
-                                        tracebacks, timeout)
+                                        tracebacks, timeout, first)
     return tallies
 
 
@@ -658,6 +661,8 @@ def table(tallies: dict[str, Tally]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iterations", type=int, default=300, help="rounds per reader")
+    parser.add_argument("--first", type=int, default=0,
+                        help="the first round (with --iterations 1: replay one round, e.g. a crash's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--readers", nargs="+", default=list(READERS), choices=list(READERS))
     parser.add_argument("--keep", type=Path, default=None, help="save each crashing input in this folder")
@@ -674,9 +679,10 @@ def main() -> None:
     limit = int(args.memory_gb * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
     log = (lambda line: print(line, file=sys.stderr)) if args.json else print
-    tallies = fuzz(args.readers, args.iterations, args.seed, args.keep, log, args.traceback, args.timeout)
+    tallies = fuzz(args.readers, args.iterations, args.seed, args.keep, log, args.traceback, args.timeout,
+                   args.first)
     if args.json:
-        print(json_text({"seed": args.seed, "iterations": args.iterations,
+        print(json_text({"seed": args.seed, "first": args.first, "iterations": args.iterations,
                          "readers": {k: asdict(t) for k, t in tallies.items()}}))
     else:
         print(table(tallies))

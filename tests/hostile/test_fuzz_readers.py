@@ -49,3 +49,10 @@ def test_no_mutated_file_crashes_a_reader_and_each_reader_accepts_some_and_refus
 @pytest.mark.slow
 def test_no_mutated_file_crashes_a_reader_in_300_rounds_each(fuzzer) -> None:
     _fuzz(fuzzer, 300, seed=1)
+
+
+def test_a_round_replays_on_its_own_from_first(fuzzer) -> None:
+    whole = fuzzer.fuzz(["csv"], 8, seed=0, log=lambda _line: None)["csv"]
+    alone = [fuzzer.fuzz(["csv"], 1, seed=0, log=lambda _line: None, first=i)["csv"] for i in range(8)]
+    assert (whole.accepted, whole.refused) == (sum(t.accepted for t in alone), sum(t.refused for t in alone))
+    assert 0 < whole.accepted < 8  # rounds differ, so replaying round 0 eight times would not add up
