@@ -142,9 +142,9 @@ def full_window_ends(dataset: OfflineDataset, horizon: int) -> np.ndarray:
     """(N,) the transition whose trailing window `window-full` reads for each transition: itself from an episode's
     H-th step on, the episode's H-th step before it (its first full window), the last step in an episode shorter
     than H."""
-    t = np.arange(dataset.n_transitions)
-    length = dataset.episode_lengths[dataset.episode_index()]
-    return np.maximum(t, t - dataset.step_in_episode() + np.minimum(length, horizon) - 1)
+    episode = dataset.episode_index()
+    first_full = dataset.episode_starts[episode] + np.minimum(dataset.episode_lengths[episode], horizon) - 1
+    return np.maximum(np.arange(dataset.n_transitions), first_full)
 
 
 def _strided(model: RewardModel, dataset: OfflineDataset, horizon: int, batch_size: int, stride: int,
