@@ -4,28 +4,20 @@ not refuse everything)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from types import ModuleType
 
 import pytest
 import torch
 
-FUZZER = Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_readers.py"
+from tests.conftest import load_benchmark
+
 ROUNDS = 12
 """Rounds per reader of the default test (with seed 0 every reader has accepted and refused a file by round 4)."""
 
 
 @pytest.fixture(scope="module")
 def fuzzer() -> ModuleType:
-    """The script, loaded from its path (benchmarks/ is no package) and registered first, as its dataclasses need."""
-    spec = importlib.util.spec_from_file_location("fuzz_readers", FUZZER)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("fuzz_readers")
 
 
 def _fuzz(fuzzer: ModuleType, rounds: int, seed: int) -> dict:
