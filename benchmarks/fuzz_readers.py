@@ -16,6 +16,7 @@ if anything crashed. The default budget runs in about a minute on one core.
     PYTHONPATH=src .venv/bin/python benchmarks/fuzz_readers.py --iterations 300 --keep /tmp/fuzz-crashes
     PYTHONPATH=src .venv/bin/python benchmarks/fuzz_readers.py --readers csv pool --iterations 1000 --seed 3
     PYTHONPATH=src .venv/bin/python benchmarks/fuzz_readers.py --readers hdf5 --first 2562 --iterations 1 --keep K
+(round 2562 of the HDF5 reader hung inside libhdf5 until `prefmoe.data.hdf5_heap`; it is now refused in 0.2 s.)
 """
 
 from __future__ import annotations

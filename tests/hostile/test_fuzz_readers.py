@@ -48,3 +48,10 @@ def test_a_round_replays_on_its_own_from_first(fuzzer) -> None:
     alone = [fuzzer.fuzz(["csv"], 1, seed=0, log=lambda _line: None, first=i)["csv"] for i in range(8)]
     assert (whole.accepted, whole.refused) == (sum(t.accepted for t in alone), sum(t.refused for t in alone))
     assert 0 < whole.accepted < 8  # rounds differ, so replaying round 0 eight times would not add up
+
+
+def test_the_hdf5_round_that_hung_libhdf5_is_refused(fuzzer) -> None:
+    # round 2562 of seed 0 repeats a span over a global heap collection, leaving a free-space object of size 0;
+    # libhdf5 looped on it until prefmoe.data.hdf5_heap (the child's time limit would count that as a crash)
+    tally = fuzzer.fuzz(["hdf5"], 1, seed=0, log=lambda _line: None, first=2562)["hdf5"]
+    assert (tally.refused, tally.crashes) == (1, [])

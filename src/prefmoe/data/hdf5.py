@@ -13,6 +13,7 @@ import numpy as np
 
 from prefmoe.atomic import write_bytes
 from prefmoe.data.dataset import FIELDS, OfflineDataset
+from prefmoe.data.hdf5_heap import check_global_heaps
 from prefmoe.errors import PrefMoEError, first_line
 
 
@@ -33,6 +34,7 @@ def load_hdf5(path: str | os.PathLike[str]) -> OfflineDataset:
         raise PrefMoEError(f"{path}: no such file")
     if not path.is_file():
         raise PrefMoEError(f"{path}: not a file")
+    check_global_heaps(path)  # a corrupt global heap makes libhdf5 loop forever in the attribute reads below
     try:
         with h5py.File(path, "r") as f:
             derive_next = "next_observations" not in f and "observations" in f and "infos/goal" in f

@@ -23,6 +23,7 @@ import numpy as np
 from prefmoe.atomic import read_json
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.hdf5 import json_default
+from prefmoe.data.hdf5_heap import check_global_heaps
 from prefmoe.errors import PrefMoEError
 
 METADATA_FILE = "metadata.json"
@@ -75,6 +76,7 @@ def load_minari(path: str | os.PathLike[str]) -> OfflineDataset:
 
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "term", "trunc")}
     infos: dict[str, list[np.ndarray]] = {}
+    check_global_heaps(data_path)  # a corrupt global heap makes libhdf5 loop forever reading it
     try:
         with h5py.File(data_path, "r") as f:
             names = sorted((k for k in f if k.startswith("episode_")), key=_episode_number)
