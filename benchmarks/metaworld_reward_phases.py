@@ -2,20 +2,21 @@
 
 A MetaWorld dataset of the project's recipe (`data.build_metaworld`) holds scripted episodes whose actions are
 replaced by random ones with probability epsilon (graded from 0 to 0.95) and fully random episodes (epsilon 1).
-This script splits each relabeled file's per-step rewards by phase:
+This script splits each relabeled file's steps by phase:
 - `approach`: a successful episode's steps before its first success (reaching the object and moving it);
 - `success`: a successful episode's steps from its first success on;
-- `random`: the fully random episodes;
+- `random`: the fully random episodes that never succeed (one that does counts as approach and success);
 - `noisy fail`: the scripted episodes with epsilon below 1 that never succeed.
-Each phase's mean is z-scored against all steps of the file (an episode's first `--skip` steps are left out, where
-the start windows of `last` and `window` carry offsets of their own), beside the true reward's. The task rewards
-the approach above random play; a learned reward that rates it below random play makes the route to success look
-costly, and IQL on it has no reason to take it.
+It prints two tables, each phase's mean z-scored against all kept steps (an episode's first `--skip` steps are left
+out, where the start windows of `last` and `window` carry offsets of their own), beside the true reward's: the
+per-step reward, and the discounted reward to go (`--gamma`, IQL's 0.99 by default; summed to the episode's end,
+so steps late in an episode, most of the success phase, have less of the future to collect). The first says
+which steps a reward pays, the second which states it values once what follows is counted.
 
 `--rollout CELL` (a pipeline cell folder with a finished `policy/`) rolls the cell's policy out for `--episodes`
-episodes and prints, per episode, success, the end effector's start and final position, how far the object moved
-towards its target (`obj_to_target` at the first and last step) and the mean action size over the last 100 steps
-(near 0: the policy stands still).
+episodes through `rl.evaluate.evaluate_in_env` and prints, per episode, success, the end effector's start and final
+position, how far the object is from its target (`obj_to_target`) at the first and last step, and the mean
+absolute action over the last 100 steps (near 0: the policy stands still).
 
     .venv/bin/python benchmarks/metaworld_reward_phases.py docs/results/readout-cpu/cells/window-close--*/relabeled.hdf5
     .venv/bin/python benchmarks/metaworld_reward_phases.py \\
@@ -25,18 +26,20 @@ towards its target (`obj_to_target` at the first and last step) and the mean act
 from __future__ import annotations
 
 import argparse
-import warnings
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
+from prefmoe.atomic import read_json
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import get_task
+from prefmoe.rl.evaluate import evaluate_in_env
 from prefmoe.rl.policy_run import load_policy
-from prefmoe.run_folder import read_json
 
 PHASES = ("approach", "success", "random", "noisy fail")
 
@@ -63,47 +66,95 @@ def phase_masks(data: OfflineDataset, skip: int) -> dict[str, np.ndarray]:
     return masks
 
 
-def phase_means(rewards: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, float]:
-    """Each phase's mean reward, z-scored against the steps of every phase together (nan for an empty phase)."""
+def reward_to_go(rewards: np.ndarray, data: OfflineDataset, gamma: float) -> np.ndarray:
+    """(N,) sum over k >= 0 of gamma**k r[t + k], up to the end of t's episode."""
+    out = np.empty(len(rewards), dtype=np.float64)
+    for start, length in zip(data.episode_starts, data.episode_lengths, strict=True):
+        acc = 0.0
+        for t in range(start + length - 1, start - 1, -1):
+            acc = float(rewards[t]) + gamma * acc
+            out[t] = acc
+    return out
+
+
+def phase_means(values: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, float]:
+    """Each phase's mean value, z-scored against the steps of every phase together (nan for an empty phase)."""
     kept = np.any(np.stack(list(masks.values())), axis=0)
-    mu, sd = float(rewards[kept].mean()), float(rewards[kept].std())
+    mu, sd = float(values[kept].mean()), float(values[kept].std())
     if sd == 0.0:
-        raise SystemExit("the rewards are constant over the kept steps; no phase can be told from another")
-    return {name: float((rewards[m].mean() - mu) / sd) if m.any() else float("nan") for name, m in masks.items()}
+        raise SystemExit("the values are constant over the kept steps; no phase can be told from another")
+    return {name: float((values[m].mean() - mu) / sd) if m.any() else float("nan") for name, m in masks.items()}
 
 
-def rollout_rows(cell: Path, episodes: int, seed: int) -> list[str]:
-    """One line per evaluation episode of the cell's final policy (the evaluation's own seeds are not reused)."""
-    actor, _ = load_policy(cell / "policy")
-    actor.eval()
-    task = get_task(read_json(cell / "config.json")["task"])
-    env = make_env(task, seed=seed)
+class StepRecorder(gym.Wrapper):
+    """Keeps each episode's first observation and every step's observation, action and info."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.episodes: list[dict[str, list[Any]]] = []
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self.episodes.append({"start": [obs], "obs": [], "actions": [], "infos": []})
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        episode = self.episodes[-1]
+        episode["obs"].append(obs)
+        episode["actions"].append(np.asarray(action))
+        episode["infos"].append(info)
+        return obs, reward, terminated, truncated, info
+
+
+def rollout_rows(policy: Any, task_name: str, episodes: int, seed: int) -> list[str]:
+    """One table row per episode of `policy` (anything with SB3's `predict`) on a MetaWorld task."""
+    task = get_task(task_name)
+    env = StepRecorder(make_env(task, seed=seed))
+    try:
+        result = evaluate_in_env(policy, env, episodes, seed=seed, max_steps=task.horizon)
+    finally:
+        env.close()
     rows = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # MetaWorld warns about its observation-space bounds on every reset
-        for ep in range(episodes):
-            obs, _ = env.reset(seed=seed + ep)
-            start_hand, dist, sizes, success = obs[:3].copy(), [], [], False
-            for _ in range(task.horizon):
-                action, _ = actor.predict(obs, deterministic=True)
-                action = np.clip(action, env.action_space.low, env.action_space.high)
-                obs, _, terminated, truncated, info = env.step(action)
-                dist.append(float(info.get("obj_to_target", np.nan)))
-                sizes.append(float(np.abs(action).mean()))
-                success = success or bool(info.get("success", False))
-                if terminated or truncated:
-                    break
-            rows.append(f"| {ep} | {'yes' if success else 'no'} | {np.round(start_hand, 2).tolist()} | "
-                        f"{np.round(obs[:3], 2).tolist()} | {dist[0]:.3f} -> {dist[-1]:.3f} | "
-                        f"{np.mean(sizes[-100:]):.3f} |")
-    env.close()
+    for ep, (success, record) in enumerate(zip(result.successes, env.episodes, strict=True)):
+        dist = [float(info.get("obj_to_target", np.nan)) for info in record["infos"]]
+        size = float(np.abs(np.stack(record["actions"][-100:])).mean())
+        rows.append(f"| {ep} | {'yes' if success else 'no'} | {np.round(record['start'][0][:3], 2).tolist()} | "
+                    f"{np.round(record['obs'][-1][:3], 2).tolist()} | {dist[0]:.3f} -> {dist[-1]:.3f} | {size:.3f} |")
     return rows
+
+
+def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
+    rows: dict[str, list[str]] = {"per-step reward": [], f"discounted reward to go (gamma {gamma:g})": []}
+    fingerprint = None
+    for i, path in enumerate(paths):
+        data = load_dataset(path)
+        relabel = data.metadata.get("relabel", {})
+        if i == 0:
+            fingerprint = relabel.get("dataset_fingerprint")
+        elif relabel.get("dataset_fingerprint") != fingerprint:
+            raise SystemExit(f"{path}: not a relabel of the dataset {paths[0]} relabels (its fingerprint differs)")
+        masks = phase_masks(data, skip)
+        series = [("true reward", "-", data.infos["true_reward"])] if i == 0 and "true_reward" in data.infos else []
+        series.append((path.parent.name, relabel.get("readout", "markovian"), data.rewards))
+        for name, readout, rewards in series:
+            values = np.asarray(rewards, np.float64)
+            for table, v in zip(rows, (values, reward_to_go(values, data, gamma)), strict=True):
+                means = phase_means(v, masks)
+                rows[table].append(f"| {name} | {readout} | " + " | ".join(f"{means[p]:+.2f}" for p in PHASES) + " |")
+    for table, lines in rows.items():
+        print(f"\n{table}, phase means z-scored over the kept steps")
+        print("| file | readout | " + " | ".join(PHASES) + " |")
+        print("|---" * (len(PHASES) + 2) + "|")
+        print("\n".join(lines))
+    print(f"(steps per phase: {', '.join(f'{p} {int(m.sum())}' for p, m in masks.items())})")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("files", nargs="*", type=Path, help="relabeled HDF5 files of one MetaWorld dataset")
     parser.add_argument("--skip", type=int, default=10, help="steps left out at each episode start")
+    parser.add_argument("--gamma", type=float, default=0.99, help="discount of the reward to go (IQL's)")
     parser.add_argument("--rollout", action="append", default=[], type=Path, metavar="CELL",
                         help="a pipeline cell folder whose policy to roll out")
     parser.add_argument("--episodes", type=int, default=3)
@@ -113,25 +164,15 @@ def main() -> None:
         parser.error("give relabeled files, --rollout CELL, or both")
     torch.set_num_threads(1)
     if args.files:
-        print("| file | readout | " + " | ".join(PHASES) + " |")
-        print("|---" * (len(PHASES) + 2) + "|")
-        for i, path in enumerate(args.files):
-            data = load_dataset(path)
-            masks = phase_masks(data, args.skip)
-            series = [("true reward", "-", data.infos["true_reward"])] if i == 0 and "true_reward" in data.infos else []
-            readout = data.metadata.get("relabel", {}).get("readout", "markovian")
-            series.append((path.parent.name, readout, data.rewards))
-            for name, readout, rewards in series:
-                means = phase_means(np.asarray(rewards, np.float64), masks)
-                print(f"| {name} | {readout} | " + " | ".join(f"{means[p]:+.2f}" for p in PHASES) + " |")
-        print(f"(steps per phase: {', '.join(f'{p} {int(m.sum())}' for p, m in masks.items())})")
+        _phase_tables(args.files, args.skip, args.gamma)
     for cell in args.rollout:
+        actor, _ = load_policy(cell / "policy")
+        actor.eval()
         print(f"\n{cell.name}: {args.episodes} episodes of the final policy")
         print("| episode | success | hand at start | hand at end | obj_to_target first -> last | mean abs action, "
               "last 100 steps |")
         print("|---|---|---|---|---|---|")
-        for row in rollout_rows(cell, args.episodes, args.seed):
-            print(row)
+        print("\n".join(rollout_rows(actor, read_json(cell / "config.json")["task"], args.episodes, args.seed)))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
-"""benchmarks/metaworld_reward_phases.py: which steps of a MetaWorld dataset fall in which phase, and the phases'
-z-scored means."""
+"""benchmarks/metaworld_reward_phases.py: which steps of a MetaWorld dataset fall in which phase, the phases'
+z-scored means, the discounted reward to go, and a policy's rollout rows."""
 
 from __future__ import annotations
 
@@ -7,7 +7,10 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+import torch
 
+from prefmoe.data.dataset import OfflineDataset
+from prefmoe.rl.networks import GaussianActor
 from tests.conftest import load_benchmark, make_dataset
 
 LENGTH = 20
@@ -18,7 +21,7 @@ def phases() -> ModuleType:
     return load_benchmark("metaworld_reward_phases")
 
 
-def _dataset(first_success: list[int | None], epsilon: list[float]):
+def _dataset(first_success: list[int | None], epsilon: list[float]) -> OfflineDataset:
     data = make_dataset(n_episodes=len(epsilon), length=LENGTH, terminate_every=10**6)
     success = np.zeros(len(data), np.float32)
     for e, first in enumerate(first_success):
@@ -57,3 +60,21 @@ def test_phase_means_are_z_scored_and_nan_for_an_empty_phase(phases: ModuleType)
 def test_a_dataset_without_success_infos_is_refused(phases: ModuleType) -> None:
     with pytest.raises(SystemExit, match="infos/success"):
         phases.phase_masks(make_dataset(), skip=0)
+
+
+def test_reward_to_go_discounts_within_each_episode(phases: ModuleType) -> None:
+    data = _dataset([None, None], [1.0, 1.0])
+    rewards = np.zeros(len(data))
+    rewards[LENGTH - 1] = 1.0  # the last step of episode 0
+    rewards[LENGTH] = 5.0  # the first step of episode 1: no part of episode 0's future
+    to_go = phases.reward_to_go(rewards, data, gamma=0.5)
+    assert to_go[LENGTH - 1] == 1.0 and to_go[LENGTH - 3] == pytest.approx(0.25) and to_go[LENGTH] == 5.0
+    assert to_go[LENGTH + 1 :].max() == 0.0
+
+
+def test_rollout_rows_report_each_episode_of_a_policy(phases: ModuleType) -> None:
+    actor = GaussianActor(39, 4, 8, 1, torch.Generator().manual_seed(0))
+    rows = phases.rollout_rows(actor, "button-press", episodes=2, seed=5)
+    assert len(rows) == 2 and all(row.startswith(f"| {i} | ") and row.count("|") == 7 for i, row in enumerate(rows))
+    start, end = rows[0].split(" | ")[2:4]
+    assert start != end  # an untrained actor's constant-ish action still moves the hand
