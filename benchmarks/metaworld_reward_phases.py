@@ -91,11 +91,11 @@ class StepRecorder(gym.Wrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        self.episodes: list[dict[str, list[Any]]] = []
+        self.episodes: list[dict[str, Any]] = []
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
-        self.episodes.append({"start": [obs], "obs": [], "actions": [], "infos": []})
+        self.episodes.append({"start": obs, "obs": [], "actions": [], "infos": []})
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
@@ -119,7 +119,7 @@ def rollout_rows(policy: Any, task_name: str, episodes: int, seed: int) -> list[
     for ep, (success, record) in enumerate(zip(result.successes, env.episodes, strict=True)):
         dist = [float(info.get("obj_to_target", np.nan)) for info in record["infos"]]
         size = float(np.abs(np.stack(record["actions"][-100:])).mean())
-        rows.append(f"| {ep} | {'yes' if success else 'no'} | {np.round(record['start'][0][:3], 2).tolist()} | "
+        rows.append(f"| {ep} | {'yes' if success else 'no'} | {np.round(record['start'][:3], 2).tolist()} | "
                     f"{np.round(record['obs'][-1][:3], 2).tolist()} | {dist[0]:.3f} -> {dist[-1]:.3f} | {size:.3f} |")
     return rows
 
@@ -134,7 +134,8 @@ def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
             fingerprint = relabel.get("dataset_fingerprint")
         elif relabel.get("dataset_fingerprint") != fingerprint:
             raise SystemExit(f"{path}: not a relabel of the dataset {paths[0]} relabels (its fingerprint differs)")
-        masks = phase_masks(data, skip)
+        if i == 0:  # every file relabels the same dataset (checked above), so the phases are the first file's
+            masks = phase_masks(data, skip)
         series = [("true reward", "-", data.infos["true_reward"])] if i == 0 and "true_reward" in data.infos else []
         series.append((path.parent.name, relabel.get("readout", "markovian"), data.rewards))
         for name, readout, rewards in series:
