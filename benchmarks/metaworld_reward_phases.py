@@ -11,16 +11,28 @@ It prints two tables, each phase's mean z-scored against all kept steps (an epis
 out, where the start windows of `last` and `window` carry offsets of their own), beside the true reward's: the
 per-step reward, and the discounted reward to go (`--gamma`, IQL's 0.99 by default; summed to the episode's end,
 so steps late in an episode, most of the success phase, have less of the future to collect). The first says
-which steps a reward pays, the second which states it values once what follows is counted.
+which steps a reward pays, the second which states it values once what follows is counted. A third splits each phase
+of the scripted episodes by the action a step holds (the scripted policy's, or the random one that replaced it): a
+reward that pays the random actions more than the scripted ones in the same phase steers an advantage-weighted
+actor away from the scripted policy.
 
 `--rollout CELL` (a pipeline cell folder with a finished `policy/`) rolls the cell's policy out for `--episodes`
 episodes through `rl.evaluate.evaluate_in_env` and prints, per episode, success, the end effector's start and final
 position, how far the object is from its target (`obj_to_target`) at the first and last step, and the mean
 absolute action over the last 100 steps (near 0: the policy stands still).
 
+`--critics CELL` reads the IQL critics of a cell's last checkpoint (`policy/checkpoints/latest`, which a run trained on
+this machine keeps; a policy run folder of `prefmoe policy train` works too) and prints, on the dataset the run
+trained on, what its actor was regressed toward: per phase V(s), the advantage A = min Q_target(s, a) - V(s) and
+the advantage weight exp(beta A) (clipped as in training); and by where the action came from (the scripted policy,
+a random action inside a scripted episode, a fully random episode), each source's share of the steps beside its
+share of the summed weight. Behaviour cloning weights every step 1, so a source whose weight share is below its step
+share is imitated less than behaviour cloning imitates it.
+
     .venv/bin/python benchmarks/metaworld_reward_phases.py docs/results/readout-cpu/cells/window-close--*/relabeled.hdf5
     .venv/bin/python benchmarks/metaworld_reward_phases.py \\
         --rollout docs/results/readout-cpu/cells/window-close--mr--s0--e3428e91f2
+    .venv/bin/python benchmarks/metaworld_reward_phases.py --critics docs/results/readout-cpu/cells/window-close--*
 """
 
 from __future__ import annotations
@@ -34,14 +46,22 @@ import numpy as np
 import torch
 
 from prefmoe.atomic import read_json
+from prefmoe.checkpoint import checkpoint_exists, load_checkpoint
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import get_task
+from prefmoe.rl.algorithm import make_algorithm
+from prefmoe.rl.config import IQLConfig
 from prefmoe.rl.evaluate import evaluate_in_env
-from prefmoe.rl.policy_run import load_policy
+from prefmoe.rl.iql import advantage_weights
+from prefmoe.rl.policy_run import CHECKPOINT, load_policy
+from prefmoe.rl.replay import observation_stats
 
 PHASES = ("approach", "success", "random", "noisy fail")
+SOURCES = ("scripted action", "random action, scripted episode", "random episode")
+SCRIPTED_PHASES = ("approach", "success", "noisy fail")
+"""The phases of scripted episodes, whose steps hold the scripted policy's action or a random one."""
 
 
 def phase_masks(data: OfflineDataset, skip: int) -> dict[str, np.ndarray]:
@@ -77,13 +97,29 @@ def reward_to_go(rewards: np.ndarray, data: OfflineDataset, gamma: float) -> np.
     return out
 
 
-def phase_means(values: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, float]:
-    """Each phase's mean value, z-scored against the steps of every phase together (nan for an empty phase)."""
+def zscored(values: np.ndarray, masks: dict[str, np.ndarray]) -> np.ndarray:
+    """`values` z-scored against the steps of every phase together."""
     kept = np.any(np.stack(list(masks.values())), axis=0)
     mu, sd = float(values[kept].mean()), float(values[kept].std())
     if sd == 0.0:
         raise SystemExit("the values are constant over the kept steps; no phase can be told from another")
-    return {name: float((values[m].mean() - mu) / sd) if m.any() else float("nan") for name, m in masks.items()}
+    return (values - mu) / sd
+
+
+def phase_means(values: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, float]:
+    """Each phase's mean value, z-scored against the steps of every phase together (nan for an empty phase)."""
+    z = zscored(values, masks)
+    return {name: float(z[m].mean()) if m.any() else float("nan") for name, m in masks.items()}
+
+
+def source_means(values: np.ndarray, masks: dict[str, np.ndarray],
+                 sources: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
+    """Per phase of the scripted episodes (SCRIPTED_PHASES), the z-scored mean value (as phase_means) of its steps
+    with the scripted policy's action and of those with a random one (nan where there are none)."""
+    z = zscored(values, masks)
+    scripted, random_action = sources[SOURCES[0]], sources[SOURCES[1]]
+    return {p: tuple(float(z[masks[p] & s].mean()) if (masks[p] & s).any() else float("nan")  # type: ignore[misc]
+                     for s in (scripted, random_action)) for p in SCRIPTED_PHASES}
 
 
 class StepRecorder(gym.Wrapper):
@@ -124,8 +160,72 @@ def rollout_rows(policy: Any, task_name: str, episodes: int, seed: int) -> list[
     return rows
 
 
+def action_sources(data: OfflineDataset) -> dict[str, np.ndarray]:
+    """(N,) boolean mask of each SOURCES entry: where a step's action came from (`infos/random_action`)."""
+    if "random_action" not in data.infos:
+        raise SystemExit(f"{data.source}: no 'infos/random_action' (not a MetaWorld dataset of the project's recipe)")
+    random_action = data.infos["random_action"] > 0.5
+    scripted = data.infos["epsilon"] < 1.0
+    return dict(zip(SOURCES, (scripted & ~random_action, scripted & random_action, ~scripted), strict=True))
+
+
+def critic_values(path: Path) -> tuple[OfflineDataset, dict[str, np.ndarray]]:
+    """The dataset an IQL run trained on and, per transition, the run's `v`, advantage `adv` and weight `w`.
+    `path`: a pipeline cell folder (its `policy/`) or a policy run folder (`prefmoe policy train --out`)."""
+    run_dir = path / "policy" if (path / "policy" / "config.json").exists() else path
+    checkpoint = run_dir / CHECKPOINT
+    if not checkpoint_exists(checkpoint):
+        raise SystemExit(f"{path}: no IQL checkpoint {checkpoint} (only a run trained on this machine keeps one)")
+    run = read_json(run_dir / "config.json")
+    config = IQLConfig.from_dict(run["config"])
+    data = load_dataset(run["dataset"])  # the file the run trained on (a relabel, or the source for `oracle`)
+    algo = make_algorithm(config, data.obs_dim, data.act_dim, torch.Generator(), torch.device("cpu"))
+    state, _ = load_checkpoint(checkpoint)
+    algo.load_state_dict(state["algo"])
+    mean, std = observation_stats(data, config.normalize_states)  # the normalization the run trained with
+    obs = torch.from_numpy(((data.observations - mean) / std).astype(np.float32))
+    obs_act = torch.cat([obs, torch.from_numpy(data.actions.astype(np.float32))], dim=1)
+    with torch.no_grad():
+        v = algo.value(obs)  # type: ignore[attr-defined]
+        adv = algo.q_target(obs_act).amin(0) - v  # type: ignore[attr-defined]
+        w = advantage_weights(adv, float(config.beta), config.max_weight)  # type: ignore[arg-type]
+    return data, {"v": v.numpy(), "adv": adv.numpy(), "w": w.numpy()}
+
+
+def critic_rows(cell: Path, skip: int) -> tuple[list[str], list[str]]:
+    """(a row per phase, a row per action source) of the cell's critics, each beginning with the cell's name."""
+    data, values = critic_values(cell)
+    v, adv, w = values["v"], values["adv"], values["w"]
+    total = float(w.sum())
+    phases, sources = [], []
+    for name, m in phase_masks(data, skip).items():
+        phases.append(f"| {cell.name} | {name} | {v[m].mean():.1f} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | "
+                      f"{m.mean():.3f} | {w[m].sum() / total:.3f} |")
+    for name, m in action_sources(data).items():
+        sources.append(f"| {cell.name} | {name} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | {m.mean():.3f} | "
+                       f"{w[m].sum() / total:.3f} |")
+    return phases, sources
+
+
+def _critic_tables(cells: list[Path], skip: int) -> None:
+    phases, sources = [], []
+    for cell in cells:
+        p, s = critic_rows(cell, skip)
+        phases += p
+        sources += s
+    print("\nIQL critics per phase (V and A in the run's scaled reward units)")
+    print("| cell | phase | V mean | A mean | weight mean | share of steps | share of weight |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(phases))
+    print("\nIQL advantage weights by the action's source (behaviour cloning: weight share = step share)")
+    print("| cell | source | A mean | weight mean | share of steps | share of weight |")
+    print("|---|---|---|---|---|---|")
+    print("\n".join(sources))
+
+
 def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
     rows: dict[str, list[str]] = {"per-step reward": [], f"discounted reward to go (gamma {gamma:g})": []}
+    by_source: list[str] = []
     fingerprint = None
     for i, path in enumerate(paths):
         data = load_dataset(path)
@@ -135,20 +235,29 @@ def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
         elif relabel.get("dataset_fingerprint") != fingerprint:
             raise SystemExit(f"{path}: not a relabel of the dataset {paths[0]} relabels (its fingerprint differs)")
         if i == 0:  # every file relabels the same dataset (checked above), so the phases are the first file's
-            masks = phase_masks(data, skip)
+            masks, sources = phase_masks(data, skip), action_sources(data)
         series = [("true reward", "-", data.infos["true_reward"])] if i == 0 and "true_reward" in data.infos else []
-        series.append((path.parent.name, relabel.get("readout", "markovian"), data.rewards))
+        label = path.parent.name if path.name == "relabeled.hdf5" else path.stem  # a cell's file: the cell's name
+        series.append((label, relabel.get("readout", "markovian"), data.rewards))
         for name, readout, rewards in series:
             values = np.asarray(rewards, np.float64)
             for table, v in zip(rows, (values, reward_to_go(values, data, gamma)), strict=True):
                 means = phase_means(v, masks)
                 rows[table].append(f"| {name} | {readout} | " + " | ".join(f"{means[p]:+.2f}" for p in PHASES) + " |")
+            pairs = source_means(values, masks, sources)
+            by_source.append(f"| {name} | {readout} | "
+                             + " | ".join(f"{pairs[p][0]:+.2f} / {pairs[p][1]:+.2f}" for p in SCRIPTED_PHASES) + " |")
     for table, lines in rows.items():
         print(f"\n{table}, phase means z-scored over the kept steps")
         print("| file | readout | " + " | ".join(PHASES) + " |")
         print("|---" * (len(PHASES) + 2) + "|")
         print("\n".join(lines))
     print(f"(steps per phase: {', '.join(f'{p} {int(m.sum())}' for p, m in masks.items())})")
+    print("\nper-step reward of the scripted policy's actions / of random actions, within each phase of the scripted "
+          "episodes (z-scored as above)")
+    print("| file | readout | " + " | ".join(SCRIPTED_PHASES) + " |")
+    print("|---" * (len(SCRIPTED_PHASES) + 2) + "|")
+    print("\n".join(by_source))
 
 
 def main() -> None:
@@ -158,14 +267,19 @@ def main() -> None:
     parser.add_argument("--gamma", type=float, default=0.99, help="discount of the reward to go (IQL's)")
     parser.add_argument("--rollout", action="append", default=[], type=Path, metavar="CELL",
                         help="a pipeline cell folder whose policy to roll out")
+    parser.add_argument("--critics", action="extend", nargs="+", default=[], type=Path, metavar="CELL",
+                        help="pipeline cell folders or policy run folders whose IQL critics to read (their last "
+                        "checkpoints)")
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=777, help="first reset seed of the rollouts")
     args = parser.parse_args()
-    if not args.files and not args.rollout:
-        parser.error("give relabeled files, --rollout CELL, or both")
+    if not args.files and not args.rollout and not args.critics:
+        parser.error("give relabeled files, --rollout CELL or --critics CELL")
     torch.set_num_threads(1)
     if args.files:
         _phase_tables(args.files, args.skip, args.gamma)
+    if args.critics:
+        _critic_tables(args.critics, args.skip)
     for cell in args.rollout:
         actor, _ = load_policy(cell / "policy")
         actor.eval()

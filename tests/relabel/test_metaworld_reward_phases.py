@@ -1,16 +1,25 @@
-"""benchmarks/metaworld_reward_phases.py: which steps of a MetaWorld dataset fall in which phase, the phases'
-z-scored means, the discounted reward to go, and a policy's rollout rows."""
+"""benchmarks/metaworld_reward_phases.py: which steps of a MetaWorld dataset fall in which phase and whose action
+each step holds, the phases' z-scored means, the discounted reward to go, a policy's rollout rows, and an IQL run's
+critics read back from its checkpoint."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 import pytest
 import torch
 
+from prefmoe.checkpoint import load_checkpoint
 from prefmoe.data.dataset import OfflineDataset
-from prefmoe.rl.networks import GaussianActor
+from prefmoe.data.hdf5 import save_hdf5
+from prefmoe.data.locate import load_dataset
+from prefmoe.envs.tasks import get_task
+from prefmoe.rl.config import IQLConfig
+from prefmoe.rl.networks import GaussianActor, ValueFunction
+from prefmoe.rl.policy_run import train_policy
 from tests.conftest import load_benchmark, make_dataset
 
 LENGTH = 20
@@ -78,3 +87,62 @@ def test_rollout_rows_report_each_episode_of_a_policy(phases: ModuleType) -> Non
     assert len(rows) == 2 and all(row.startswith(f"| {i} | ") and row.count("|") == 7 for i, row in enumerate(rows))
     start, end = rows[0].split(" | ")[2:4]
     assert start != end  # an untrained actor's constant-ish action still moves the hand
+
+
+def test_action_sources_split_every_step_by_where_its_action_came_from(phases: ModuleType) -> None:
+    data = _dataset([12, None, None], [0.0, 1.0, 0.5])
+    random_action = np.zeros(len(data), bool)
+    random_action[LENGTH : 2 * LENGTH] = True  # every step of the random episode
+    random_action[2 * LENGTH + 3 : 2 * LENGTH + 7] = True  # four steps of the scripted eps-0.5 episode
+    data.infos["random_action"] = random_action
+    sources = phases.action_sources(data)
+    assert [int(m.sum()) for m in sources.values()] == [LENGTH + LENGTH - 4, 4, LENGTH]
+    assert np.stack(list(sources.values())).sum(axis=0).tolist() == [1] * len(data)
+    assert sources["random action, scripted episode"][2 * LENGTH + 3 : 2 * LENGTH + 7].all()
+    del data.infos["random_action"]
+    with pytest.raises(SystemExit, match="infos/random_action"):
+        phases.action_sources(data)
+
+
+def test_critic_values_read_a_run_with_the_normalization_it_trained_with(phases: ModuleType, tmp_path: Path) -> None:
+    data = make_dataset(n_episodes=4, length=LENGTH, obs_dim=39, act_dim=4, terminate_every=10**6)
+    data.observations[:] += 3.0  # far from zero mean, so a missing normalization would show
+    path = save_hdf5(data, tmp_path / "data.hdf5")
+    config = IQLConfig(steps=400, batch_size=16, hidden_dim=16, eval_every=10**6, eval_episodes=1,
+                       final_eval_episodes=1, checkpoint_every=50, log_every=50, device="cpu", compile=False)
+    train_policy(load_dataset(path), tmp_path / "run", config, get_task("button-press"), progress=False,
+                 stop_after=60)
+    loaded, values = phases.critic_values(tmp_path / "run")
+    assert loaded.source == str(path) and values["v"].shape == (len(data),)
+    state, meta = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest")
+    assert meta["step"] == 50
+    algo = state["algo"]
+    # the run's own normalization, as the actor stores it
+    obs = (torch.from_numpy(data.observations) - algo["actor"]["obs_mean"]) / algo["actor"]["obs_std"]
+    value = ValueFunction(39, 16, config.n_hidden, torch.Generator())
+    value.load_state_dict(algo["value"])
+    with torch.no_grad():
+        expected_v = value(obs.float()).numpy()
+    np.testing.assert_allclose(values["v"], expected_v, rtol=1e-5, atol=1e-5)
+    w = values["w"]
+    assert np.all((w > 0) & (w <= config.max_weight))
+    beta = json.loads((tmp_path / "run" / "config.json").read_text())["config"]["beta"]  # the task's, resolved
+    np.testing.assert_allclose(w, np.minimum(np.exp(beta * values["adv"]), config.max_weight), rtol=1e-5)
+    with pytest.raises(SystemExit, match="no IQL checkpoint"):
+        phases.critic_values(tmp_path)
+
+
+def test_source_means_split_a_phase_by_the_action_a_step_holds(phases: ModuleType) -> None:
+    data = _dataset([10, None], [0.5, 1.0])  # a scripted episode succeeding at step 10, a random one
+    random_action = np.zeros(len(data), bool)
+    random_action[[2, 3, 12]] = True  # two approach steps and one success step took a random action
+    random_action[LENGTH:] = True
+    data.infos["random_action"] = random_action
+    masks, sources = phases.phase_masks(data, skip=0), phases.action_sources(data)
+    values = np.where(random_action, 1.0, 0.0)  # pays exactly the random actions
+    z = (values - values.mean()) / values.std()  # every step is kept (skip 0)
+    means = phases.source_means(values, masks, sources)
+    assert means["approach"] == pytest.approx((z[0], z[2]))
+    assert means["success"] == pytest.approx((z[10], z[12]))
+    assert means["approach"][1] > means["approach"][0]
+    assert np.isnan(means["noisy fail"][0]) and np.isnan(means["noisy fail"][1])  # no failing scripted episode
