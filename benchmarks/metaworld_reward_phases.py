@@ -21,13 +21,14 @@ episodes through `rl.evaluate.evaluate_in_env` and prints, per episode, success,
 position, how far the object is from its target (`obj_to_target`) at the first and last step, and the mean
 absolute action over the last 100 steps (near 0: the policy stands still).
 
-`--critics CELL` reads the IQL critics of a cell's last checkpoint (`policy/checkpoints/latest`, which a run trained on
-this machine keeps; a policy run folder of `prefmoe policy train` works too) and prints, on the dataset the run
-trained on, what its actor was regressed toward: per phase V(s), the advantage A = min Q_target(s, a) - V(s) and
-the advantage weight exp(beta A) (clipped as in training); and by where the action came from (the scripted policy,
-a random action inside a scripted episode, a fully random episode), each source's share of the steps beside its
-share of the summed weight. Behaviour cloning weights every step 1, so a source whose weight share is below its step
-share is imitated less than behaviour cloning imitates it.
+`--critics CELL` reads the IQL critics of a cell's last checkpoint (`policy/checkpoints/latest`, which a run trained
+on this machine keeps; a policy run folder of `prefmoe policy train` works too) and prints, on the dataset the run
+trained on (refused where its fingerprint is not the run's), what its actor was regressed toward: per phase V(s),
+the advantage A = min Q_target(s, a) - V(s) and the advantage weight exp(beta A) (clipped as in training); and by
+where the action came from (the scripted policy, a random action inside a scripted episode, a fully random episode),
+each source's share of the steps beside its share of the summed weight. Behaviour cloning weights every step 1, so a
+source whose weight share is below its step share is imitated less than behaviour cloning imitates it; the share of
+weights at the clip (`max_weight`) is printed beside.
 
     .venv/bin/python benchmarks/metaworld_reward_phases.py docs/results/readout-cpu/cells/window-close--*/relabeled.hdf5
     .venv/bin/python benchmarks/metaworld_reward_phases.py \\
@@ -54,9 +55,10 @@ from prefmoe.envs.tasks import get_task
 from prefmoe.rl.algorithm import make_algorithm
 from prefmoe.rl.config import IQLConfig
 from prefmoe.rl.evaluate import evaluate_in_env
-from prefmoe.rl.iql import advantage_weights
+from prefmoe.rl.iql import IQL, advantage_weights
 from prefmoe.rl.policy_run import CHECKPOINT, load_policy
-from prefmoe.rl.replay import observation_stats
+from prefmoe.rl.replay import TransitionBuffer, observation_stats
+from prefmoe.training.metrics import spearman
 
 PHASES = ("approach", "success", "random", "noisy fail")
 SOURCES = ("scripted action", "random action, scripted episode", "random episode")
@@ -178,49 +180,76 @@ def critic_values(path: Path) -> tuple[OfflineDataset, dict[str, np.ndarray]]:
         raise SystemExit(f"{path}: no IQL checkpoint {checkpoint} (only a run trained on this machine keeps one)")
     run = read_json(run_dir / "config.json")
     config = IQLConfig.from_dict(run["config"])
+    if config.algo != "iql":
+        raise SystemExit(f"{path}: a {config.algo} run, which has no critics")
     data = load_dataset(run["dataset"])  # the file the run trained on (a relabel, or the source for `oracle`)
+    if data.fingerprint() != run["dataset_fingerprint"]:
+        raise SystemExit(f"{run['dataset']}: not the data {run_dir} trained on (its fingerprint differs)")
     algo = make_algorithm(config, data.obs_dim, data.act_dim, torch.Generator(), torch.device("cpu"))
+    assert isinstance(algo, IQL)
     state, _ = load_checkpoint(checkpoint)
     algo.load_state_dict(state["algo"])
     mean, std = observation_stats(data, config.normalize_states)  # the normalization the run trained with
-    obs = torch.from_numpy(((data.observations - mean) / std).astype(np.float32))
-    obs_act = torch.cat([obs, torch.from_numpy(data.actions.astype(np.float32))], dim=1)
+    batch = TransitionBuffer.from_dataset(data, data.rewards, mean, std).all_rows()
     with torch.no_grad():
-        v = algo.value(obs)  # type: ignore[attr-defined]
-        adv = algo.q_target(obs_act).amin(0) - v  # type: ignore[attr-defined]
+        adv = algo.nets.advantages(batch)
         w = advantage_weights(adv, float(config.beta), config.max_weight)  # type: ignore[arg-type]
-    return data, {"v": v.numpy(), "adv": adv.numpy(), "w": w.numpy()}
+        v = algo.value(batch.obs)
+    return data, {"v": v.numpy(), "adv": adv.numpy(), "w": w.numpy(), "clipped": (w >= config.max_weight).numpy()}
 
 
-def critic_rows(cell: Path, skip: int) -> tuple[list[str], list[str]]:
-    """(a row per phase, a row per action source) of the cell's critics, each beginning with the cell's name."""
+def final_score(path: Path) -> float | None:
+    """The final evaluation score of the IQL run in `path` (a cell or a policy run folder), None if unfinished."""
+    run_dir = path / "policy" if (path / "policy" / "config.json").exists() else path
+    result = run_dir / "result.json"
+    return float(read_json(result)["score"]) if result.exists() else None
+
+
+def critic_rows(cell: Path, skip: int) -> tuple[list[str], list[str], float]:
+    """(a row per phase, a row per action source, the scripted actions' share of the weight) of the cell's critics,
+    each row beginning with the cell's name."""
     data, values = critic_values(cell)
-    v, adv, w = values["v"], values["adv"], values["w"]
+    v, adv, w, clipped = values["v"], values["adv"], values["w"], values["clipped"]
     total = float(w.sum())
     phases, sources = [], []
     for name, m in phase_masks(data, skip).items():
+        if not m.any():
+            phases.append(f"| {cell.name} | {name} | - | - | - | 0 | 0 |")
+            continue
         phases.append(f"| {cell.name} | {name} | {v[m].mean():.1f} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | "
                       f"{m.mean():.3f} | {w[m].sum() / total:.3f} |")
-    for name, m in action_sources(data).items():
-        sources.append(f"| {cell.name} | {name} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | {m.mean():.3f} | "
-                       f"{w[m].sum() / total:.3f} |")
-    return phases, sources
+    by_source = action_sources(data)
+    for name, m in by_source.items():
+        if not m.any():
+            sources.append(f"| {cell.name} | {name} | - | - | - | 0 | 0 |")
+            continue
+        sources.append(f"| {cell.name} | {name} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | {clipped[m].mean():.3f} "
+                       f"| {m.mean():.3f} | {w[m].sum() / total:.3f} |")
+    return phases, sources, float(w[by_source[SOURCES[0]]].sum() / total)
 
 
 def _critic_tables(cells: list[Path], skip: int) -> None:
-    phases, sources = [], []
+    phases, sources, pairs = [], [], []
     for cell in cells:
-        p, s = critic_rows(cell, skip)
+        p, s, share = critic_rows(cell, skip)
         phases += p
         sources += s
+        score = final_score(cell)
+        if score is not None:
+            pairs.append((share, score))
     print("\nIQL critics per phase (V and A in the run's scaled reward units)")
     print("| cell | phase | V mean | A mean | weight mean | share of steps | share of weight |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(phases))
     print("\nIQL advantage weights by the action's source (behaviour cloning: weight share = step share)")
-    print("| cell | source | A mean | weight mean | share of steps | share of weight |")
-    print("|---|---|---|---|---|---|")
+    print("| cell | source | A mean | weight mean | weights at the clip | share of steps | share of weight |")
+    print("|---|---|---|---|---|---|---|")
     print("\n".join(sources))
+    if len(pairs) >= 3:
+        share, score = np.array(pairs).T
+        rho = spearman(share, score)
+        print(f"\nSpearman of the scripted actions' weight share with the final score over the {len(pairs)} finished "
+              "runs: " + ("undefined (one side constant)" if rho is None else f"{rho:+.2f}"))
 
 
 def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
@@ -235,7 +264,7 @@ def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
         elif relabel.get("dataset_fingerprint") != fingerprint:
             raise SystemExit(f"{path}: not a relabel of the dataset {paths[0]} relabels (its fingerprint differs)")
         if i == 0:  # every file relabels the same dataset (checked above), so the phases are the first file's
-            masks, sources = phase_masks(data, skip), action_sources(data)
+            first, masks, sources = data, phase_masks(data, skip), action_sources(data)
         series = [("true reward", "-", data.infos["true_reward"])] if i == 0 and "true_reward" in data.infos else []
         label = path.parent.name if path.name == "relabeled.hdf5" else path.stem  # a cell's file: the cell's name
         series.append((label, relabel.get("readout", "markovian"), data.rewards))
@@ -258,6 +287,20 @@ def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
     print("| file | readout | " + " | ".join(SCRIPTED_PHASES) + " |")
     print("|---" * (len(SCRIPTED_PHASES) + 2) + "|")
     print("\n".join(by_source))
+    print(action_size_line(first, sources))
+
+
+def action_size_line(data: OfflineDataset, sources: dict[str, np.ndarray]) -> str:
+    """Mean squared action norm per source, and the true reward's correlation with low energy (minus that norm):
+    where the scripted actions are the larger ones and the task pays effort, a crowd that prefers low energy ranks
+    the expert's steps below random play."""
+    energy = np.square(np.asarray(data.actions, np.float64)).sum(axis=1)
+    sizes = ", ".join(f"{name} {energy[m].mean():.2f}" for name, m in sources.items() if m.any())
+    line = f"(squared action norm: {sizes}"
+    true = data.infos.get("true_reward", None if "relabel" in data.metadata else data.rewards)  # a source: its own
+    if true is not None:
+        line += f"; correlation of the true reward with low energy {np.corrcoef(true, -energy)[0, 1]:+.2f}"
+    return line + ")"
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.locate import load_dataset
 from prefmoe.envs.tasks import get_task
 from prefmoe.rl.config import IQLConfig
-from prefmoe.rl.networks import GaussianActor, ValueFunction
+from prefmoe.rl.networks import GaussianActor, TwinQ, ValueFunction
 from prefmoe.rl.policy_run import train_policy
 from tests.conftest import load_benchmark, make_dataset
 
@@ -109,7 +109,8 @@ def test_critic_values_read_a_run_with_the_normalization_it_trained_with(phases:
     data.observations[:] += 3.0  # far from zero mean, so a missing normalization would show
     path = save_hdf5(data, tmp_path / "data.hdf5")
     config = IQLConfig(steps=400, batch_size=16, hidden_dim=16, eval_every=10**6, eval_episodes=1,
-                       final_eval_episodes=1, checkpoint_every=50, log_every=50, device="cpu", compile=False)
+                       final_eval_episodes=1, checkpoint_every=50, log_every=50, device="cpu", compile=False,
+                       max_weight=1.1, polyak=0.5)  # a low clip that some weights reach; a target that has moved
     train_policy(load_dataset(path), tmp_path / "run", config, get_task("button-press"), progress=False,
                  stop_after=60)
     loaded, values = phases.critic_values(tmp_path / "run")
@@ -117,19 +118,40 @@ def test_critic_values_read_a_run_with_the_normalization_it_trained_with(phases:
     state, meta = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest")
     assert meta["step"] == 50
     algo = state["algo"]
-    # the run's own normalization, as the actor stores it
-    obs = (torch.from_numpy(data.observations) - algo["actor"]["obs_mean"]) / algo["actor"]["obs_std"]
+    # recomputed from the checkpoint's tensors, with the run's own normalization as the actor stores it
+    obs = ((torch.from_numpy(data.observations) - algo["actor"]["obs_mean"]) / algo["actor"]["obs_std"]).float()
     value = ValueFunction(39, 16, config.n_hidden, torch.Generator())
     value.load_state_dict(algo["value"])
+    q, q_target = (TwinQ(39, 4, 16, config.n_hidden, torch.Generator()) for _ in range(2))
+    q.load_state_dict(algo["q"])
+    q_target.load_state_dict(algo["q_target"])
+    obs_act = torch.cat([obs, torch.from_numpy(data.actions)], dim=1)
     with torch.no_grad():
-        expected_v = value(obs.float()).numpy()
+        expected_v = value(obs).numpy()
+        expected_adv = q_target(obs_act).amin(0).numpy() - expected_v
+        online_adv = q(obs_act).amin(0).numpy() - expected_v
     np.testing.assert_allclose(values["v"], expected_v, rtol=1e-5, atol=1e-5)
-    w = values["w"]
-    assert np.all((w > 0) & (w <= config.max_weight))
+    np.testing.assert_allclose(values["adv"], expected_adv, rtol=1e-4, atol=1e-5)
+    assert np.abs(online_adv - expected_adv).max() > 1e-3  # the online critic would give other advantages
     beta = json.loads((tmp_path / "run" / "config.json").read_text())["config"]["beta"]  # the task's, resolved
-    np.testing.assert_allclose(w, np.minimum(np.exp(beta * values["adv"]), config.max_weight), rtol=1e-5)
+    np.testing.assert_allclose(values["w"], np.minimum(np.exp(beta * expected_adv), 1.1), rtol=1e-4)
+    assert 0 < values["clipped"].mean() < 1 and np.all(values["w"][values["clipped"]] == np.float32(1.1))
     with pytest.raises(SystemExit, match="no IQL checkpoint"):
         phases.critic_values(tmp_path)
+    save_hdf5(data.with_rewards(np.zeros(len(data))), path)  # the file the run names, rewritten
+    with pytest.raises(SystemExit, match="fingerprint differs"):
+        phases.critic_values(tmp_path / "run")
+
+
+def test_critic_values_refuse_a_run_without_critics(phases: ModuleType, tmp_path: Path) -> None:
+    data = make_dataset(n_episodes=2, length=LENGTH, obs_dim=39, act_dim=4, terminate_every=10**6)
+    path = save_hdf5(data, tmp_path / "data.hdf5")
+    config = IQLConfig(algo="bc", steps=400, batch_size=16, hidden_dim=16, eval_every=10**6, eval_episodes=1,
+                       final_eval_episodes=1, checkpoint_every=20, log_every=20, device="cpu", compile=False)
+    train_policy(load_dataset(path), tmp_path / "bc", config, get_task("button-press"), progress=False,
+                 stop_after=30)
+    with pytest.raises(SystemExit, match="a bc run, which has no critics"):
+        phases.critic_values(tmp_path / "bc")
 
 
 def test_source_means_split_a_phase_by_the_action_a_step_holds(phases: ModuleType) -> None:
@@ -146,3 +168,16 @@ def test_source_means_split_a_phase_by_the_action_a_step_holds(phases: ModuleTyp
     assert means["success"] == pytest.approx((z[10], z[12]))
     assert means["approach"][1] > means["approach"][0]
     assert np.isnan(means["noisy fail"][0]) and np.isnan(means["noisy fail"][1])  # no failing scripted episode
+
+
+def test_action_size_line_compares_the_sources_and_the_task_s_taste_for_effort(phases: ModuleType) -> None:
+    data = _dataset([None, None], [0.0, 1.0])  # a scripted episode (no random action in it), a random one
+    data.infos["random_action"] = np.repeat([False, True], LENGTH)
+    data.actions[:LENGTH] *= 2.0  # the scripted actions the larger ones
+    data.rewards[:] = np.square(data.actions).sum(axis=1)  # a source file: its rewards are the task's; effort pays
+    line = phases.action_size_line(data, phases.action_sources(data))
+    big, small = (float(np.square(data.actions[s]).sum(axis=1).mean()) for s in (slice(0, LENGTH), slice(LENGTH, None)))
+    assert f"scripted action {big:.2f}" in line and f"random episode {small:.2f}" in line and big > small
+    assert "with low energy -1.00" in line
+    data.metadata["relabel"] = {"readout": "last"}  # a relabel without infos/true_reward: no task reward to read
+    assert "correlation" not in phases.action_size_line(data, phases.action_sources(data))

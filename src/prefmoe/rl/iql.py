@@ -75,13 +75,19 @@ class IQLNetworks(nn.Module):
         self.discount, self.max_weight = c.discount, c.max_weight
         self.expectile, self.beta = c.expectile, c.beta  # (resolved from the task: prefmoe.rl.config.resolve_config)
 
+    def advantages(self, batch: Batch) -> torch.Tensor:
+        """(B,) A(s, a) = min_i Q_target_i(s, a) - V(s): the value's regression residual and the actor's advantage
+        (gradient flows into V only)."""
+        with torch.no_grad():
+            target_q = self.q_target(batch.obs_act).amin(0)  # (B,)
+        return target_q - self.value(batch.obs)
+
     def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         """(L_V + L_Q + L_pi, metrics (6,)) of a batch; the three losses touch disjoint parameters."""
         with torch.no_grad():
-            target_q = self.q_target(batch.obs_act).amin(0)  # (B,)
             next_v = self.value(batch.next_obs)  # (B,)
         # 1. value: expectile regression toward the target critic
-        adv = target_q - self.value(batch.obs)  # (B,)
+        adv = self.advantages(batch)  # (B,)
         v_loss = expectile_loss(adv, float(self.expectile))  # type: ignore[arg-type]
         # 2. twin Q: MSE toward the TD target, averaged over both members
         td_target = batch.rewards + self.discount * (1.0 - batch.dones) * next_v  # (B,)

@@ -68,6 +68,10 @@ class TransitionBuffer:
                            for g in generators])  # (S, B)
         return self._split(self.data.index_select(0, idx.view(-1)).view(*idx.shape, -1))  # (S, B, D)
 
+    def all_rows(self) -> Batch:
+        """Every transition in the dataset's order as one batch (to evaluate networks on the whole data)."""
+        return self._split(self.data)
+
     def _split(self, rows: torch.Tensor) -> Batch:
         o, a = self.obs_dim, self.act_dim
         return Batch(
