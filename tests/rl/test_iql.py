@@ -63,6 +63,26 @@ def test_update_returns_finite_metrics_and_twin_q_has_two_members() -> None:
     assert torch.isfinite(metrics).all()
 
 
+def test_advantages_use_the_target_critic_and_train_only_the_value() -> None:
+    algo, buffer, gen = _setup()
+    for step in range(20):  # move Q away from its target, so the two critics give different advantages
+        algo.update(buffer.sample(32, gen), step)
+    batch = buffer.all_rows()
+    algo.optimizer.zero_grad(set_to_none=True)  # the last update's gradients
+    adv = algo.nets.advantages(batch)
+    with torch.no_grad():
+        expected = algo.q_target(batch.obs_act).amin(0) - algo.value(batch.obs)
+        online = algo.q(batch.obs_act).amin(0) - algo.value(batch.obs)
+    torch.testing.assert_close(adv.detach(), expected)
+    assert (online - expected).abs().max() > 1e-4
+    adv.sum().backward()
+    assert all(p.grad is not None for p in algo.value.parameters())
+    assert all(p.grad is None for p in algo.q_target.parameters()) and all(p.grad is None for p in algo.q.parameters())
+    # the metrics of an update report the mean of these advantages
+    _, metrics = algo.nets(batch)
+    assert metrics[4].item() == pytest.approx(expected.mean().item(), rel=1e-5, abs=1e-6)
+
+
 def test_target_critic_moves_toward_q_by_polyak_rate() -> None:
     algo, buffer, gen = _setup()
     before = copy.deepcopy(algo.q_target.state_dict())

@@ -43,3 +43,15 @@ def test_normalized_observations_have_zero_mean_and_unit_scale() -> None:
     obs = buffer.data[:, : ds.obs_dim]
     assert obs.mean(0).abs().max().item() < 1e-4
     assert (obs.std(0) - 1).abs().max().item() < 0.01 + STD_EPS
+
+
+def test_all_rows_are_every_transition_in_the_dataset_s_order() -> None:
+    ds = make_dataset(n_episodes=3, length=10, terminate_every=2)
+    mean, std = observation_stats(ds, True)
+    batch = TransitionBuffer.from_dataset(ds, ds.rewards * 3, mean, std).all_rows()
+    assert batch.obs.shape == (len(ds), ds.obs_dim) and batch.dones.shape == (len(ds),)
+    np.testing.assert_allclose(batch.obs.numpy(), (ds.observations - mean) / std, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(batch.next_obs.numpy(), (ds.next_observations - mean) / std, rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(batch.actions.numpy(), ds.actions)
+    np.testing.assert_allclose(batch.rewards.numpy(), ds.rewards * 3, rtol=1e-6)
+    assert np.array_equal(batch.dones.numpy().astype(bool), ds.terminals)
