@@ -56,7 +56,7 @@ from prefmoe.rl.algorithm import make_algorithm
 from prefmoe.rl.config import IQLConfig
 from prefmoe.rl.evaluate import evaluate_in_env
 from prefmoe.rl.iql import IQL, advantage_weights
-from prefmoe.rl.policy_run import CHECKPOINT, load_policy
+from prefmoe.rl.policy_run import CHECKPOINT, RESULT, load_policy, read_run_config
 from prefmoe.rl.replay import TransitionBuffer, observation_stats
 from prefmoe.training.metrics import spearman
 
@@ -171,14 +171,20 @@ def action_sources(data: OfflineDataset) -> dict[str, np.ndarray]:
     return dict(zip(SOURCES, (scripted & ~random_action, scripted & random_action, ~scripted), strict=True))
 
 
+def policy_dir(path: Path) -> Path:
+    """The policy run folder of `path`: a pipeline cell folder's `policy/`, or `path` itself (`prefmoe policy train
+    --out`)."""
+    return path / "policy" if (path / "policy" / "config.json").exists() else path
+
+
 def critic_values(path: Path) -> tuple[OfflineDataset, dict[str, np.ndarray]]:
     """The dataset an IQL run trained on and, per transition, the run's `v`, advantage `adv` and weight `w`.
-    `path`: a pipeline cell folder (its `policy/`) or a policy run folder (`prefmoe policy train --out`)."""
-    run_dir = path / "policy" if (path / "policy" / "config.json").exists() else path
+    `path`: a cell or a policy run folder (policy_dir)."""
+    run_dir = policy_dir(path)
     checkpoint = run_dir / CHECKPOINT
     if not checkpoint_exists(checkpoint):
         raise SystemExit(f"{path}: no IQL checkpoint {checkpoint} (only a run trained on this machine keeps one)")
-    run = read_json(run_dir / "config.json")
+    run = read_run_config(run_dir)
     config = IQLConfig.from_dict(run["config"])
     if config.algo != "iql":
         raise SystemExit(f"{path}: a {config.algo} run, which has no critics")
@@ -200,8 +206,7 @@ def critic_values(path: Path) -> tuple[OfflineDataset, dict[str, np.ndarray]]:
 
 def final_score(path: Path) -> float | None:
     """The final evaluation score of the IQL run in `path` (a cell or a policy run folder), None if unfinished."""
-    run_dir = path / "policy" if (path / "policy" / "config.json").exists() else path
-    result = run_dir / "result.json"
+    result = policy_dir(path) / RESULT
     return float(read_json(result)["score"]) if result.exists() else None
 
 
