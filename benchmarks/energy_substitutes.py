@@ -34,6 +34,7 @@ import numpy as np
 
 from prefmoe.data.hdf5 import save_hdf5
 from prefmoe.data.locate import load_dataset
+from prefmoe.prefs.criteria import energy_criterion
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the benchmarks folder, for a sibling script
 from reward_criteria_weights import fit, zscore  # noqa: E402
@@ -50,11 +51,11 @@ def substitutes(learned: np.ndarray, true: np.ndarray, actions: np.ndarray, dose
                 seed: int) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """The reward series of the module docstring and the fit behind them (`dose`, the true and low-energy
     coefficients, the action part's standard deviation)."""
-    energy = np.square(np.asarray(actions, np.float64)).sum(axis=1)
+    energy = energy_criterion(actions)
     for name, x in (("learned reward", learned), ("true reward", true), ("squared action norm", energy)):
         if np.ptp(x) == 0:
             raise SystemExit(f"the {name} is constant; it has no standard units")
-    r, t, low_energy = zscore(np.asarray(learned, np.float64)), zscore(np.asarray(true, np.float64)), zscore(-energy)
+    r, t, low_energy = zscore(np.asarray(learned, np.float64)), zscore(np.asarray(true, np.float64)), zscore(energy)
     (true_coef, energy_coef), _ = fit(r, np.c_[t, low_energy])  # standardized partial coefficients
     features = action_features(actions)
     action_coef, _ = fit(r, np.c_[t, features])

@@ -52,6 +52,7 @@ from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import get_task
+from prefmoe.prefs.criteria import energy_criterion
 from prefmoe.rl.algorithm import make_algorithm
 from prefmoe.rl.config import IQLConfig
 from prefmoe.rl.evaluate import evaluate_in_env
@@ -108,17 +109,15 @@ def zscored(values: np.ndarray, masks: dict[str, np.ndarray]) -> np.ndarray:
     return (values - mu) / sd
 
 
-def phase_means(values: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, float]:
-    """Each phase's mean value, z-scored against the steps of every phase together (nan for an empty phase)."""
-    z = zscored(values, masks)
+def phase_means(z: np.ndarray, masks: dict[str, np.ndarray]) -> dict[str, float]:
+    """Each phase's mean of `z` (values z-scored by `zscored`), nan for an empty phase."""
     return {name: float(z[m].mean()) if m.any() else float("nan") for name, m in masks.items()}
 
 
-def source_means(values: np.ndarray, masks: dict[str, np.ndarray],
+def source_means(z: np.ndarray, masks: dict[str, np.ndarray],
                  sources: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
-    """Per phase of the scripted episodes (SCRIPTED_PHASES), the z-scored mean value (as phase_means) of its steps
-    with the scripted policy's action and of those with a random one (nan where there are none)."""
-    z = zscored(values, masks)
+    """Per phase of the scripted episodes (SCRIPTED_PHASES), the mean of `z` (values z-scored by `zscored`) over
+    its steps with the scripted policy's action and over those with a random one (nan where there are none)."""
     scripted, random_action = sources[SOURCES[0]], sources[SOURCES[1]]
     return {p: tuple(float(z[masks[p] & s].mean()) if (masks[p] & s).any() else float("nan")  # type: ignore[misc]
                      for s in (scripted, random_action)) for p in SCRIPTED_PHASES}
@@ -210,27 +209,28 @@ def final_score(path: Path) -> float | None:
     return float(read_json(result)["score"]) if result.exists() else None
 
 
+def _share_rows(cell: Path, masks: dict[str, np.ndarray], columns: list[tuple[np.ndarray, str]],
+                w: np.ndarray) -> list[str]:
+    """A row per mask: the cell, the mask's name, each column's mean over the mask (formatted by its spec), the
+    mask's share of the steps and its share of the summed weight `w` ("-" and 0 for an empty mask)."""
+    total = float(w.sum())
+    rows = []
+    for name, m in masks.items():
+        cells = [format(float(x[m].mean()), spec) for x, spec in columns] if m.any() else ["-"] * len(columns)
+        shares = f"{m.mean():.3f} | {w[m].sum() / total:.3f}" if m.any() else "0 | 0"
+        rows.append(f"| {cell.name} | {name} | " + " | ".join(cells) + f" | {shares} |")
+    return rows
+
+
 def critic_rows(cell: Path, skip: int) -> tuple[list[str], list[str], float]:
     """(a row per phase, a row per action source, the scripted actions' share of the weight) of the cell's critics,
     each row beginning with the cell's name."""
     data, values = critic_values(cell)
     v, adv, w, clipped = values["v"], values["adv"], values["w"], values["clipped"]
-    total = float(w.sum())
-    phases, sources = [], []
-    for name, m in phase_masks(data, skip).items():
-        if not m.any():
-            phases.append(f"| {cell.name} | {name} | - | - | - | 0 | 0 |")
-            continue
-        phases.append(f"| {cell.name} | {name} | {v[m].mean():.1f} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | "
-                      f"{m.mean():.3f} | {w[m].sum() / total:.3f} |")
     by_source = action_sources(data)
-    for name, m in by_source.items():
-        if not m.any():
-            sources.append(f"| {cell.name} | {name} | - | - | - | 0 | 0 |")
-            continue
-        sources.append(f"| {cell.name} | {name} | {adv[m].mean():+.3f} | {w[m].mean():.2f} | {clipped[m].mean():.3f} "
-                       f"| {m.mean():.3f} | {w[m].sum() / total:.3f} |")
-    return phases, sources, float(w[by_source[SOURCES[0]]].sum() / total)
+    phases = _share_rows(cell, phase_masks(data, skip), [(v, ".1f"), (adv, "+.3f"), (w, ".2f")], w)
+    sources = _share_rows(cell, by_source, [(adv, "+.3f"), (w, ".2f"), (clipped, ".3f")], w)
+    return phases, sources, float(w[by_source[SOURCES[0]]].sum() / w.sum())
 
 
 def _critic_tables(cells: list[Path], skip: int) -> None:
@@ -275,10 +275,11 @@ def _phase_tables(paths: list[Path], skip: int, gamma: float) -> None:
         series.append((label, relabel.get("readout", "markovian"), data.rewards))
         for name, readout, rewards in series:
             values = np.asarray(rewards, np.float64)
-            for table, v in zip(rows, (values, reward_to_go(values, data, gamma)), strict=True):
+            z = zscored(values, masks)
+            for table, v in zip(rows, (z, zscored(reward_to_go(values, data, gamma), masks)), strict=True):
                 means = phase_means(v, masks)
                 rows[table].append(f"| {name} | {readout} | " + " | ".join(f"{means[p]:+.2f}" for p in PHASES) + " |")
-            pairs = source_means(values, masks, sources)
+            pairs = source_means(z, masks, sources)
             by_source.append(f"| {name} | {readout} | "
                              + " | ".join(f"{pairs[p][0]:+.2f} / {pairs[p][1]:+.2f}" for p in SCRIPTED_PHASES) + " |")
     for table, lines in rows.items():
@@ -299,12 +300,12 @@ def action_size_line(data: OfflineDataset, sources: dict[str, np.ndarray]) -> st
     """Mean squared action norm per source, and the true reward's correlation with low energy (minus that norm):
     where the scripted actions are the larger ones and the task pays effort, a crowd that prefers low energy ranks
     the expert's steps below random play."""
-    energy = np.square(np.asarray(data.actions, np.float64)).sum(axis=1)
-    sizes = ", ".join(f"{name} {energy[m].mean():.2f}" for name, m in sources.items() if m.any())
+    low_energy = energy_criterion(data.actions)
+    sizes = ", ".join(f"{name} {-low_energy[m].mean():.2f}" for name, m in sources.items() if m.any())
     line = f"(squared action norm: {sizes}"
     true = data.infos.get("true_reward", None if "relabel" in data.metadata else data.rewards)  # a source: its own
     if true is not None:
-        line += f"; correlation of the true reward with low energy {np.corrcoef(true, -energy)[0, 1]:+.2f}"
+        line += f"; correlation of the true reward with low energy {np.corrcoef(true, low_energy)[0, 1]:+.2f}"
     return line + ")"
 
 

@@ -57,13 +57,13 @@ def test_phase_means_are_z_scored_and_nan_for_an_empty_phase(phases: ModuleType)
     data = _dataset([10, None], [0.0, 1.0])  # no failing scripted episode
     masks = phases.phase_masks(data, skip=0)
     rewards = np.where(data.infos["success"] > 0, 1.0, 0.0)
-    means = phases.phase_means(rewards, masks)
+    means = phases.phase_means(phases.zscored(rewards, masks), masks)
     kept = rewards[np.any(np.stack(list(masks.values())), axis=0)]
     assert means["success"] == pytest.approx((1.0 - kept.mean()) / kept.std())
     assert means["approach"] == pytest.approx(means["random"]) and means["approach"] < 0
     assert np.isnan(means["noisy fail"])
     with pytest.raises(SystemExit, match="constant"):
-        phases.phase_means(np.ones(len(data)), masks)
+        phases.zscored(np.ones(len(data)), masks)
 
 
 def test_a_dataset_without_success_infos_is_refused(phases: ModuleType) -> None:
@@ -163,7 +163,7 @@ def test_source_means_split_a_phase_by_the_action_a_step_holds(phases: ModuleTyp
     masks, sources = phases.phase_masks(data, skip=0), phases.action_sources(data)
     values = np.where(random_action, 1.0, 0.0)  # pays exactly the random actions
     z = (values - values.mean()) / values.std()  # every step is kept (skip 0)
-    means = phases.source_means(values, masks, sources)
+    means = phases.source_means(phases.zscored(values, masks), masks, sources)
     assert means["approach"] == pytest.approx((z[0], z[2]))
     assert means["success"] == pytest.approx((z[10], z[12]))
     assert means["approach"][1] > means["approach"][0]

@@ -97,6 +97,11 @@ def locomotion_robot(dataset: OfflineDataset) -> Robot:
     )
 
 
+def energy_criterion(actions: np.ndarray) -> np.ndarray:
+    """The energy criterion of each step: minus its action's summed square (the last axis), in float64."""
+    return -np.square(np.asarray(actions, np.float64)).sum(axis=-1)
+
+
 def teacher_tie_threshold(domain: str, segment_len: int, per_step: float = 0.05) -> float:
     """Return difference at or below which the task-reward teacher says "equal".
 
@@ -125,7 +130,7 @@ def segment_criteria(dataset: OfflineDataset, starts: np.ndarray, segment_len: i
     idx = np.asarray(starts, dtype=np.int64)[:, None] + np.arange(segment_len)  # (B, T)
     act = dataset.actions[idx].astype(np.float64)  # (B, T, A)
     task = dataset.rewards[idx].astype(np.float64)  # (B, T)
-    energy = -(act**2).sum(axis=-1)  # (B, T)
+    energy = energy_criterion(act)  # (B, T)
     smooth = np.zeros_like(energy)
     smooth[:, 1:] = -np.linalg.norm(np.diff(act, axis=1), axis=-1)
     if domain == LOCOMOTION:
