@@ -5,10 +5,10 @@ posture, smoothness, forward progress, staying alive); a latent type weights som
 reward model that fits the crowd learns a mixture of them. This tiles every episode of the original dataset into
 50-step segments (an episode's first segment left out: the start windows of `last` and `window` carry offsets of
 their own, see `readout_start_offsets.py`), sums each relabeled file's rewards and the true reward over each
-segment, z-scores the sums, and regresses them on the z-scored criteria given (`--criteria`). It prints the
-standardized coefficients, R^2, and the ratio of each coefficient to the first criterion's. The criteria are
-correlated (on halfcheetah forward progress and energy -0.88 over these segments), so read the coefficients
-together, against the true reward's row.
+segment, z-scores the sums, and regresses them on the z-scored criteria (`--criteria`, default DEFAULT_CRITERIA of
+the dataset's domain). It prints the standardized coefficients, R^2, and the second criterion's coefficient over
+the first's. The criteria are correlated (on halfcheetah forward progress and energy -0.88 over these segments), so
+read the coefficients together, against the true reward's row.
 
 `--experts RUN` reads a mixture-of-experts reward model's run folder (PrefMoE and its variants; its checkpoint must
 be there) instead: it scores the same segments as whole windows, the quantity the preferences trained, and prints
@@ -19,6 +19,8 @@ mixes the experts with fixed weights, whatever they encode).
         docs/results/readout-cpu/cells/halfcheetah-medium-replay--*/relabeled.hdf5
     .venv/bin/python benchmarks/reward_criteria_weights.py --dataset ../shared/data/halfcheetah-medium-replay.hdf5 \\
         --experts docs/results/readout-cpu/rewards/halfcheetah-medium-replay--prefmoe--s0--*/reward
+    .venv/bin/python benchmarks/reward_criteria_weights.py --dataset ~/.cache/prefmoe/datasets/window-close--*.hdf5 \\
+        docs/results/readout-cpu/cells/window-close--*/relabeled.hdf5
 """
 
 from __future__ import annotations
@@ -31,9 +33,19 @@ import torch
 
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
+from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD
 from prefmoe.prefs.criteria import dataset_domain, segment_criteria
 from prefmoe.training.metrics import spearman
 from prefmoe.training.run import load_reward_model
+
+DEFAULT_CRITERIA: dict[str, tuple[str, ...]] = {
+    # locomotion: forward progress stands for the task (the task reward is forward progress plus alive minus control)
+    LOCOMOTION: ("forward", "energy", "posture", "smoothness"),
+    # MetaWorld: success is left out, its segment sums correlate +0.96 with the task reward's on window-close
+    METAWORLD: ("task", "energy", "time_to_success", "smoothness"),
+    ANTMAZE: ("task", "energy", "goal_progress", "path_efficiency", "smoothness"),
+}
+"""Per domain, the criteria regressed on where `--criteria` is not given, the first the ratio column's denominator."""
 
 
 def zscore(x: np.ndarray) -> np.ndarray:
@@ -77,16 +89,21 @@ def main() -> None:
     parser.add_argument("--experts", action="append", default=[], type=Path, metavar="RUN",
                         help="a mixture model's reward run folder: its mixture's and each expert's segment scores")
     parser.add_argument("--dataset", required=True, type=Path, help="the original dataset (its rewards are the task)")
-    parser.add_argument("--criteria", nargs="+", default=["forward", "energy", "posture", "smoothness"])
+    parser.add_argument("--criteria", nargs="+", default=None, help="the criteria to regress on, the first the "
+                        "ratio column's denominator (default: DEFAULT_CRITERIA of the dataset's domain); it takes "
+                        "every word after it, so give the files before it")
     parser.add_argument("--horizon", type=int, default=50, help="segment length (the cpu preset's: 50)")
     args = parser.parse_args()
     if not args.files and not args.experts:
-        parser.error("give relabeled files, --experts RUN, or both")
+        parser.error("give relabeled files (before --criteria, which takes every word after it), --experts RUN, "
+                     "or both")
     base = load_dataset(args.dataset)
     h = args.horizon
     starts = np.array([s + k * h for s, n in zip(base.episode_starts, base.episode_lengths, strict=True)
                        for k in range(1, n // h)], dtype=np.int64)
-    criteria = segment_criteria(base, starts, h, dataset_domain(base))
+    domain = dataset_domain(base)
+    criteria = segment_criteria(base, starts, h, domain)
+    args.criteria = args.criteria or list(DEFAULT_CRITERIA[domain])
     unknown = [c for c in args.criteria if c not in criteria.names]
     if unknown:
         parser.error(f"unknown criteria {unknown}; the dataset's are {list(criteria.names)}")
