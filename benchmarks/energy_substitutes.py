@@ -51,11 +51,11 @@ def substitutes(learned: np.ndarray, true: np.ndarray, actions: np.ndarray, dose
                 seed: int) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """The reward series of the module docstring and the fit behind them (`dose`, the true and low-energy
     coefficients, the action part's standard deviation)."""
-    energy = energy_criterion(actions)
-    for name, x in (("learned reward", learned), ("true reward", true), ("squared action norm", energy)):
+    criterion = energy_criterion(actions)  # minus the squared action norm: high where the action is small
+    for name, x in (("learned reward", learned), ("true reward", true), ("squared action norm", criterion)):
         if np.ptp(x) == 0:
             raise SystemExit(f"the {name} is constant; it has no standard units")
-    r, t, low_energy = zscore(np.asarray(learned, np.float64)), zscore(np.asarray(true, np.float64)), zscore(energy)
+    r, t, low_energy = zscore(np.asarray(learned, np.float64)), zscore(np.asarray(true, np.float64)), zscore(criterion)
     (true_coef, energy_coef), _ = fit(r, np.c_[t, low_energy])  # standardized partial coefficients
     features = action_features(actions)
     action_coef, _ = fit(r, np.c_[t, features])
