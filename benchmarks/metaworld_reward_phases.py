@@ -16,10 +16,10 @@ of the scripted episodes by the action a step holds (the scripted policy's, or t
 reward that pays the random actions more than the scripted ones in the same phase steers an advantage-weighted
 actor away from the scripted policy.
 
-`--rollout CELL` (a pipeline cell folder with a finished `policy/`) rolls the cell's policy out for `--episodes`
-episodes through `rl.evaluate.evaluate_in_env` and prints, per episode, success, the end effector's start and final
-position, how far the object is from its target (`obj_to_target`) at the first and last step, and the mean
-absolute action over the last 100 steps (near 0: the policy stands still).
+`--rollout CELL` (a pipeline cell folder with a finished `policy/`, or a policy run folder) rolls the policy out
+for `--episodes` episodes through `rl.evaluate.evaluate_in_env` and prints, per episode, success, the end
+effector's start and final position, how far the object is from its target (`obj_to_target`) at the first and last
+step, and the mean absolute action over the last 100 steps (near 0: the policy stands still).
 
 `--critics CELL` reads the IQL critics of a cell's last checkpoint (`policy/checkpoints/latest`, which a run trained
 on this machine keeps; a policy run folder of `prefmoe policy train` works too) and prints, on the dataset the run
@@ -52,6 +52,8 @@ from prefmoe.data.dataset import OfflineDataset
 from prefmoe.data.locate import load_dataset
 from prefmoe.envs.factory import make_env
 from prefmoe.envs.tasks import get_task
+from prefmoe.errors import PrefMoEError
+from prefmoe.experiments.run_kind import run_for
 from prefmoe.prefs.criteria import energy_criterion
 from prefmoe.rl.algorithm import make_algorithm
 from prefmoe.rl.config import IQLConfig
@@ -171,9 +173,12 @@ def action_sources(data: OfflineDataset) -> dict[str, np.ndarray]:
 
 
 def policy_dir(path: Path) -> Path:
-    """The policy run folder of `path`: a pipeline cell folder's `policy/`, or `path` itself (`prefmoe policy train
-    --out`)."""
-    return path / "policy" if (path / "policy" / "config.json").exists() else path
+    """The policy run `path` names (a pipeline cell folder's `policy/`, or a `prefmoe policy train --out` folder),
+    found as the CLI finds it (`experiments.run_kind.run_for`); any other folder exits with its one-line reason."""
+    try:
+        return run_for(path, "policy")
+    except PrefMoEError as err:
+        raise SystemExit(str(err)) from None
 
 
 def critic_values(path: Path) -> tuple[OfflineDataset, dict[str, np.ndarray]]:
@@ -330,13 +335,14 @@ def main() -> None:
     if args.critics:
         _critic_tables(args.critics, args.skip)
     for cell in args.rollout:
-        actor, _ = load_policy(cell / "policy")
+        run_dir = policy_dir(cell)
+        actor, _ = load_policy(run_dir)
         actor.eval()
         print(f"\n{cell.name}: {args.episodes} episodes of the final policy")
         print("| episode | success | hand at start | hand at end | obj_to_target first -> last | mean abs action, "
               "last 100 steps |")
         print("|---|---|---|---|---|---|")
-        print("\n".join(rollout_rows(actor, read_json(cell / "config.json")["task"], args.episodes, args.seed)))
+        print("\n".join(rollout_rows(actor, read_run_config(run_dir)["task"], args.episodes, args.seed)))
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ critics read back from its checkpoint."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from types import ModuleType
 
@@ -136,10 +137,13 @@ def test_critic_values_read_a_run_with_the_normalization_it_trained_with(phases:
     beta = json.loads((tmp_path / "run" / "config.json").read_text())["config"]["beta"]  # the task's, resolved
     np.testing.assert_allclose(values["w"], np.minimum(np.exp(beta * expected_adv), 1.1), rtol=1e-4)
     assert 0 < values["clipped"].mean() < 1 and np.all(values["w"][values["clipped"]] == np.float32(1.1))
-    with pytest.raises(SystemExit, match="no IQL checkpoint"):
-        phases.critic_values(tmp_path)
+    with pytest.raises(SystemExit, match="not a policy run"):
+        phases.critic_values(tmp_path)  # a folder that is no run
     save_hdf5(data.with_rewards(np.zeros(len(data))), path)  # the file the run names, rewritten
     with pytest.raises(SystemExit, match="fingerprint differs"):
+        phases.critic_values(tmp_path / "run")
+    shutil.rmtree(tmp_path / "run" / "checkpoints")  # a run whose checkpoint was not kept
+    with pytest.raises(SystemExit, match="no IQL checkpoint"):
         phases.critic_values(tmp_path / "run")
 
 
