@@ -120,15 +120,21 @@ def main() -> None:
     torch.set_num_threads(1)
     for run in args.experts:
         rows += expert_rows(run, base, starts, h)
-    print(f"{len(starts)} segments of {h} steps; corr({args.criteria[0]}, {args.criteria[1]}) = "
-          f"{np.corrcoef(features[:, 0], features[:, 1])[0, 1]:+.2f}")
+    ratio = len(args.criteria) >= 2  # the ratio column (and the correlation line) need a second criterion
+    summary = f"{len(starts)} segments of {h} steps"
+    if ratio:
+        summary += (f"; corr({args.criteria[0]}, {args.criteria[1]}) = "
+                    f"{np.corrcoef(features[:, 0], features[:, 1])[0, 1]:+.2f}")
+    print(summary)
+    ratio_head = f" {args.criteria[1]} / {args.criteria[0]} |" if ratio else ""
     print("| segment sums of | readout (or gate) | " + " | ".join(args.criteria)
-          + f" | R^2 | {args.criteria[1]} / {args.criteria[0]} | Spearman with the true reward |")
-    print("|---" * (len(args.criteria) + 5) + "|")
+          + f" | R^2 |{ratio_head} Spearman with the true reward |")
+    print("|---" * (len(args.criteria) + 4 + ratio) + "|")
     for name, readout, sums in rows:
         coef, r2 = fit(sums, features)
+        ratio_cell = f" {coef[1] / coef[0]:+.2f} |" if ratio else ""
         print(f"| {name} | {readout} | " + " | ".join(f"{c:+.2f}" for c in coef)
-              + f" | {r2:.2f} | {coef[1] / coef[0]:+.2f} | {spearman(sums, rows[0][2]):+.2f} |")
+              + f" | {r2:.2f} |{ratio_cell} {spearman(sums, rows[0][2]):+.2f} |")
 
 
 if __name__ == "__main__":

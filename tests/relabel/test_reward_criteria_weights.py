@@ -4,6 +4,7 @@ file list swallowed by --criteria gets."""
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -46,3 +47,28 @@ def test_files_swallowed_by_criteria_get_a_hint(weights: ModuleType, monkeypatch
     with pytest.raises(SystemExit) as stop:
         weights.main()
     assert stop.value.code == 2 and "before --criteria" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("criteria", [["task"], ["task", "energy"]])
+def test_one_or_more_criteria_fit_a_relabeled_file(weights: ModuleType, button_press: Path, tmp_path: Path,
+                                                   criteria: list[str], monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """A single criterion has no ratio column (it once crashed on `criteria[1]`); the true reward scaled by 3 fits
+    the task criterion with R^2 1 either way."""
+    from prefmoe.data.hdf5 import save_hdf5
+    from prefmoe.data.locate import load_dataset
+
+    base = load_dataset(button_press)
+    relabeled = base.with_rewards(3.0 * base.rewards,
+                                  {"relabel": {"dataset_fingerprint": base.fingerprint(), "readout": "last"}})
+    path = save_hdf5(relabeled, tmp_path / "cell" / "relabeled.hdf5")
+    monkeypatch.setattr(sys, "argv", ["reward_criteria_weights.py", str(path), "--dataset", str(button_press),
+                                      "--criteria", *criteria])
+    weights.main()
+    out = capsys.readouterr().out.splitlines()
+    header = next(line for line in out if line.startswith("| segment sums of"))
+    row = next(line for line in out if line.startswith("| cell |"))
+    assert ("energy / task" in header) == (len(criteria) == 2)
+    assert len(row.split("|")) == len(header.split("|"))
+    if len(criteria) == 1:
+        assert row.split("|")[3].strip() == "+1.00" and row.split("|")[4].strip() == "1.00"
