@@ -35,7 +35,7 @@ def test_relabel_writes_learned_rewards_true_rewards_and_provenance(trained, tmp
     assert main(["relabel", str(run), "--dataset", str(data), "--out", str(out), "--batch-size", "16",
                  "--device", "cpu", "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "relabeled by prefmoe (window 8, exact)" in printed and "Spearman per step" in printed
+    assert "relabeled by prefmoe (window 8, readout window)" in printed and "Spearman per step" in printed
     src, rel = load_hdf5(data), load_hdf5(out)
     model, _ = load_reward_model(run)
     np.testing.assert_allclose(rel.rewards, relabel_rewards(model, src, 8), rtol=1e-5, atol=1e-6)
@@ -62,7 +62,7 @@ def test_relabel_with_stride_records_the_approximation_in_json(trained, tmp_path
     data, run = trained
     out = tmp_path / "strided.hdf5"
     assert main(["relabel", str(run), "--dataset", str(data), "--out", str(out), "--stride", "4", "--json",
-                 "--device", "cpu"]) == 0
+                 "--readout", "last", "--device", "cpu"]) == 0
     meta = json.loads(capsys.readouterr().out)
     assert meta["stride"] == 4 and meta["exact"] is False and meta["transitions_per_s"] > 0
     assert load_hdf5(out).metadata["relabel"]["stride"] == 4

@@ -99,8 +99,22 @@ def test_episode_includes_infos() -> None:
 
 
 def test_episode_out_of_range_names_the_source() -> None:
-    with pytest.raises(PrefMoEError, match="uneven.hdf5: episode 4 out of range"):
-        _uneven().episode(4)
+    for read in (OfflineDataset.episode, OfflineDataset.episode_dataset):
+        with pytest.raises(PrefMoEError, match="uneven.hdf5: episode 4 out of range"):
+            read(_uneven(), 4)
+
+
+def test_episode_dataset_is_that_episode_alone_with_its_infos_and_metadata() -> None:
+    ds = _walk(10, terminals=[2, 3, 6], reset_after=[6])  # episode 0 keeps terminals it runs on from
+    ds.infos["success"] = np.arange(10) >= 5
+    ds.metadata["task"] = "t"
+    one = ds.episode_dataset(0)
+    assert one.n_episodes == 1 and one.n_transitions == 7 and one.metadata == ds.metadata
+    np.testing.assert_array_equal(one.observations, ds.observations[:7])
+    np.testing.assert_array_equal(one.infos["success"], ds.infos["success"][:7])
+    np.testing.assert_array_equal(one.segment_starts(3), ds.segment_starts(3)[ds.segment_starts(3) < 7])
+    last = ds.episode_dataset(1)
+    np.testing.assert_array_equal(last.rewards, ds.rewards[7:])
 
 
 def test_segment_starts_never_cross_an_episode_end() -> None:

@@ -161,7 +161,9 @@ def test_the_run_summary_of_an_annotator_aware_model_shows_its_memberships():
 def test_a_cell_that_names_no_readout_takes_its_models_default_and_is_the_cell_that_names_it(monkeypatch):
     from prefmoe.experiments.spec import cell_id, make_cell
     from prefmoe.models.prefmmt import PrefMMT
+    from prefmoe.models.pt import PreferenceTransformer
 
+    monkeypatch.setattr(PrefMMT, "default_readout", "last")  # the default before the readout sweep chose one
     base = PipelineConfig(task="button-press", model="prefmmt", seed=0)
     last_id = cell_id(base)
     assert base.readout is None and base.relabel_readout == "last" and "readout" not in base.to_dict()
@@ -170,10 +172,12 @@ def test_a_cell_that_names_no_readout_takes_its_models_default_and_is_the_cell_t
     assert base.relabel_readout == "window" and base.to_dict()["readout"] == "window"
     assert cell_id(base) == cell_id(base.replace(readout="window")) != last_id  # the readout sweep's window cell
     assert cell_id(base.replace(readout="last")) == last_id  # an explicit `last` keeps the earlier id
-    assert base.replace(model="pt").relabel_readout == "last"  # the new model's default, not PrefMMT's
+    assert base.replace(model="pt").relabel_readout == PreferenceTransformer.default_readout  # not PrefMMT's
     assert base.replace(model="mr").relabel_readout == "last" and "readout" not in base.replace(model="mr").to_dict()
     spec_cell = make_cell({"task": "button-press", "model": "prefmmt", "seed": 0})
     assert spec_cell.cell_id == cell_id(base.replace(readout="window"))
+    monkeypatch.setattr(PreferenceTransformer, "default_readout", "window")
+    assert base.replace(model="pt").relabel_readout == "window"
     with pytest.raises(PrefMoEError, match="relabel_stride"):  # a stride needs `last`, the default included
         PipelineConfig(task="button-press", model="prefmmt", relabel_stride=10)
 
@@ -195,14 +199,17 @@ def test_a_cell_that_stops_at_the_reward_model_keeps_its_id_when_the_models_defa
 
 def test_every_committed_sweep_record_is_the_cell_its_id_names():
     """The sweeps' committed records (docs/results/*/results) are found again by a fresh clone only while their
-    configs still hash to their ids: a change to `to_dict` that moves an id would rerun finished cells."""
+    configs still hash to their ids: a change to `to_dict` that moves an id would rerun finished cells. A stored
+    config that leaves a later field out held its earlier value (`readout` absent: `last`, whatever a model's
+    default is now)."""
     from prefmoe.experiments.spec import cell_id
+    from prefmoe.experiments.sweep_data import with_later_fields
 
     records = sorted((Path(__file__).parents[2] / "docs" / "results").glob("*/results/*.json"))
     assert len(records) >= 100
     for path in records:
         record = json.loads(path.read_text())
-        config = PipelineConfig.from_dict(record["config"])
+        config = PipelineConfig.from_dict(with_later_fields(record["config"], PipelineConfig.later_fields))
         assert cell_id(config) == record["cell_id"] == path.stem, path
         assert config.to_dict() == record["config"], path  # what a resumed cell compares with its config.json
 
@@ -223,6 +230,7 @@ def test_a_cell_folder_without_a_readout_was_read_with_last_whatever_the_models_
     from prefmoe.models.prefmmt import PrefMMT
     from prefmoe.run_folder import setting_changes
 
+    monkeypatch.setattr(PrefMMT, "default_readout", "last")
     stored = PipelineConfig(task="button-press", model="prefmmt").to_dict()  # written while the default was last
     monkeypatch.setattr(PrefMMT, "default_readout", "window")
     now = PipelineConfig(task="button-press", model="prefmmt").to_dict()
@@ -253,7 +261,7 @@ def test_a_later_field_at_its_default_leaves_cell_ids_of_earlier_runs_unchanged(
 
 
 def test_the_pipeline_relabels_with_the_configured_stride(button_press, tmp_path):
-    result = run_pipeline(_config(button_press, model="pt", relabel_stride=20), tmp_path / "run",
+    result = run_pipeline(_config(button_press, model="pt", readout="last", relabel_stride=20), tmp_path / "run",
                           local_locator(tmp_path), log=lambda _m: None, progress=False)
     meta = load_dataset(tmp_path / "run" / "relabeled.hdf5").metadata["relabel"]
     assert meta["stride"] == 20 and meta["exact"] is False and result["config"]["relabel_stride"] == 20
@@ -270,7 +278,8 @@ def test_the_pipeline_relabels_with_the_configured_readout(button_press, tmp_pat
 def test_cells_differing_only_in_post_reward_fields_share_one_reward_model(button_press, tmp_path):
     from prefmoe.experiments.spec import reward_id
 
-    last, window = _config(button_press, model="pt"), _config(button_press, model="pt", readout="window")
+    last, window = _config(button_press, model="pt", readout="last"), _config(button_press, model="pt",
+                                                                              readout="window")
     assert reward_id(last) == reward_id(window)
     assert reward_id(last) != reward_id(last.replace(seed=1))
     shared, logs = tmp_path / "rewards" / reward_id(last), []

@@ -9,6 +9,7 @@ import pytest
 
 from prefmoe.errors import PrefMoEError
 from prefmoe.experiments.spec import load_spec, parse_assignment, parse_spec, resolve_cells, reward_id, spec_names
+from prefmoe.models.registry import default_readout
 
 
 def test_packaged_specs_are_table1_experts_noise_and_annotators():
@@ -219,7 +220,9 @@ def test_the_readout_and_stride_leave_the_ids_of_cells_that_read_no_window_uncha
     for model in ("mr", "rime", "oracle", "zero", "bc"):  # Markovian or no reward model: nothing to read out
         assert ids(model) == ids(model, readout="window") == ids(model, relabel_stride=50)
     for model in ("pt", "prefmoe"):
-        assert len({ids(model), ids(model, readout="window"), ids(model, relabel_stride=50)}) == 3
+        assert len({ids(model, readout="last"), ids(model, readout="window"),
+                    ids(model, readout="last", relabel_stride=50)}) == 3
+        assert ids(model) == ids(model, readout=default_readout(model))  # none named: the model's own
     table1 = resolve_cells(load_spec("table1"), {"preset": "cpu", "threads": 1, "device": "cpu",
                                                   "readout": "window"}, tasks=["button-press"], seeds=[0])
     readout = {c.cell_id for c in resolve_cells(load_spec("readout"), {"preset": "cpu", "threads": 1,

@@ -5,15 +5,19 @@ import pytest
 
 from prefmoe.errors import PrefMoEError
 from prefmoe.relabel.inspect_plot import episode_trace, plot_episode
-from prefmoe.relabel.relabel import relabel_rewards
+from prefmoe.relabel.relabel import READOUTS, relabel_rewards
 from tests.relabel.relabel_fixtures import H, tiny_model
 
 
-def test_trace_rewards_are_the_relabeled_ones_and_gates_are_distributions(data) -> None:
+@pytest.mark.parametrize("readout", [None, *READOUTS])
+def test_trace_rewards_are_the_relabeled_ones_and_gates_are_distributions(data, readout) -> None:
+    """Every readout (None: the model's default) traces the rewards `prefmoe relabel` writes for that episode."""
     net = tiny_model("prefmoe", data)
-    trace = episode_trace(net, data, 1, H, batch_size=4)
+    trace = episode_trace(net, data, 1, H, batch_size=4, readout=readout)
     sl = data.episode_slice(1)
-    np.testing.assert_allclose(trace.learned, relabel_rewards(net, data, H)[sl], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(trace.learned, relabel_rewards(net, data, H, readout=readout)[sl], rtol=1e-5,
+                               atol=1e-6)
+    assert trace.readout == (readout or type(net).default_readout)
     np.testing.assert_array_equal(trace.true, data.rewards[sl])
     assert trace.gates.shape == (sl.stop - sl.start, 3)
     np.testing.assert_allclose(trace.gates.sum(axis=1), 1.0, rtol=1e-5)

@@ -37,15 +37,16 @@ def _rollout(env: LearnedRewardWrapper, episodes: int, steps: int, seed: int = 0
     ), np.array(rows["r"], np.float32)
 
 
-@pytest.mark.parametrize("name", ["prefmoe", "mr"])
-def test_online_rewards_equal_relabeling_the_recorded_rollout(name: str) -> None:
+@pytest.mark.parametrize(("name", "readout"), [("prefmoe", None), ("prefmoe", "last"), ("prefmoe", "window"),
+                                               ("mr", None)])
+def test_online_rewards_equal_relabeling_the_recorded_rollout(name: str, readout: str | None) -> None:
     env = gym.make("Hopper-v5")
     torch.manual_seed(0)
     net = build_model(name, TINY, env.observation_space.shape[0], env.action_space.shape[0]).eval()
-    wrapped = LearnedRewardWrapper(env, net, H)
+    wrapped = LearnedRewardWrapper(env, net, H, readout=readout)
     ds, online = _rollout(wrapped, episodes=2, steps=15)
     assert ds.n_episodes == 2  # reset started a fresh window for the second episode
-    np.testing.assert_allclose(online, relabel_rewards(net, ds, H), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(online, relabel_rewards(net, ds, H, readout=readout), rtol=1e-5, atol=1e-6)
     assert not np.allclose(online, ds.rewards)  # the reward really was replaced
     env.close()
 
@@ -55,4 +56,13 @@ def test_wrapper_refuses_an_environment_of_other_dimensions() -> None:
     net = build_model("pt", TINY, 11, 3)
     with pytest.raises(PrefMoEError, match="observations"):
         LearnedRewardWrapper(env, net, H)
+    env.close()
+
+
+@pytest.mark.parametrize("readout", ["tiled", "covering", "window-full"])
+def test_a_readout_that_reads_later_steps_is_refused_online(readout: str) -> None:
+    env = gym.make("Hopper-v5")
+    net = build_model("prefmoe", TINY, env.observation_space.shape[0], env.action_space.shape[0])
+    with pytest.raises(PrefMoEError, match=f"readout '{readout}' reads steps after t"):
+        LearnedRewardWrapper(env, net, H, readout=readout)
     env.close()

@@ -84,7 +84,7 @@ def test_covering_readout_averages_every_covering_windows_output_at_that_positio
 def test_tiled_readout_reads_training_like_windows_and_the_remainder_from_the_last_full_window(data) -> None:
     net = tiny_model("prefmoe", data)
     got = relabel_rewards(net, data, H, readout="tiled")
-    np.testing.assert_array_equal(got, relabel_rewards(net, data, H, stride=H))
+    np.testing.assert_array_equal(got, relabel_rewards(net, data, H, stride=H, readout="last"))
     length = int(data.episode_lengths[0])
     assert length % H != 0  # the fixture's episodes leave a remainder
     with torch.no_grad():
@@ -140,6 +140,9 @@ def test_a_relabel_that_names_no_readout_reads_the_model_with_its_classs_default
     from prefmoe.models.pt import PreferenceTransformer
 
     net = tiny_model("pt", data)
+    assert relabel_dataset(net, {"model": "pt", "segment_len": H}, data).metadata["relabel"]["readout"] == \
+        PreferenceTransformer.default_readout
+    monkeypatch.setattr(PreferenceTransformer, "default_readout", "last")
     assert relabel_dataset(net, {"model": "pt", "segment_len": H}, data).metadata["relabel"]["readout"] == "last"
     monkeypatch.setattr(PreferenceTransformer, "default_readout", "window")
     out = relabel_dataset(net, {"model": "pt", "segment_len": H}, data)

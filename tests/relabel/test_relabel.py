@@ -13,20 +13,25 @@ from tests.relabel.relabel_fixtures import H, hand_window, tiny_model
 MODELS = ("mr", "pt", "prefmmt", "prefmoe")
 
 
-def _loop_rewards(net, ds, horizon: int) -> np.ndarray:
-    """The plain per-transition loop: each window built by hand, one forward each, reward at the last position."""
+def _loop_rewards(net, ds, horizon: int, readout: str = "last") -> np.ndarray:
+    """The plain per-transition loop: each window built by hand, one forward each; the reward at its last position
+    (`last`) or its score over its steps (`window`)."""
     out = np.empty(len(ds), dtype=np.float32)
     with torch.no_grad():
         for t in range(len(ds)):
-            out[t] = net(*hand_window(ds, t, horizon)).rewards[0, -1].item()
+            window = hand_window(ds, t, horizon)
+            o = net(*window)
+            out[t] = o.rewards[0, -1].item() if readout == "last" else o.score.item() / window[3].sum().item()
     return out
 
 
+@pytest.mark.parametrize("readout", ["last", "window"])
 @pytest.mark.parametrize("name", MODELS)
-def test_batched_relabel_equals_the_per_transition_loop(name: str, data) -> None:
+def test_batched_relabel_equals_the_per_transition_loop(name: str, readout: str, data) -> None:
     net = tiny_model(name, data)
-    batched = relabel_rewards(net, data, H, batch_size=7)
-    np.testing.assert_allclose(batched, _loop_rewards(net, data, H), rtol=1e-5, atol=1e-6)
+    batched = relabel_rewards(net, data, H, batch_size=7, readout=readout)
+    expected = _loop_rewards(net, data, 1 if net.markovian else H, "last" if net.markovian else readout)
+    np.testing.assert_allclose(batched, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_markovian_relabel_scores_each_transition_on_its_own(data) -> None:
@@ -44,14 +49,16 @@ def test_relabel_does_not_depend_on_the_batch_size(data) -> None:
 
 def test_stride_one_is_exact_and_stride_s_reads_the_last_s_outputs_of_each_window(data) -> None:
     net = tiny_model("prefmmt", data)
-    exact = relabel_rewards(net, data, H)
-    strided = relabel_rewards(net, data, H, stride=3)
+    exact = relabel_rewards(net, data, H, readout="last")
+    strided = relabel_rewards(net, data, H, stride=3, readout="last")
     # the window ending at a stride end gives that transition its exact reward
     ends, _ = stride_targets(data, 3)
     np.testing.assert_allclose(strided[ends], exact[ends], rtol=1e-5, atol=1e-6)
     assert not np.allclose(strided, exact)
     # every transition was written (no uninitialized values): relabel twice gives the same array
-    np.testing.assert_array_equal(strided, relabel_rewards(net, data, H, stride=3))
+    np.testing.assert_array_equal(strided, relabel_rewards(net, data, H, stride=3, readout="last"))
+    with pytest.raises(PrefMoEError, match="`last` readout only"):  # a stride names `last`, whatever the default
+        relabel_rewards(net, data, H, stride=3, readout="window")
 
 
 def test_stride_targets_cover_every_transition_once(data) -> None:
@@ -91,7 +98,7 @@ def test_relabel_dataset_keeps_true_rewards_and_records_provenance(data) -> None
     meta = out.metadata["relabel"]
     assert (meta["model"], meta["horizon"], meta["stride"], meta["run_dir"]) == ("prefmoe", H, 1, "runs/r")
     assert meta["dataset_fingerprint"] == data.fingerprint()
-    assert meta["readout"] == "last"
+    assert meta["readout"] == type(net).default_readout  # none named: the model's own
     assert set(meta["fidelity"]) == {"spearman_step", "spearman_return", "spearman_segment"}
     assert meta["checkpoint_sha256"] is None  # no checkpoint named: a model built here
     # relabeling a relabeled file keeps the original truth, not the first model's rewards

@@ -14,12 +14,14 @@ from tests.relabel.test_relabel import _loop_rewards
 CONFIG = {"model": "prefmoe-annotator", "segment_len": H, "obs_dim": 5, "act_dim": 2}
 
 
+@pytest.mark.parametrize("readout", ["last", "window"])
 @pytest.mark.parametrize("reward", ["population", "expert-1"])
-def test_batched_relabel_of_the_chosen_reward_equals_the_per_transition_loop(reward: str, data) -> None:
+def test_batched_relabel_of_the_chosen_reward_equals_the_per_transition_loop(reward: str, readout: str,
+                                                                            data) -> None:
     net = tiny_model("prefmoe-annotator", data)
     net.choose_reward(reward)
-    np.testing.assert_allclose(relabel_rewards(net, data, H, batch_size=7), _loop_rewards(net, data, H),
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(relabel_rewards(net, data, H, batch_size=7, readout=readout),
+                               _loop_rewards(net, data, H, readout), rtol=1e-5, atol=1e-6)
 
 
 def test_the_provenance_names_the_reward_relabeled_with_and_experts_differ(data) -> None:

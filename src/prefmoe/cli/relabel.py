@@ -50,13 +50,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _readout_defaults() -> str:
-    """The sequence models' default readouts in words: `last for every model`, or `pt last, prefmmt window, ...`."""
+    """The sequence models' default readouts in words: `window for every model`, or `window (pt: last)`: the most
+    common one, then the models that differ."""
+    from collections import Counter
+
     from prefmoe.models.registry import default_readouts
 
     defaults = default_readouts()
-    if len(set(defaults.values())) == 1:
-        return f"{next(iter(defaults.values()))} for every model"
-    return ", ".join(f"{name} {readout}" for name, readout in sorted(defaults.items()))
+    common = Counter(defaults.values()).most_common(1)[0][0]
+    others = sorted(f"{name}: {readout}" for name, readout in defaults.items() if readout != common)
+    return f"{common} ({', '.join(others)})" if others else f"{common} for every model"
 
 
 def _progress(total: int, quiet: bool) -> Any:
@@ -121,7 +124,7 @@ def run_relabel(args: argparse.Namespace) -> int:
         print(json_text({"out": str(path), **meta}), end="")
         return 0
     fid = meta["fidelity"]
-    how = "exact" if meta["readout"] in ("last", "markovian") else f"readout {meta['readout']}"
+    how = "per transition" if meta["readout"] == "markovian" else f"readout {meta['readout']}"
     if meta["stride"] > 1:
         how = f"stride {meta['stride']} (approximate)"
     which = f" ({meta['reward']} reward)" if "reward" in meta else ""

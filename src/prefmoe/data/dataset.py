@@ -173,12 +173,23 @@ class OfflineDataset:
             yield self.episode(i)
 
     def episode(self, i: int) -> dict[str, np.ndarray]:
-        if not 0 <= i < self.n_episodes:
-            raise PrefMoEError(f"{self.source}: episode {i} out of range (the dataset has {self.n_episodes})")
-        sl = self.episode_slice(i)
+        sl = self.episode_slice(self._episode_index(i))
         out = {name: getattr(self, name)[sl] for name in FIELDS}
         out.update({f"infos/{k}": v[sl] for k, v in self.infos.items()})
         return out
+
+    def episode_dataset(self, i: int) -> OfflineDataset:
+        """Episode `i` alone as a dataset (array views, the same metadata and source). Windows and segments never
+        cross an episode's end, so what a reward model reads on it is what it reads on that episode here."""
+        sl = self.episode_slice(self._episode_index(i))
+        return OfflineDataset(*(getattr(self, name)[sl] for name in FIELDS), {k: v[sl] for k, v in self.infos.items()},
+                              dict(self.metadata), self.source)
+
+    def _episode_index(self, i: int) -> int:
+        """`i`, unless no episode has that index (PrefMoEError naming the file and the count)."""
+        if not 0 <= i < self.n_episodes:
+            raise PrefMoEError(f"{self.source}: episode {i} out of range (the dataset has {self.n_episodes})")
+        return i
 
     # ----------------------------------------------------------------- segments
     def segment_starts(self, length: int) -> np.ndarray:

@@ -74,9 +74,12 @@ class RewardModel(nn.Module):
     """
 
     markovian: ClassVar[bool] = False  # True when r_t depends on (s_t, a_t) only (relabel per transition)
-    default_readout: ClassVar[str] = "last"
+    default_readout: ClassVar[str] = "window"
     """The relabel readout (prefmoe.relabel.relabel.READOUTS) this model's rewards are read with where a run names
-    none; chosen per model from the readout sweep (docs/results/readout-cpu/). A Markovian model has no readout."""
+    none. Set from the readout sweep (docs/results/readout-cpu/, its `## Readout choice`): `window` had the best
+    mean IQL score over the sequence models and tasks, so it is every sequence model's default but where a model's
+    own best beat it with a 95% interval above 0 (a subclass sets that one). Runs before 2026-12-25 read every model
+    with `last`; their records say so. A Markovian model has no readout."""
     uses_annotators: ClassVar[bool] = False
     """True when the likelihood of a label depends on its annotator: the run sizes `config.annotators` from the
     training pool and calls `fit_annotators` with its annotator ids."""

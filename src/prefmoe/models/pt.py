@@ -9,6 +9,8 @@ and therefore not used per step.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import torch
 from torch import nn
 
@@ -22,6 +24,10 @@ from prefmoe.models.router import masked_mean
 @register_model("pt")
 class PreferenceTransformer(RewardModel):
     """PT: GPT-2 over (s_1, a_1, ..., s_T, a_T), then the preference attention layer; score = masked mean z_t."""
+
+    default_readout: ClassVar[str] = "last"
+    """PT's own best readout, where every other sequence model takes `window`: over 9 matched (task, seed) runs of
+    the readout sweep it scored 16.0 points above `window` (95% interval +3.2 to +34.0; docs/results/readout-cpu/)."""
 
     def __init__(self, config: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__(config, obs_dim, act_dim)

@@ -1,7 +1,8 @@
 """Looking inside a reward model along one episode: learned vs true per-step reward, and PrefMoE's routing.
 
-The learned reward of step t is the relabeling one (the causal window ending at t, per-step output at its last
-position); the routing weights of step t are the gates g(sigma) of that same window.
+The learned reward of step t is the relabeling one, read out as `prefmoe relabel` reads it (`readout`, by default
+the model's own: prefmoe.relabel.relabel); the routing weights of step t are the gates g(sigma) of the causal
+window ending at t.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from prefmoe.atomic import atomic_path
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel
-from prefmoe.relabel.relabel import check_dims, true_rewards
+from prefmoe.relabel.relabel import model_readout, relabel_rewards, true_rewards
 from prefmoe.relabel.windows import iter_windows
 from prefmoe.training.metrics import spearman
 
@@ -28,28 +29,26 @@ class EpisodeTrace:
     learned: np.ndarray  # (T,) learned per-step reward
     true: np.ndarray | None  # (T,) the task's reward, None when the dataset has none
     gates: np.ndarray | None  # (T, K) routing weights of the window ending at each step (PrefMoE only)
+    readout: str = "last"  # how the learned rewards were read (prefmoe.relabel.relabel.READOUTS)
 
 
 @torch.inference_mode()
 def episode_trace(model: RewardModel, dataset: OfflineDataset, episode: int, horizon: int,
-                  batch_size: int = 256) -> EpisodeTrace:
-    """Learned rewards and per-window gates along `episode` of `dataset`."""
-    if not 0 <= episode < dataset.n_episodes:
-        raise PrefMoEError(f"{dataset.source}: episode {episode} out of range (the dataset has {dataset.n_episodes})")
-    check_dims(model, dataset)
-    model.eval()
-    device = next(model.parameters()).device
-    sl = dataset.episode_slice(episode)
-    targets = np.arange(sl.start, sl.stop)
-    learned, gates = [], []
-    for wb in iter_windows(dataset, 1 if model.markovian else horizon, batch_size=batch_size, targets=targets):
-        out = model(*wb.tensors(device))
-        learned.append(out.rewards[:, -1].float().cpu().numpy())
-        if out.gates is not None:
-            gates.append(out.gates.float().cpu().numpy())
-    truth = true_rewards(dataset)
-    return EpisodeTrace(episode, np.concatenate(learned), None if truth is None else truth[sl],
-                        np.concatenate(gates) if gates else None)
+                  batch_size: int = 256, readout: str | None = None) -> EpisodeTrace:
+    """Learned rewards (the relabel's, by `readout`; None: the model's `default_readout`) and per-window gates
+    along `episode` of `dataset`."""
+    one = dataset.episode_dataset(episode)
+    learned = relabel_rewards(model, one, horizon, batch_size=batch_size, readout=readout)
+    gates = []
+    for wb in iter_windows(one, 1 if model.markovian else horizon, batch_size=batch_size):
+        out = model(*wb.tensors(next(model.parameters()).device))
+        if out.gates is None:
+            break  # a model without a router
+        gates.append(out.gates.float().cpu().numpy())
+    truth = true_rewards(dataset)  # None only where the whole dataset's rewards are constant
+    return EpisodeTrace(episode, learned, None if truth is None else truth[dataset.episode_slice(episode)],
+                        np.concatenate(gates) if gates else None,
+                        "last" if model.markovian else model_readout(model, readout))
 
 
 def plot_episode(trace: EpisodeTrace, path: str | os.PathLike[str], title: str = "") -> Path:
@@ -69,7 +68,7 @@ def plot_episode(trace: EpisodeTrace, path: str | os.PathLike[str], title: str =
         lines += ax.plot(steps, trace.true, color="tab:gray", lw=1.2, label="true reward")
         ax.set_ylabel("true reward")
         ax = ax.twinx()
-    lines += ax.plot(steps, trace.learned, color="tab:blue", lw=1.2, label="learned reward")
+    lines += ax.plot(steps, trace.learned, color="tab:blue", lw=1.2, label=f"learned reward ({trace.readout})")
     ax.set_ylabel("learned reward")
     rho = None if trace.true is None else spearman(trace.learned, trace.true)
     if rho is not None:

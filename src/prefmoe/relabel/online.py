@@ -2,7 +2,9 @@
 
 The wrapper keeps the episode's last H transitions (s_t, a_t) and scores step t on the window ending at it, built
 exactly as offline relabeling builds it (windows.pad_window: left-padded, timesteps 1..n), so a policy trained
-online sees the rewards relabel_rewards would give the same transitions. reset() clears the window.
+online sees the rewards relabel_rewards would give the same transitions with the same readout. Only the readouts
+that read the window ending at t are causal (ONLINE_READOUTS: `last`, `window`); the others need later steps.
+reset() clears the window.
 """
 
 from __future__ import annotations
@@ -16,16 +18,21 @@ import torch
 
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel
+from prefmoe.relabel.relabel import model_readout
 from prefmoe.relabel.windows import pad_window
+
+ONLINE_READOUTS = ("last", "window")
+"""The relabel readouts an online reward can give: those that read only the window ending at the current step."""
 
 
 class LearnedRewardWrapper(gym.Wrapper):
     """Replace the environment's reward by `model`'s per-step reward; the true one goes to info['true_reward'].
 
     `horizon` is the model's window H (relabel.relabel_horizon of its run config); a Markovian model uses 1.
+    `readout` is one of ONLINE_READOUTS (None: the model's `default_readout`, which must be one of them).
     """
 
-    def __init__(self, env: gym.Env, model: RewardModel, horizon: int) -> None:
+    def __init__(self, env: gym.Env, model: RewardModel, horizon: int, readout: str | None = None) -> None:
         super().__init__(env)
         obs_shape = getattr(env.observation_space, "shape", None)
         act_shape = getattr(env.action_space, "shape", None)
@@ -37,6 +44,10 @@ class LearnedRewardWrapper(gym.Wrapper):
                                f"{model.act_dim} dims")
         if horizon < 1:
             raise PrefMoEError(f"reward window horizon must be positive, got {horizon}")
+        self.readout = "last" if model.markovian else model_readout(model, readout)
+        if self.readout not in ONLINE_READOUTS:
+            raise PrefMoEError(f"readout {self.readout!r} reads steps after t, which an online reward has not seen; "
+                               f"give readout= one of {', '.join(ONLINE_READOUTS)}")
         self.model = model.eval()
         self.horizon = 1 if model.markovian else int(horizon)
         self._device = next(model.parameters()).device
@@ -65,4 +76,6 @@ class LearnedRewardWrapper(gym.Wrapper):
     def _reward(self) -> float:
         window = pad_window(np.stack(self._obs), np.stack(self._act), self.horizon)
         tensors = [torch.from_numpy(a).to(self._device) for a in window]
+        if self.readout == "window":  # the window's score over its real steps, as relabel_rewards' `window`
+            return float(self.model(*tensors).score[0]) / len(self._obs)
         return float(self.model.last_step_rewards(*tensors)[0])
