@@ -35,6 +35,13 @@ def test_plot_with_gates_writes_a_png(data, tmp_path) -> None:
     assert png.stat().st_size > 1000
 
 
+def test_a_markovian_trace_reads_each_transition_whatever_the_readout(data) -> None:
+    net = tiny_model("mr", data)
+    trace = episode_trace(net, data, 1, H, readout="window")
+    assert trace.readout == "markovian" and trace.gates is None
+    np.testing.assert_allclose(trace.learned, relabel_rewards(net, data, H)[data.episode_slice(1)], rtol=1e-6)
+
+
 def test_episode_out_of_range_is_refused(data) -> None:
     with pytest.raises(PrefMoEError, match="out of range"):
         episode_trace(tiny_model("mr", data), data, data.n_episodes, H)

@@ -29,7 +29,7 @@ class EpisodeTrace:
     learned: np.ndarray  # (T,) learned per-step reward
     true: np.ndarray | None  # (T,) the task's reward, None when the dataset has none
     gates: np.ndarray | None  # (T, K) routing weights of the window ending at each step (PrefMoE only)
-    readout: str = "last"  # how the learned rewards were read (prefmoe.relabel.relabel.READOUTS)
+    readout: str = "last"  # how they were read (relabel.READOUTS; `markovian`: one transition each, as relabel says)
 
 
 @torch.inference_mode()
@@ -39,16 +39,16 @@ def episode_trace(model: RewardModel, dataset: OfflineDataset, episode: int, hor
     along `episode` of `dataset`."""
     one = dataset.episode_dataset(episode)
     learned = relabel_rewards(model, one, horizon, batch_size=batch_size, readout=readout)
-    gates = []
+    gates, device = [], next(model.parameters()).device
     for wb in iter_windows(one, 1 if model.markovian else horizon, batch_size=batch_size):
-        out = model(*wb.tensors(next(model.parameters()).device))
+        out = model(*wb.tensors(device))
         if out.gates is None:
             break  # a model without a router
         gates.append(out.gates.float().cpu().numpy())
     truth = true_rewards(dataset)  # None only where the whole dataset's rewards are constant
     return EpisodeTrace(episode, learned, None if truth is None else truth[dataset.episode_slice(episode)],
                         np.concatenate(gates) if gates else None,
-                        "last" if model.markovian else model_readout(model, readout))
+                        "markovian" if model.markovian else model_readout(model, readout))
 
 
 def plot_episode(trace: EpisodeTrace, path: str | os.PathLike[str], title: str = "") -> Path:

@@ -34,7 +34,7 @@ of its last S positions (S = H is `tiled`); its positions mix offsets, as `tiled
 Which readout a model is read with where none is named is its class's `default_readout` (RewardModel), set from
 what the readout sweep measured (docs/results/readout-cpu/, 2026-12-25: PT, PrefMMT and PrefMoE on button-press,
 window-close and halfcheetah-medium-replay, seeds 0-2, IQL at the cpu preset). `window` had the best mean score over
-the (task, model) pairs (43.8, `tiled` 38.8, `last` 30.1), so it is the default of every sequence model (PrefMMT,
+the (task, model) pairs (43.8, `tiled` 38.8, `last` 32.5), so it is the default of every sequence model (PrefMMT,
 PrefMoE and their variants, prefmoe-annotator) but PT, which keeps `last`: on its 9 matched runs `last` scored 16.0
 points above `window` (95% bootstrap interval +3.2 to +34.0). Runs made before then read every model with `last`;
 their records say which readout they used. `stride` > 1 approximates `last` and needs it named.
