@@ -3,8 +3,8 @@
 For one trained reward model and one dataset, relabels with stride 1 (exact) and each S given, and reports per
 stride: seconds and transitions/s, and the Spearman correlation of the rewards with the exact relabel and with the
 task's true reward, per step and per episode return. Writes OUT (JSON) and prints a Markdown table. The effect on a
-policy is measured separately by training IQL on `prefmoe relabel RUN --dataset D --stride S --out D2` (see
-docs/performance.md).
+policy is measured separately by training IQL on `prefmoe relabel RUN --dataset D --readout last --stride S --out
+D2` (see docs/performance.md; a stride approximates `last`, so it is named whatever the model's default readout).
 
     .venv/bin/python benchmarks/relabel_stride_check.py --run runs/demo-cpu/reward \\
         --dataset ~/.cache/prefmoe/datasets/button-press--f05c386d77--seed0--v0.1.0.hdf5 \\
@@ -33,7 +33,7 @@ def check(run: str, dataset_path: str, strides: list[int], threads: int) -> dict
     rows, exact = [], None
     for stride in [1, *[s for s in strides if s != 1]]:
         start = time.perf_counter()
-        learned = relabel_rewards(model, dataset, horizon, stride=stride)
+        learned = relabel_rewards(model, dataset, horizon, stride=stride, readout="last")  # strides approximate `last`
         seconds = time.perf_counter() - start
         if exact is None:
             exact = learned

@@ -1,8 +1,10 @@
 """Relabeling throughput: transitions per second of each reward model on random episodes (for `bench speed`).
 
 The models are untrained (speed does not depend on the weights) at a model preset's size, relabeling with the
-preset's window (max_timestep). FLOPs of one batch are counted with torch's FLOP counter, so the achieved model
-GFLOP/s can be set against the machine's matmul peak.
+preset's window (max_timestep) and each model's own readout unless one is named (`last` computes only the last
+position's output; `window` and the others run the whole window). FLOPs of one batch of the forward the readout
+runs are counted with torch's FLOP counter, so the achieved model GFLOP/s can be set against the machine's matmul
+peak.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.models.config import model_preset
 from prefmoe.models.registry import build_model
-from prefmoe.relabel.relabel import relabel_rewards
+from prefmoe.relabel.relabel import model_readout, relabel_rewards
 from prefmoe.relabel.windows import iter_windows
 
 SPEED_MODELS = ("mr", "pt", "prefmmt", "prefmoe")
@@ -37,12 +39,13 @@ def random_episodes(n_transitions: int, episode_length: int, obs_dim: int, act_d
     )
 
 
-def _flops_per_window(model: torch.nn.Module, dataset: OfflineDataset, horizon: int, batch: int, stride: int
+def _flops_per_window(model: torch.nn.Module, dataset: OfflineDataset, horizon: int, batch: int, last_only: bool
                       ) -> float:
+    """FLOPs per window of one batch: of `last_step_rewards` where `last_only`, else of the whole forward."""
     wb = next(iter_windows(dataset, horizon, batch_size=batch))
     counter = FlopCounterMode(display=False)
     with torch.inference_mode(), counter:
-        if stride == 1:
+        if last_only:
             model.last_step_rewards(*wb.tensors(next(model.parameters()).device))
         else:
             model(*wb.tensors(next(model.parameters()).device))
@@ -51,9 +54,13 @@ def _flops_per_window(model: torch.nn.Module, dataset: OfflineDataset, horizon: 
 
 def measure_relabel_speed(models: Sequence[str] = SPEED_MODELS, preset: str = "cpu", n_transitions: int = 20_000,
                           episode_length: int = 1000, obs_dim: int = 17, act_dim: int = 6, batch_size: int = 256,
-                          stride: int = 1, device: str = "cpu", seed: int = 0) -> dict[str, dict[str, Any]]:
-    """{model: {transitions_per_s, seconds, cpu_seconds, transitions, horizon, stride, batch_size, parameters,
-    gflops_per_s}}.
+                          stride: int = 1, device: str = "cpu", seed: int = 0, readout: str | None = None
+                          ) -> dict[str, dict[str, Any]]:
+    """{model: {transitions_per_s, seconds, cpu_seconds, transitions, horizon, stride, readout, batch_size,
+    parameters, gflops_per_s}}.
+
+    `readout` None reads each sequence model with its `default_readout`; `stride` > 1 times the `last`
+    approximation, so it reads with `last` (`markovian` for a Markovian model, which has no readout).
 
     Each model first relabels one batch untimed (allocator and kernel warm-up), then the whole dataset timed.
     transitions_per_s is wall-clock; cpu_seconds (this process's CPU time, all threads) tells a busy machine's
@@ -71,12 +78,14 @@ def measure_relabel_speed(models: Sequence[str] = SPEED_MODELS, preset: str = "c
         net.to(device).eval()
         window = 1 if net.markovian else horizon
         step_stride = 1 if net.markovian else stride
-        relabel_rewards(net, warm, horizon, batch_size=batch_size, stride=step_stride)
+        read = "last" if net.markovian or step_stride > 1 else model_readout(net, readout)
+        relabel_rewards(net, warm, horizon, batch_size=batch_size, stride=step_stride, readout=read)
         t0, c0 = time.perf_counter(), time.process_time()
-        relabel_rewards(net, dataset, horizon, batch_size=batch_size, stride=step_stride)
+        relabel_rewards(net, dataset, horizon, batch_size=batch_size, stride=step_stride, readout=read)
         seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
-        windows = n_transitions / step_stride
-        flops = _flops_per_window(net, dataset, window, batch_size * (horizon if net.markovian else 1), step_stride)
+        windows = n_transitions / (horizon if read == "tiled" else step_stride)
+        flops = _flops_per_window(net, dataset, window, batch_size * (horizon if net.markovian else 1),
+                                  last_only=read == "last" and step_stride == 1)
         results[name] = {
             "transitions_per_s": n_transitions / seconds,
             "seconds": seconds,
@@ -84,6 +93,7 @@ def measure_relabel_speed(models: Sequence[str] = SPEED_MODELS, preset: str = "c
             "transitions": n_transitions,
             "horizon": window,
             "stride": step_stride,
+            "readout": "markovian" if net.markovian else read,
             "batch_size": batch_size,
             "parameters": net.n_parameters(),
             "gflops_per_s": flops * windows / seconds / 1e9,
