@@ -20,7 +20,7 @@ test-all: install
 	$(PY) -m pytest -q -m ""
 
 # The main job on its embedded default: button-press, a simulated 10-annotator crowd, PrefMoE, the cpu preset
-# (about 15 minutes on 2 cores, plus building the button-press dataset on a fresh machine).
+# (about 30 minutes on 2 cores, plus building the button-press dataset on a fresh machine; README, "Presets").
 demo: install
 	$(VENV)/bin/prefmoe run --out runs/demo
 
