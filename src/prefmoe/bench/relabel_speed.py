@@ -20,7 +20,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.models.config import model_preset
 from prefmoe.models.registry import build_model
-from prefmoe.relabel.relabel import model_readout, relabel_rewards
+from prefmoe.relabel.relabel import model_readout, readout_name, relabel_rewards
 from prefmoe.relabel.windows import iter_windows
 
 SPEED_MODELS = ("mr", "pt", "prefmmt", "prefmoe")
@@ -93,7 +93,7 @@ def measure_relabel_speed(models: Sequence[str] = SPEED_MODELS, preset: str = "c
             "transitions": n_transitions,
             "horizon": window,
             "stride": step_stride,
-            "readout": "markovian" if net.markovian else read,
+            "readout": readout_name(net, read),
             "batch_size": batch_size,
             "parameters": net.n_parameters(),
             "gflops_per_s": flops * windows / seconds / 1e9,

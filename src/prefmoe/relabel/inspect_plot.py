@@ -18,7 +18,7 @@ from prefmoe.atomic import atomic_path
 from prefmoe.data.dataset import OfflineDataset
 from prefmoe.errors import PrefMoEError
 from prefmoe.models.base import RewardModel
-from prefmoe.relabel.relabel import model_readout, relabel_rewards, true_rewards
+from prefmoe.relabel.relabel import readout_name, relabel_rewards, true_rewards
 from prefmoe.relabel.windows import iter_windows
 from prefmoe.training.metrics import spearman
 
@@ -47,8 +47,7 @@ def episode_trace(model: RewardModel, dataset: OfflineDataset, episode: int, hor
         gates.append(out.gates.float().cpu().numpy())
     truth = true_rewards(dataset)  # None only where the whole dataset's rewards are constant
     return EpisodeTrace(episode, learned, None if truth is None else truth[dataset.episode_slice(episode)],
-                        np.concatenate(gates) if gates else None,
-                        "markovian" if model.markovian else model_readout(model, readout))
+                        np.concatenate(gates) if gates else None, readout_name(model, readout))
 
 
 def plot_episode(trace: EpisodeTrace, path: str | os.PathLike[str], title: str = "") -> Path:

@@ -84,6 +84,12 @@ def model_readout(model: RewardModel, readout: str | None) -> str:
     return type(model).default_readout if readout is None else readout
 
 
+def readout_name(model: RewardModel, readout: str | None) -> str:
+    """How a relabel of `model` reads its rewards, by the name its provenance records: `markovian` for a Markovian
+    model (one transition each, whatever `readout` says), else `model_readout`."""
+    return "markovian" if model.markovian else model_readout(model, readout)
+
+
 def check_dims(model: RewardModel, dataset: OfflineDataset) -> None:
     """Raise unless the dataset's observations and actions have the sizes the model was built for."""
     if model.obs_dim != dataset.obs_dim or model.act_dim != dataset.act_dim:
@@ -260,7 +266,7 @@ def relabel_dataset(model: RewardModel, config: dict[str, Any], dataset: Offline
         "checkpoint_sha256": checkpoint_sha256,
         "horizon": 1 if model.markovian else horizon,
         "stride": 1 if model.markovian else stride,
-        "readout": "markovian" if model.markovian else readout,
+        "readout": readout_name(model, readout),
         "exact": model.markovian or (stride == 1 and readout not in ("tiled", "window-full")),
         "dataset": str(dataset.source),
         "dataset_fingerprint": dataset.fingerprint(),
