@@ -8,11 +8,8 @@ from typing import Any
 import numpy as np
 
 from prefmoe.experiments.report_tables import MainTable
-from prefmoe.experiments.statistics import trend
+from prefmoe.experiments.statistics import MIN_PAIRS_FOR_CI, trend
 from prefmoe.experiments.sweep_data import PLOTTED_FIELDS, SHORT_NAMES, SweepData, fmt_value, is_reference, model_rank
-
-MIN_PAIRS_FOR_CI = 5
-"""Below this many matched runs the findings call the bootstrap interval uninformative."""
 
 
 def findings(data: SweepData, table: MainTable, paired: list[dict[str, Any]]) -> list[str]:

@@ -1,15 +1,19 @@
-"""The paper's published Table 1 (mean, std over five seeds), as a reference column for reports.
+"""The paper's published numbers, as references for reports: Table 1 (mean, std over five seeds) and the claims of
+its ablations (the K ablation, noise retention, the annotator-pool curve).
 
-Transcribed from the LaTeX source of the PrefMoE paper (Table `tab:table1_prefmoe`). Those runs used D4RL v2
-datasets, MetaWorld v2 environments and Uni-RLHF human labels; this package's runs use locally built datasets
-and a simulated crowd, so the numbers are a reference point, not a target a run here should match.
+Transcribed from the LaTeX source of the PrefMoE paper (Table `tab:table1_prefmoe` and the ablation section).
+Those runs used D4RL v2 datasets, MetaWorld v2 environments and Uni-RLHF human labels; this package's runs use
+locally built datasets and a simulated crowd, so the numbers are a reference point, not a target a run here should
+match.
 """
 
 from __future__ import annotations
 
-PUBLISHED_CAVEAT = ("Published numbers are the paper's Table 1: D4RL v2 datasets, MetaWorld v2 and Uni-RLHF human "
-                    "labels. Runs here use locally built datasets and a simulated crowd, so the two are not "
-                    "directly comparable.")
+from dataclasses import dataclass
+
+PUBLISHED_CAVEAT = ("Published numbers are the paper's (Table 1 and its ablations, five seeds): D4RL v2 datasets, "
+                    "MetaWorld v2 and Uni-RLHF human labels. Runs here use locally built datasets and a simulated "
+                    "crowd, so the two are not directly comparable.")
 
 # task -> model -> (mean, std); model names are this package's registry names.
 PUBLISHED_TABLE1: dict[str, dict[str, tuple[float, float]]] = {
@@ -44,3 +48,52 @@ PUBLISHED_AVERAGES: dict[str, dict[str, tuple[float, float]]] = {
 def published(task: str, model: str) -> tuple[float, float] | None:
     """(mean, std) the paper printed for this task and model, or None where it printed none."""
     return PUBLISHED_TABLE1.get(task, {}).get(model)
+
+
+@dataclass(frozen=True)
+class PublishedClaim:
+    """One ablation claim of the paper: a statistic of the D4RL Gym-average policy score over the values of one
+    setting, for one model (two for a gap between models). `claims` computes the statistic from a sweep."""
+
+    name: str
+    """The claim in a few words, as reports state it."""
+    setting: str
+    """The ablated field (`experts`, `flip_rate`, `subsample`)."""
+    statistic: str
+    """`difference` (the score at values[1] minus at values[0]), `retention` (at values[1] over at values[0]),
+    `retention_gap` (the first model's retention minus the second's) or `slope` (the least-squares change per
+    `step` of the setting over every value in `values`)."""
+    models: tuple[str, ...]
+    values: tuple[float, ...]
+    paper: float | None
+    """The paper's number; None where it states only a direction (`direction`)."""
+    direction: int
+    """The sign the paper claims against the statistic's null (0 for a difference or a slope, 1 for a retention):
+    +1 above, -1 below, 0 no change."""
+    step: float = 1.0
+
+
+FLIPS = (0.0, 0.1, 0.2, 0.3)
+PUBLISHED_CLAIMS: tuple[PublishedClaim, ...] = (
+    PublishedClaim("K = 2 minus K = 1", "experts", "difference", ("prefmoe",), (1, 2), 4.2, +1),
+    PublishedClaim("K = 4 minus K = 2", "experts", "difference", ("prefmoe",), (2, 4), 2.7, +1),
+    PublishedClaim("K = 4 minus K = 1", "experts", "difference", ("prefmoe",), (1, 4), 6.9, +1),
+    PublishedClaim("PrefMoE retention at flip +0.3", "flip_rate", "retention", ("prefmoe",), (0.0, 0.3), 0.88, -1),
+    PublishedClaim("PrefMMT retention at flip +0.3", "flip_rate", "retention", ("prefmmt",), (0.0, 0.3), 0.74, -1),
+    PublishedClaim("PrefMoE minus PrefMMT retention at flip +0.3", "flip_rate", "retention_gap",
+                   ("prefmoe", "prefmmt"), (0.0, 0.3), 0.88 - 0.74, +1),
+    PublishedClaim("PrefMoE change per +0.1 flip", "flip_rate", "slope", ("prefmoe",), FLIPS, -3.4, -1, 0.1),
+    PublishedClaim("PrefMMT change per +0.1 flip", "flip_rate", "slope", ("prefmmt",), FLIPS, -6.8, -1, 0.1),
+    PublishedClaim("RIME-offline change per +0.1 flip", "flip_rate", "slope", ("rime",), FLIPS, -2.5, -1, 0.1),
+    PublishedClaim("PrefMoE at 100 minus at 10 annotators", "subsample", "difference", ("prefmoe",), (10, 100),
+                   None, 0),
+    PublishedClaim("PrefMMT at 100 minus at 10 annotators", "subsample", "difference", ("prefmmt",), (10, 100),
+                   None, -1),
+    PublishedClaim("RIME-offline at 100 minus at 10 annotators", "subsample", "difference", ("rime",), (10, 100),
+                   None, -1),
+    PublishedClaim("MR at 100 minus at 10 annotators", "subsample", "difference", ("mr",), (10, 100), None, -1),
+)
+"""The ablation section's claims (Gym average, policy score, five seeds): the K gains (+4.2, +2.7, +6.9 in all);
+noise retention at +0.3 (PrefMoE 88%, PrefMMT 74%) and the loss per +0.1 (PrefMoE 3.4, PrefMMT 6.8, RIME-offline
+2.5); over 10 to 100 annotators PrefMoE "nearly insensitive", PrefMMT degrading most, MR and RIME-offline
+modestly (no numbers printed)."""

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from prefmoe.atomic import write_text
 from prefmoe.experiments.annotator_report import annotator_markdown, annotator_rows
+from prefmoe.experiments.claims import claims, claims_csv, claims_markdown, claims_summary, table1_orderings
 from prefmoe.experiments.findings import findings
 from prefmoe.experiments.headroom import headroom_markdown, headroom_rows
 from prefmoe.experiments.published import PUBLISHED_CAVEAT
@@ -35,7 +36,7 @@ from prefmoe.experiments.report_tables import (
     table_markdown,
 )
 from prefmoe.experiments.router_report import router_markdown, router_rows
-from prefmoe.experiments.statistics import bootstrap_ci, paired_comparisons
+from prefmoe.experiments.statistics import MIN_PAIRS_FOR_CI, bootstrap_ci, paired_comparisons
 from prefmoe.experiments.sweep_data import Row, SweepData, load_sweep
 
 __all__ = ["Row", "SweepData", "bootstrap_ci", "load_sweep", "main_table", "paired_comparisons", "routing_rows",
@@ -70,7 +71,8 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
         figures = write_plots(data, out / "plots")
     intro = f"Sweep `{spec_name}` ({len(data.rows)} cells). {data.spec.get('description', '')}".strip()
     md = [f"# Report: {spec_name}", "", intro, "", "## What the numbers show", ""]
-    md += [f"- {line}" for line in findings(data, table, paired)]
+    found = claims(data)
+    md += [f"- {line}" for line in findings(data, table, paired) + ([claims_summary(found)] if found else [])]
     md += ["", f"## Main table: {data.metric_name}", "", caption + ".", "", table_markdown(table), ""]
     if table.notes:
         md += ["Cells without a number:", ""] + [f"- {t}: {why}" for t, why in table.notes.items()] + [""]
@@ -88,6 +90,20 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             ["model", "baseline", "mean difference", "95% CI", "matched runs", "tasks higher"],
             [[p["model"], p["baseline"], f"{p['mean_diff']:+.2f}", _ci_text(p["ci95"]), str(p["n_pairs"]),
               f"{p['tasks_won']} / {p['n_tasks']}"] for p in paired])
+    if found:
+        md += ["## Against the paper", "",
+               "Each claim of the paper this sweep can speak to. Table 1: each pair of its methods, the difference of "
+               "domain averages over the tasks and seeds both have here, against the paper's difference over the "
+               "same tasks (recomputed from its rows). Ablations: the statistic the paper states (a gain, a "
+               "retention ratio, a loss per +0.1 flip) from this sweep's columns, against its Gym-average number. "
+               "95% interval: the tasks held fixed, each task's seeds resampled (5,000 resamples). Verdict: "
+               "`agrees` or `reversed` when the interval excludes the null (0; 1 for a retention) on the paper's "
+               "side or the other, `not separated` when it holds the null, `too few runs` under "
+               f"{MIN_PAIRS_FOR_CI} matched runs. {PUBLISHED_CAVEAT}", ""]
+        md += [f"- {line}" for line in table1_orderings(data)] + [""] if data.stage == "all" else []
+        md += [claims_markdown(found), ""]
+        write_text(out / "claims.csv", claims_csv(found))
+        written["claims.csv"] = out / "claims.csv"
     if reward_rows:
         md += markdown_section(
             "Reward-model metrics",
@@ -131,7 +147,8 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
             figures.append(save_figure(plot_headroom(headroom), out / "plots" / "headroom.png"))
     if figures:
         md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
-    md += ["## Files", "", "`table.tex`, `table.csv` (the main table), `cells.csv` (every cell), `paired.csv`.", ""]
+    md += ["## Files", "", "`table.tex`, `table.csv` (the main table), `cells.csv` (every cell), `paired.csv`"
+           + (", `claims.csv` (the claims against the paper)." if found else "."), ""]
     write_text(out / "report.md", "\n".join(md))
     written["report.md"] = out / "report.md"
     for p in figures:

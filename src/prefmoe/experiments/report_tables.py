@@ -17,6 +17,7 @@ import numpy as np
 
 from prefmoe.envs.tasks import get_task
 from prefmoe.experiments.published import published
+from prefmoe.experiments.spec import READOUT_FIELDS
 from prefmoe.experiments.statistics import mean_std
 from prefmoe.experiments.sweep_data import (
     DOMAIN_METRICS,
@@ -124,7 +125,7 @@ def main_table(data: SweepData) -> MainTable:
             for m, c in scored:
                 averages[(domain, c)].best = math.isclose(m, top)
     reference: dict[str, tuple[float, float]] = {}
-    if data.stage == "all" and not data.varying:
+    if data.stage == "all" and set(data.varying) <= set(READOUT_FIELDS):  # a readout names the model's column
         for task in tasks:
             ref = published(task, PREFMOE)
             if ref is not None:

@@ -1,11 +1,12 @@
 """Statistics the reports share: mean and std over seeds, the bootstrap interval of a mean difference over matched
-runs, and the paired comparisons of the proposed models (`sweep_data.PROPOSED`: PrefMoE, the routed likelihood
-mixture, the annotator-aware model) with each baseline."""
+runs, the task-stratified bootstrap of a statistic of domain averages, and the paired comparisons of the proposed
+models (`sweep_data.PROPOSED`: PrefMoE, the routed likelihood mixture, the annotator-aware model) with each
+baseline."""
 
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Hashable, Mapping
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +22,36 @@ def bootstrap_ci(diffs: np.ndarray, n_resamples: int = 5000, seed: int = 0) -> t
     idx = rng.integers(0, diffs.size, size=(n_resamples, diffs.size))
     means = diffs[idx].mean(axis=1)
     return float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+
+
+MIN_PAIRS_FOR_CI = 5
+"""Below this many matched runs a report calls a bootstrap interval uninformative."""
+
+
+def stratified_bootstrap(groups: Sequence[np.ndarray], statistic: Callable[[np.ndarray], np.ndarray],
+                         n_resamples: int = 5000, seed: int = 0) -> tuple[float, tuple[float, float] | None]:
+    """A statistic of domain averages and its 95% percentile interval, the tasks held fixed and their seeds
+    resampled. `groups` holds one array per task, shape (runs, m): a row per matched run (seed), a column per
+    quantity (a method, or a method at one setting). The domain average of each quantity is the mean over tasks of
+    the task's mean over its runs; `statistic` maps such averages, shape (..., m), to the claim's number (a
+    difference, a ratio), shape (...). The interval resamples each task's runs with replacement, independently per
+    task; None when no task has two runs. A resample whose statistic is not finite (a ratio over 0) is dropped."""
+    if not groups:
+        raise ValueError("stratified_bootstrap needs at least one group")
+    point = float(statistic(np.mean([g.mean(axis=0) for g in groups], axis=0)))
+    if all(len(g) < 2 for g in groups):
+        return point, None
+    rng = np.random.default_rng(seed)
+    means = np.zeros((n_resamples, groups[0].shape[1]))
+    for g in groups:
+        idx = rng.integers(0, len(g), size=(n_resamples, len(g)))
+        means += g[idx].mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        stats = statistic(means / len(groups))
+    stats = stats[np.isfinite(stats)]
+    if not stats.size:
+        return point, None
+    return point, (float(np.quantile(stats, 0.025)), float(np.quantile(stats, 0.975)))
 
 
 @dataclass(frozen=True)
@@ -102,17 +133,22 @@ Trend = dict[tuple[str, str], dict[float, dict[int, float]]]
 """(domain, column family) -> setting value -> seed -> that seed's mean score over the domain's tasks it has."""
 
 
+def column_family(column: str, name: str) -> str:
+    """The column without its word for setting `name` (`prefmoe K=2 readout=window` -> `prefmoe readout=window`):
+    the series an ablation of `name` draws one line for."""
+    word = f"{SHORT_NAMES.get(name, name)}="
+    return " ".join(w for w in column.split(" ") if not w.startswith(word))
+
+
 def trend(data: SweepData, name: str) -> Trend:
     """The ablation trend of setting `name` that the report both plots and states: per domain (their metrics differ:
     success %, normalized score) and column family (the column without its `name` word: `prefmoe`, `mr`), each
     seed's mean over its tasks at each value of `name`."""
-    word = f"{SHORT_NAMES.get(name, name)}="
     scores: dict[tuple[str, str], dict[float, dict[int, list[float]]]] = defaultdict(
         lambda: defaultdict(lambda: defaultdict(list)))
     for row in data.rows:
         x = row.config.get(name)
         if row.score is not None and x is not None:
-            family = " ".join(w for w in row.column.split(" ") if not w.startswith(word))
-            scores[(row.domain, family)][float(x)][row.seed].append(row.score)
+            scores[(row.domain, column_family(row.column, name))][float(x)][row.seed].append(row.score)
     return {key: {x: {seed: float(np.mean(v)) for seed, v in seeds.items()} for x, seeds in by_x.items()}
             for key, by_x in scores.items()}
