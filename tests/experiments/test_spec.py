@@ -28,10 +28,21 @@ def test_table1_crosses_13_tasks_eleven_methods_and_three_seeds_with_the_papers_
     assert sizes == {"locomotion": 100, "antmaze": 100, "metaworld": 10}
 
 
-def test_experts_spec_varies_k_for_prefmoe_and_holds_both_controls():
+def test_experts_spec_varies_k_for_prefmoe_and_holds_both_controls_on_every_table1_task():
     cells = resolve_cells(load_spec("experts"), {"threads": 1})
     assert sorted({c.config.experts for c in cells if c.config.model == "prefmoe"}) == [1, 2, 4]
     assert {"prefmoe-uniform", "prefmmt-wide"} <= {c.config.model for c in cells}
+    table1 = {c.config.task for c in resolve_cells(load_spec("table1"), {"threads": 1})}
+    for model in ("prefmoe", "prefmoe-uniform", "prefmmt-wide"):  # --tasks picks the ones with headroom
+        assert {c.config.task for c in cells if c.config.model == model} == table1
+    assert len(cells) == 13 * 5 * 3
+
+
+def test_the_noise_end_points_are_the_noise_specs_cells_at_flip_0_and_0_3():
+    ends = resolve_cells(load_spec("noise-ends"), {"threads": 1, "stage": "all"})
+    noise = resolve_cells(load_spec("noise"), {"threads": 1, "stage": "all"})
+    assert {c.cell_id for c in ends} == {c.cell_id for c in noise if c.config.flip_rate in (0.0, 0.3)}
+    assert len(ends) == 6 * 4 * 2 * 3
 
 
 def test_cell_id_is_stable_and_changes_with_the_thread_count():
@@ -121,7 +132,7 @@ def test_cell_labels_name_the_settings_that_tell_cells_apart():
     from prefmoe.experiments.spec import load_spec, resolve_cells
     from prefmoe.experiments.sweep_data import cell_labels
 
-    cells = resolve_cells(load_spec("experts"), {"threads": 1, "device": "cpu"})
+    cells = resolve_cells(load_spec("experts"), {"threads": 1, "device": "cpu"}, tasks=["hopper-medium-replay"])
     labels = cell_labels(cells)
     prefmoe = sorted(labels[c.cell_id] for c in cells if c.config.model == "prefmoe" and c.config.seed == 0)
     assert len(set(prefmoe)) == len(prefmoe)  # K = 1, 2, 4 (and the others) read differently
