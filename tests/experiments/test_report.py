@@ -33,7 +33,9 @@ def test_main_table_has_mean_std_over_seeds_bold_best_method_and_domain_averages
     assert not table.cells[("hopper-medium-replay", "oracle")].best  # a reference, never bold
     assert table.averages[("metaworld", "prefmoe")].mean == 51.0
     md = table_markdown(table)
-    assert "**51.0 ± 1.0**" in md and "*locomotion average (1 task)*" in md
+    assert "**51.0 ± 1.0**" in md
+    # the paper's PrefMoE beside it, averaged over the same tasks as the row (hopper-medium-replay's 85.8 alone)
+    assert "| *D4RL Locomotion average (1 task)* | 41.0 ± 1.0 | **51.0 ± 1.0** | 71.0 ± 1.0 | 85.8 |" in md
     assert md.index("| mr |") < md.index("prefmoe") < md.index("oracle")
 
 
@@ -88,6 +90,7 @@ def test_a_paired_difference_uses_only_the_runs_both_sides_have_in_key_order_and
 def test_latex_table_bolds_the_best_and_carries_the_reference_column(tmp_path):
     tex = table_latex(main_table(load_sweep(write_table_sweep(tmp_path))), "cap")
     assert "\\textbf{51.0$\\pm$1.0}" in tex and "PrefMoE (paper)" in tex and "\\bottomrule" in tex
+    assert "\\textit{MetaWorld average} & 41.0$\\pm$1.0 & \\textbf{51.0$\\pm$1.0} & 71.0$\\pm$1.0 & 81.4 \\\\" in tex
 
 
 def test_reports_name_no_folder_of_the_machine_that_ran_the_sweep(tmp_path):

@@ -145,6 +145,13 @@ def _cell_text(cell: TableCell | None, bold: tuple[str, str] = ("**", "**"), pm:
     return text + (f" ({cell.note})" if cell.note else "")
 
 
+def _reference_average(table: MainTable, domain: str) -> str:
+    """The paper's PrefMoE averaged over the tasks this domain's average row holds (the paper printed averages over
+    all of its tasks, which a sweep of fewer tasks does not match); `-` where it printed none for one of them."""
+    refs = [table.reference.get(t) for t in table.average_tasks[domain]]
+    return "-" if any(r is None for r in refs) else f"{np.mean([r[0] for r in refs]):.1f}"
+
+
 def table_markdown(table: MainTable) -> str:
     header = ["Task", *table.columns] + (["PrefMoE (paper)"] if table.reference else [])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -162,8 +169,10 @@ def table_markdown(table: MainTable) -> str:
         if domain in table.average_tasks:
             n = len(table.average_tasks[domain])
             cells = [_cell_text(table.averages.get((domain, c))) for c in table.columns]
-            lines.append(f"| *{domain} average ({n} task{'s' if n > 1 else ''})* | " + " | ".join(cells)
-                         + (" | |" if table.reference else " |"))
+            if table.reference:
+                cells.append(_reference_average(table, domain))
+            lines.append(f"| *{DOMAIN_NAMES[domain]} average ({n} task{'s' if n > 1 else ''})* | "
+                         + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -199,8 +208,9 @@ def table_latex(table: MainTable, caption: str) -> str:
         if domain in table.average_tasks:
             cells = [_cell_text(table.averages.get((domain, c)), ("\\textbf{", "}"), "$\\pm$")
                      for c in table.columns]
-            out.append(f"\\textit{{{domain} average}} & " + " & ".join(cells) + (" & \\\\" if table.reference
-                                                                                  else " \\\\"))
+            if table.reference:
+                cells.append(_reference_average(table, domain))
+            out.append(f"\\textit{{{_tex(DOMAIN_NAMES[domain])} average}} & " + " & ".join(cells) + " \\\\")
         out.append("\\midrule")
     out[-1] = "\\bottomrule"
     out += ["\\end{tabular}", "\\end{table*}"]
