@@ -98,9 +98,11 @@ def write_report(root: str | Path, out: str | Path | None = None, plots: bool = 
                "retention ratio, a loss per +0.1 flip) from this sweep's columns, against its Gym-average number. "
                "95% interval: the tasks held fixed, each task's seeds resampled (5,000 resamples). Verdict: "
                "`agrees` or `reversed` when the interval excludes the null (0; 1 for a retention) on the paper's "
-               "side or the other, `not separated` when it holds the null, `too few runs` under "
+               "side or the other, `not separated` when it holds the null; where the paper claims no change (a flat "
+               "pool-size curve), `no change` or `changes`; `too few runs` under "
                f"{MIN_PAIRS_FOR_CI} matched runs. {PUBLISHED_CAVEAT}", ""]
-        md += [f"- {line}" for line in table1_orderings(data)] + [""] if data.stage == "all" else []
+        if orderings := table1_orderings(data):
+            md += [f"- {line}" for line in orderings] + [""]
         md += [claims_markdown(found), ""]
         write_text(out / "claims.csv", claims_csv(found))
         written["claims.csv"] = out / "claims.csv"
