@@ -47,14 +47,16 @@ def test_the_stratified_bootstrap_interval_covers_the_point_narrows_with_runs_an
     assert lo_few <= p_few <= hi_few and lo_many <= p_many <= hi_many
     assert hi_many - lo_many < hi_few - lo_few
     assert stratified_bootstrap([np.array([[1.0, 0.0]]), np.array([[3.0, 1.0]])], _difference) == (1.5, None)
+    # a task with one run cannot show how far its seeds move the average: no interval, however many the others have
+    assert stratified_bootstrap([np.array([[1.0, 0.0]]), many[0]], _difference)[1] is None
     with pytest.raises(ValueError):
         stratified_bootstrap([], _difference)
 
 
-def test_a_ratio_resample_over_zero_is_dropped_not_returned_as_an_infinite_bound():
+def test_a_ratio_that_some_resample_puts_over_zero_has_no_interval_rather_than_one_from_the_other_resamples():
     groups = [np.array([[0.0, 1.0], [2.0, 1.0], [2.0, 1.0]])]
     point, ci = stratified_bootstrap(groups, lambda m: m[..., 1] / m[..., 0])
-    assert point == pytest.approx(0.75) and np.isfinite(ci).all()
+    assert point == pytest.approx(0.75) and ci is None
 
 
 def _table1_sweep(root, gap):
@@ -78,6 +80,8 @@ def test_table1_pairs_compare_our_domain_gap_with_the_papers_over_the_same_tasks
     paper = np.mean([published(t, "prefmoe")[0] - published(t, "mr")[0] for t in ("button-press", "sweep-into")])
     assert moe.paper == pytest.approx(paper) and moe.direction == 1
     assert moe.verdict == "agrees" and moe.ci[0] > 0
+    assert set(found) == {"prefmoe minus prefmmt", "prefmoe minus rime", "prefmoe minus mr", "prefmmt minus rime",
+                          "prefmmt minus mr"}  # the paper argues no ordering of RIME and MR
     rime = found["prefmoe minus rime"]  # rime has one run on one task: the pair covers only that
     assert rime.tasks == ("button-press",) and rime.runs == 1 and rime.verdict == "too few runs"
     assert rime.paper == pytest.approx(published("button-press", "prefmoe")[0] - published("button-press", "rime")[0])
@@ -122,7 +126,7 @@ def test_the_k_gains_are_paired_by_task_and_seed_and_judged_against_the_papers(t
                 _write(tmp_path, task, "prefmoe", seed, score + seed, {"experts": k})
             _write(tmp_path, task, "prefmoe-uniform", seed, 30.0, {"experts": 4})
     found = {c.name: c for c in ablation_claims(load_sweep(tmp_path))}
-    assert set(found) == {"K = 2 minus K = 1", "K = 4 minus K = 2", "K = 4 minus K = 1"}
+    assert set(found) == {"K = 2 minus K = 1", "K = 4 minus K = 2"}
     assert found["K = 2 minus K = 1"].ours == pytest.approx(6.0) and found["K = 2 minus K = 1"].paper == 4.2
     assert found["K = 2 minus K = 1"].verdict == "agrees" and found["K = 2 minus K = 1"].runs == 6
     assert found["K = 4 minus K = 2"].ours == pytest.approx(-1.0) and found["K = 4 minus K = 2"].verdict == "reversed"
@@ -154,11 +158,25 @@ def test_a_flat_pool_curve_is_no_change_where_the_paper_claims_none_and_a_fall_a
     data = load_sweep(tmp_path)
     assert data.stage == "reward" and data.metric_name.startswith("task-reward accuracy")
     found = {c.name: c for c in ablation_claims(data)}
-    assert found["PrefMoE at 100 minus at 10 annotators"].verdict == "no change"
+    assert found["PrefMoE at 100 minus at 10 annotators"].verdict == "no change detected"
     assert found["PrefMoE at 100 minus at 10 annotators"].paper is None
     assert found["PrefMMT at 100 minus at 10 annotators"].ours == pytest.approx(-18.0)
     assert found["PrefMMT at 100 minus at 10 annotators"].verdict == "agrees"
     assert found["PrefMMT at 100 minus at 10 annotators"].metric.startswith("task-reward accuracy")
+
+
+def test_ablation_claims_outside_gym_policy_scores_carry_only_the_papers_direction_and_drop_undefined_scores(
+        tmp_path):
+    for seed in range(3):
+        for k, score in ((1, 40.0), (2, 46.0), (4, 45.0)):
+            _write(tmp_path, "button-press", "prefmoe", seed, score + seed, {"experts": k})
+    _write(tmp_path, "window-close", "prefmoe", 0, float("nan"), {"experts": 1})
+    _write(tmp_path, "window-close", "prefmoe", 0, 50.0, {"experts": 2})
+    found = {c.name: c for c in ablation_claims(load_sweep(tmp_path))}
+    gain = found["K = 2 minus K = 1"]
+    assert gain.paper is None and gain.direction == 1 and gain.domain == "metaworld"
+    assert gain.tasks == ("button-press",)  # window-close's K = 1 score is not a number: no matched run there
+    assert gain.ours == pytest.approx(6.0) and gain.ci == pytest.approx((6.0, 6.0))
 
 
 def test_a_claims_verdict_follows_its_interval_the_null_and_the_papers_direction():
@@ -166,7 +184,7 @@ def test_a_claims_verdict_follows_its_interval_the_null_and_the_papers_direction
         return Claim("x", "metaworld", "c", None, direction, null, 0.0, ci, runs, ("t",), "m")
 
     assert claim(1, (1.0, 2.0)).verdict == "agrees" and claim(-1, (1.0, 2.0)).verdict == "reversed"
-    assert claim(0, (1.0, 2.0)).verdict == "changes" and claim(0, (-1.0, 2.0)).verdict == "no change"
+    assert claim(0, (1.0, 2.0)).verdict == "changes" and claim(0, (-1.0, 2.0)).verdict == "no change detected"
     assert claim(-1, (0.8, 0.9), null=1.0).verdict == "agrees" and claim(1, (-1.0, 2.0)).verdict == "not separated"
     assert claim(1, (1.0, 2.0), runs=4).verdict == "too few runs" and claim(1, None).verdict == "too few runs"
 

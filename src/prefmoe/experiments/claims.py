@@ -11,20 +11,22 @@ from __future__ import annotations
 
 import csv
 import io
-import itertools
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from prefmoe.envs.tasks import get_task
+from prefmoe.envs.tasks import LOCOMOTION, get_task
 from prefmoe.experiments.published import PUBLISHED_CLAIMS, PublishedClaim, published
 from prefmoe.experiments.statistics import MIN_PAIRS_FOR_CI, column_family, stratified_bootstrap
 from prefmoe.experiments.sweep_data import DOMAIN_NAMES, DOMAINS, PREFMOE, SweepData, fmt_value
 
 TABLE1_MODELS = ("mr", "rime", "prefmmt", PREFMOE)
 """The methods the paper's Table 1 prints, in its column order."""
+TABLE1_PAIRS = ((PREFMOE, "prefmmt"), (PREFMOE, "rime"), (PREFMOE, "mr"), ("prefmmt", "rime"), ("prefmmt", "mr"))
+"""The orderings the paper argues from Table 1 (PrefMoE first in every domain, PrefMMT, the sequence model, above
+the per-step and denoising baselines), as (higher, lower); RIME against MR it leaves open, so no claim is made."""
 
 Scores = dict[tuple[str, int], float]
 """(task, seed) -> score of one column."""
@@ -48,18 +50,21 @@ class Claim:
     """Matched runs: (task, seed) pairs that have every quantity the claim needs."""
     tasks: tuple[str, ...]
     metric: str
+    ratio: bool = False
+    """Whether the statistic is a ratio (a retention, or a gap between two): printed with two decimals."""
 
     @property
     def verdict(self) -> str:
         """`agrees` (the interval lies on the paper's side of the null), `reversed` (on the other side),
-        `not separated` (it holds the null while the paper claims a direction), `no change` (it holds the null, as
-        the paper claims), `changes` (it excludes the null where the paper claims none), or `too few runs`."""
+        `not separated` (it holds the null while the paper claims a direction), `no change detected` (it holds the
+        null where the paper claims no change: consistent with it, not a proof of it, which would need an
+        equivalence margin), `changes` (it excludes the null where the paper claims none), or `too few runs`."""
         if self.ci is None or self.runs < MIN_PAIRS_FOR_CI:
             return "too few runs"
         lo, hi = self.ci
         side = 1 if lo > self.null else -1 if hi < self.null else 0
         if side == 0:
-            return "no change" if self.direction == 0 else "not separated"
+            return "no change detected" if self.direction == 0 else "not separated"
         if self.direction == 0:
             return "changes"
         return "agrees" if side == self.direction else "reversed"
@@ -73,20 +78,21 @@ class Claim:
 
 
 def _scores(data: SweepData) -> dict[str, Scores]:
-    """column -> (task, seed) -> score, finished cells only."""
+    """column -> (task, seed) -> score, finished cells with a finite score only."""
     out: dict[str, Scores] = defaultdict(dict)
     for row in data.rows:
-        if row.score is not None:
+        if row.score is not None and np.isfinite(row.score):
             out[row.column][(row.task, row.seed)] = row.score
     return out
 
 
-def _groups(series: list[Scores], tasks: list[str]) -> tuple[list[np.ndarray], list[str]]:
-    """Per task (in order) the runs every series has, as an array (runs, len(series)); tasks without one drop."""
+def _groups(series: list[Scores], tasks: list[str], min_runs: int) -> tuple[list[np.ndarray], list[str]]:
+    """Per task (in order) the runs every series has, as an array (runs, len(series)); a task with fewer than
+    `min_runs` drops."""
     groups, kept = [], []
     for task in tasks:
         seeds = sorted(set.intersection(*({s for t, s in scores if t == task} for scores in series)))
-        if seeds:
+        if len(seeds) >= min_runs:
             groups.append(np.array([[scores[(task, s)] for scores in series] for s in seeds], dtype=np.float64))
             kept.append(task)
     return groups, kept
@@ -94,13 +100,20 @@ def _groups(series: list[Scores], tasks: list[str]) -> tuple[list[np.ndarray], l
 
 def _claim(kind: str, domain: str, name: str, paper: float | None, direction: int, null: float,
            series: list[Scores], tasks: list[str], statistic: Callable[[np.ndarray], np.ndarray],
-           metric: str) -> Claim | None:
-    groups, kept = _groups(series, tasks)
+           metric: str, ratio: bool = False) -> Claim | None:
+    """The claim over the tasks with at least two matched runs (one run cannot show how far its task's seeds
+    move the average); only where no task has two, over those with one, without an interval. None where no task
+    has a run or the statistic is undefined (a ratio over a score <= 0)."""
+    groups, kept = _groups(series, tasks, min_runs=2)
+    if not groups:
+        groups, kept = _groups(series, tasks, min_runs=1)
     if not groups:
         return None
     ours, ci = stratified_bootstrap(groups, statistic)
+    if not np.isfinite(ours):
+        return None
     return Claim(kind, domain, name, paper, direction, null, ours, ci, sum(len(g) for g in groups), tuple(kept),
-                 metric)
+                 metric, ratio)
 
 
 def _domain_tasks(data: SweepData) -> dict[str, list[str]]:
@@ -122,16 +135,17 @@ def _model_columns(data: SweepData, scores: dict[str, Scores]) -> dict[str, str]
 
 
 def table1_claims(data: SweepData) -> list[Claim]:
-    """Each pair of the paper's Table 1 methods (the later in its column order first) per domain: our difference
-    of domain averages over the tasks and seeds both have, against the paper's over the same tasks. A sweep of
-    reward-model accuracy (stage `reward`) makes no Table 1 claim: the paper's are policy scores."""
+    """Each of the paper's Table 1 orderings (`TABLE1_PAIRS`) per domain: our difference of domain averages over
+    the tasks and seeds both methods have, against the paper's over the same tasks; no claim where the paper
+    printed no number for one of those tasks or its gap there rounds to 0. A sweep of reward-model accuracy (stage
+    `reward`) makes no Table 1 claim: the paper's are policy scores."""
     if data.stage != "all":
         return []
     scores = _scores(data)
     columns = _model_columns(data, scores)
     out = []
     for domain, tasks in _domain_tasks(data).items():
-        for low, high in itertools.combinations(TABLE1_MODELS, 2):
+        for high, low in TABLE1_PAIRS:
             if low not in columns or high not in columns:
                 continue
             claim = _claim("Table 1", domain, f"{high} minus {low}", None, 0, 0.0,
@@ -141,9 +155,10 @@ def table1_claims(data: SweepData) -> list[Claim]:
                 continue
             gaps = [published(t, high)[0] - published(t, low)[0] for t in claim.tasks
                     if published(t, high) and published(t, low)]
-            paper = float(np.mean(gaps)) if len(gaps) == len(claim.tasks) else None
-            direction = 0 if paper is None else int(np.sign(round(paper, 1)))
-            out.append(replace(claim, paper=paper, direction=direction))
+            if len(gaps) < len(claim.tasks) or round(float(np.mean(gaps)), 1) == 0:
+                continue
+            paper = float(np.mean(gaps))
+            out.append(replace(claim, paper=paper, direction=int(np.sign(paper))))
     return out
 
 
@@ -172,14 +187,19 @@ def table1_orderings(data: SweepData) -> list[str]:
     return out
 
 
+def _ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a / b, NaN where b <= 0 (a retention of a score at or below 0 means nothing)."""
+    return np.where(b > 0, a / np.where(b > 0, b, 1.0), np.nan)
+
+
 def _statistic(claim: PublishedClaim) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
     """The claim's statistic over its quantities (the order `ablation_claims` builds them in) and its null."""
     if claim.statistic == "difference":
         return (lambda m: m[..., 1] - m[..., 0]), 0.0
     if claim.statistic == "retention":
-        return (lambda m: m[..., 1] / m[..., 0]), 1.0
+        return (lambda m: _ratio(m[..., 1], m[..., 0])), 1.0
     if claim.statistic == "retention_gap":
-        return (lambda m: m[..., 1] / m[..., 0] - m[..., 3] / m[..., 2]), 0.0
+        return (lambda m: _ratio(m[..., 1], m[..., 0]) - _ratio(m[..., 3], m[..., 2])), 0.0
     if claim.statistic == "slope":
         x = np.asarray(claim.values, dtype=np.float64)
         weights = (x - x.mean()) / np.sum((x - x.mean()) ** 2) * claim.step
@@ -190,7 +210,8 @@ def _statistic(claim: PublishedClaim) -> tuple[Callable[[np.ndarray], np.ndarray
 def ablation_claims(data: SweepData) -> list[Claim]:
     """The paper's ablation claims whose setting this sweep varies, per domain and per column family that holds
     the claim's model at every value it needs (`prefmoe` in an experts sweep; `prefmoe readout=window` where a
-    readout is named too)."""
+    readout is named too). The paper's numbers are D4RL Gym averages of the policy score: a claim in another domain
+    or at stage `reward` (the reward model's accuracy) carries only the paper's direction."""
     scores = _scores(data)
     metric = data.metric_name
     out = []
@@ -202,8 +223,8 @@ def ablation_claims(data: SweepData) -> list[Claim]:
             value = row.config.get(claim.setting)
             if row.column in scores and value is not None:
                 model, *rest = column_family(row.column, claim.setting).split(" ")
-                at_rest[tuple(rest)][(model, float(value))] = row.column
-        needed = [(m, float(v)) for m in claim.models for v in claim.values]
+                at_rest[tuple(rest)][(model, round(float(value), 6))] = row.column
+        needed = [(m, round(float(v), 6)) for m in claim.models for v in claim.values]
         statistic, null = _statistic(claim)
         for rest, at in sorted(at_rest.items()):
             if not all(k in at for k in needed):
@@ -211,8 +232,9 @@ def ablation_claims(data: SweepData) -> list[Claim]:
             series = [scores[at[k]] for k in needed]
             label = claim.name + (f" ({' '.join(rest)})" if rest else "")
             for domain, tasks in _domain_tasks(data).items():
-                found = _claim(claim.setting, domain, label, claim.paper, claim.direction, null, series, tasks,
-                               statistic, metric)
+                comparable = domain == LOCOMOTION and data.stage == "all"
+                found = _claim(claim.setting, domain, label, claim.paper if comparable else None, claim.direction,
+                               null, series, tasks, statistic, metric, ratio=claim.statistic.startswith("retention"))
                 if found is not None:
                     out.append(found)
     return out
@@ -236,7 +258,7 @@ def claims_summary(found: list[Claim]) -> str:
 def _number(v: float | None, ratio: bool) -> str:
     if v is None:
         return "-"
-    return f"{v:.2f}" if ratio else f"{v:+.1f}"
+    return f"{v:+.2f}" if ratio else f"{v:+.1f}"
 
 
 def claims_markdown(found: list[Claim]) -> str:
@@ -244,12 +266,11 @@ def claims_markdown(found: list[Claim]) -> str:
     lines = ["| claim | domain (ours) | metric | paper | ours | 95% CI | runs (tasks) | paper in CI | verdict |",
              "|---|---|---|---|---|---|---|---|---|"]
     for c in found:
-        ratio = c.null == 1.0
-        paper = _number(c.paper, ratio) if c.paper is not None else {1: "up", -1: "down", 0: "flat"}[c.direction]
-        ci = "-" if c.ci is None else f"{_number(c.ci[0], ratio)} to {_number(c.ci[1], ratio)}"
+        paper = _number(c.paper, c.ratio) if c.paper is not None else {1: "up", -1: "down", 0: "flat"}[c.direction]
+        ci = "-" if c.ci is None else f"{_number(c.ci[0], c.ratio)} to {_number(c.ci[1], c.ratio)}"
         inside = {None: "-", True: "yes", False: "no"}[c.paper_inside]
         lines.append(f"| {c.name} | {DOMAIN_NAMES.get(c.domain, c.domain)} | {c.metric} | {paper} | "
-                     f"{_number(c.ours, ratio)} | {ci} | {c.runs} ({len(c.tasks)}) | {inside} | {c.verdict} |")
+                     f"{_number(c.ours, c.ratio)} | {ci} | {c.runs} ({len(c.tasks)}) | {inside} | {c.verdict} |")
     return "\n".join(lines)
 
 

@@ -77,7 +77,6 @@ FLIPS = (0.0, 0.1, 0.2, 0.3)
 PUBLISHED_CLAIMS: tuple[PublishedClaim, ...] = (
     PublishedClaim("K = 2 minus K = 1", "experts", "difference", ("prefmoe",), (1, 2), 4.2, +1),
     PublishedClaim("K = 4 minus K = 2", "experts", "difference", ("prefmoe",), (2, 4), 2.7, +1),
-    PublishedClaim("K = 4 minus K = 1", "experts", "difference", ("prefmoe",), (1, 4), 6.9, +1),
     PublishedClaim("PrefMoE retention at flip +0.3", "flip_rate", "retention", ("prefmoe",), (0.0, 0.3), 0.88, -1),
     PublishedClaim("PrefMMT retention at flip +0.3", "flip_rate", "retention", ("prefmmt",), (0.0, 0.3), 0.74, -1),
     PublishedClaim("PrefMoE minus PrefMMT retention at flip +0.3", "flip_rate", "retention_gap",
@@ -93,7 +92,8 @@ PUBLISHED_CLAIMS: tuple[PublishedClaim, ...] = (
                    None, -1),
     PublishedClaim("MR at 100 minus at 10 annotators", "subsample", "difference", ("mr",), (10, 100), None, -1),
 )
-"""The ablation section's claims (Gym average, policy score, five seeds): the K gains (+4.2, +2.7, +6.9 in all);
+"""The ablation section's claims (Gym average, policy score, five seeds): the K gains (+4.2, +2.7; the +6.9 in all
+it also states is their sum, so it is no claim of its own);
 noise retention at +0.3 (PrefMoE 88%, PrefMMT 74%) and the loss per +0.1 (PrefMoE 3.4, PrefMMT 6.8, RIME-offline
 2.5); over 10 to 100 annotators PrefMoE "nearly insensitive", PrefMMT degrading most, MR and RIME-offline
 modestly (no numbers printed)."""

@@ -34,12 +34,15 @@ def stratified_bootstrap(groups: Sequence[np.ndarray], statistic: Callable[[np.n
     resampled. `groups` holds one array per task, shape (runs, m): a row per matched run (seed), a column per
     quantity (a method, or a method at one setting). The domain average of each quantity is the mean over tasks of
     the task's mean over its runs; `statistic` maps such averages, shape (..., m), to the claim's number (a
-    difference, a ratio), shape (...). The interval resamples each task's runs with replacement, independently per
-    task; None when no task has two runs. A resample whose statistic is not finite (a ratio over 0) is dropped."""
+    difference, a ratio), shape (...), NaN where it is undefined (a ratio over a score <= 0). The interval
+    resamples each task's runs with replacement, independently per task. It is None when a task has fewer than two
+    runs (that task's seeds could move the average, but one run cannot show how far) or when any resample's
+    statistic is undefined. With 2-5 runs a task the percentile interval is narrower than a 95% one should be."""
     if not groups:
         raise ValueError("stratified_bootstrap needs at least one group")
-    point = float(statistic(np.mean([g.mean(axis=0) for g in groups], axis=0)))
-    if all(len(g) < 2 for g in groups):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        point = float(statistic(np.mean([g.mean(axis=0) for g in groups], axis=0)))
+    if any(len(g) < 2 for g in groups) or not np.isfinite(point):
         return point, None
     rng = np.random.default_rng(seed)
     means = np.zeros((n_resamples, groups[0].shape[1]))
@@ -48,8 +51,7 @@ def stratified_bootstrap(groups: Sequence[np.ndarray], statistic: Callable[[np.n
         means += g[idx].mean(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         stats = statistic(means / len(groups))
-    stats = stats[np.isfinite(stats)]
-    if not stats.size:
+    if not np.isfinite(stats).all():
         return point, None
     return point, (float(np.quantile(stats, 0.025)), float(np.quantile(stats, 0.975)))
 
