@@ -1,10 +1,10 @@
 """The paper's claims set against a sweep's numbers, claim by claim, each with a 95% interval and a verdict.
 
-Two kinds: Table 1's ordering (each pair of the paper's methods, their difference in domain average over the tasks
-both have, against the paper's difference over the same tasks) and the ablations (`published.PUBLISHED_CLAIMS`: the
-K gains, noise retention and loss per flip step, the annotator-pool curve). Domain averages hold the tasks fixed
-and resample their seeds (`statistics.stratified_bootstrap`): the intervals say how far another draw of seeds could
-move our number, not how another choice of tasks would.
+Two kinds: Table 1's orderings (each the paper argues, `TABLE1_PAIRS`: the two methods' difference in domain
+average over the tasks both have, against the paper's difference over the same tasks) and the ablations
+(`published.PUBLISHED_CLAIMS`: the K gains, noise retention and loss per flip step, the annotator-pool curve).
+Domain averages hold the tasks fixed and resample their seeds (`statistics.stratified_bootstrap`): the intervals
+say how far another draw of seeds could move our number, not how another choice of tasks would.
 """
 
 from __future__ import annotations
