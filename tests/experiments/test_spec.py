@@ -43,6 +43,10 @@ def test_the_noise_end_points_are_the_noise_specs_cells_at_flip_0_and_0_3():
     noise = resolve_cells(load_spec("noise"), {"threads": 1, "stage": "all"})
     assert {c.cell_id for c in ends} == {c.cell_id for c in noise if c.config.flip_rate in (0.0, 0.3)}
     assert len(ends) == 6 * 4 * 2 * 3
+    # flip 0 on the default crowd is Table 1's cell, so a noise folder reuses Table 1's runs instead of repeating them
+    table1 = {c.cell_id for c in resolve_cells(load_spec("table1"), {"threads": 1})}
+    assert {c.cell_id for c in ends if c.config.flip_rate == 0.0} <= table1
+    assert not {c.cell_id for c in ends if c.config.flip_rate == 0.3} & table1
 
 
 def test_cell_id_is_stable_and_changes_with_the_thread_count():
