@@ -8,7 +8,15 @@ import re
 import pytest
 
 from prefmoe.errors import PrefMoEError
-from prefmoe.experiments.spec import load_spec, parse_assignment, parse_spec, resolve_cells, reward_id, spec_names
+from prefmoe.experiments.spec import (
+    cell_parts,
+    load_spec,
+    parse_assignment,
+    parse_spec,
+    resolve_cells,
+    reward_id,
+    spec_names,
+)
 from prefmoe.models.registry import default_readout
 
 
@@ -57,6 +65,12 @@ def test_cell_id_is_stable_and_changes_with_the_thread_count():
     assert [x.cell_id for x in a] == [x.cell_id for x in b]
     assert set(x.cell_id for x in a).isdisjoint(x.cell_id for x in c)
     assert len(a) == 4 * 4 and len({x.cell_id for x in a}) == 16
+
+
+def test_cell_parts_reads_task_model_and_seed_back_from_a_cell_id():
+    cells = resolve_cells(load_spec("table1"), {"threads": 1}, tasks=["button-press"], seeds=[2])
+    assert [cell_parts(c.cell_id) for c in cells] == [(c.config.task, c.config.model, 2) for c in cells]
+    assert [cell_parts(s) for s in ("button-press--mr--s0", "a--b--x1--h", "a--b--s--h", "")] == [None] * 4
 
 
 def test_task_filter_accepts_aliases_and_overrides_apply_to_every_cell():

@@ -274,6 +274,36 @@ def test_spec_json_lists_the_cells_of_every_call_so_runners_with_different_filte
     assert json.loads((root / "spec.json").read_text())["cells"] == ids[2:] + ids[:2]
 
 
+def test_a_rerun_that_names_no_tasks_resumes_the_folder_s_cells_instead_of_widening_to_the_whole_spec(
+        tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PREFMOE_DATA", str(tmp_path / "empty"))
+    monkeypatch.setenv("PREFMOE_CACHE", str(tmp_path / "cache"))
+    spec = {"name": "tiny", "defaults": {"preset": "smoke", "threads": 1, "device": "cpu"},
+            "grids": [{"task": ["antmaze-medium-play", "hopper-medium-replay"], "model": ["mr", "pt"]}],
+            "seeds": [0, 1]}
+    path, out = tmp_path / "tiny.json", str(tmp_path / "sw")
+    path.write_text(json.dumps(spec))
+    # the first call asks for one task and one seed; without data its cells are recorded as missing
+    run_spec_command(str(path), ["--out", out, "--tasks", "antmaze-medium-play", "--seeds", "0", "--quiet"])
+    capsys.readouterr()
+
+    def listed(*argv: str) -> tuple[list[str], str]:
+        assert run_spec_command(str(path), ["--out", out, "--list", *argv]) == 0
+        captured = capsys.readouterr()
+        return [line.split()[1].split("--s")[0] for line in captured.out.strip().splitlines()], captured.err
+
+    cells, err = listed()
+    assert cells == ["antmaze-medium-play--mr", "antmaze-medium-play--pt"]  # not the 8 cells of the spec
+    assert "--tasks antmaze-medium-play; --models mr pt; --seeds 0" in err
+    assert listed("--models", "mr")[0] == ["antmaze-medium-play--mr"]
+    cells, err = listed("--tasks", "hopper-medium-replay")  # a named axis replaces the folder's; seeds stay
+    assert cells == ["hopper-medium-replay--mr", "hopper-medium-replay--pt"] and "--tasks" not in err
+    assert len(listed("--tasks", "hopper-medium-replay", "--seeds", "0", "1")[0]) == 4
+    path.write_text(json.dumps({**spec, "name": "other"}))  # another spec's call into the folder: its whole grid
+    cells, err = listed()
+    assert len(cells) == 8 and err == ""
+
+
 def _door_open_cells_made_from_an_old_and_the_current_recipe(tmp_path: Path, models: list[str]):
     """(spec, old cell, current cell, layout, dataset path per cell id): door-open cells whose records (and cell
     folders) name a dataset of an old recipe and of the current one."""

@@ -56,13 +56,17 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
 
     choices = PipelineConfig.field_choices()
     p.add_argument("--preset", default="cpu", choices=choices["preset"], help="budget of every cell (default cpu)")
-    p.add_argument("--out", required=True, help="sweep folder (rerunning with the same folder resumes)")
+    p.add_argument("--out", required=True, help="sweep folder (rerunning with the same folder resumes its cells: "
+                   "the tasks, models and seeds earlier calls asked for, unless named)")
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="run cells here one at a time, "
                    "or as Ray tasks (default local)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
-    p.add_argument("--tasks", nargs="+", default=None, help="keep only these tasks of the spec")
-    p.add_argument("--seeds", nargs="+", type=int, default=None, help="run these seeds instead of the spec's")
-    p.add_argument("--models", nargs="+", default=None, help="keep only these models of the spec")
+    p.add_argument("--tasks", nargs="+", default=None, help="keep only these tasks of the spec (default: the "
+                   "tasks earlier calls asked of --out, as its spec.json records them, else all the spec's)")
+    p.add_argument("--seeds", nargs="+", type=int, default=None, help="run these seeds instead of the spec's "
+                   "(default: as --tasks)")
+    p.add_argument("--models", nargs="+", default=None, help="keep only these models of the spec (default: as "
+                   "--tasks)")
     p.add_argument("--stage", default=None, choices=choices["stage"], help="`reward`: stop every cell after the "
                    "reward model's metrics (default: the spec's, else all)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per cell, part of every cell's config "
@@ -156,7 +160,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     from prefmoe.data.locate import DataLocator
     from prefmoe.errors import PrefMoEError
     from prefmoe.experiments.spec import load_spec, parse_assignment, resolve_cells
-    from prefmoe.experiments.sweep import SweepLayout, run_sweep
+    from prefmoe.experiments.sweep import SweepLayout, asked_selection, run_sweep
 
     spec = load_spec(target)
     from prefmoe.device import resolve_device
@@ -166,7 +170,16 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     if args.stage is not None:
         overrides["stage"] = args.stage
     overrides.update(dict(parse_assignment(a) for a in args.assignments))
-    cells = resolve_cells(spec, overrides, tasks=args.tasks, seeds=args.seeds, models=args.models)
+    tasks, models, seeds = args.tasks, args.models, args.seeds
+    asked = asked_selection(Path(args.out), spec.name)
+    if asked is not None:  # a rerun resumes the folder's sweep: an axis not named keeps the earlier calls' values
+        kept = [f"--{axis} {' '.join(map(str, getattr(asked, axis)))}" for axis in ("tasks", "models", "seeds")
+                if getattr(args, axis) is None]
+        tasks, models, seeds = (tasks or asked.tasks), (models or asked.models), (seeds or asked.seeds)
+        if kept:
+            print(f"[sweep] {args.out}: as its earlier calls asked (spec.json): {'; '.join(kept)} (name them "
+                  "to choose others)", file=sys.stderr)
+    cells = resolve_cells(spec, overrides, tasks=tasks, seeds=seeds, models=models)
     if not cells:
         raise PrefMoEError(f"{spec.source}: no cells left after --tasks/--models filters")
     until = None if args.until is None else parse_until(args.until)

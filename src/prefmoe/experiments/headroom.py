@@ -23,6 +23,7 @@ from prefmoe.data.summary import behaviour_score
 from prefmoe.envs.tasks import ANTMAZE, LOCOMOTION, METAWORLD, SUCCESS_RATE, get_task
 from prefmoe.experiments.pipeline import BC, ORACLE, ZERO
 from prefmoe.experiments.report_tables import markdown_section, number
+from prefmoe.experiments.spec import cell_parts
 from prefmoe.experiments.statistics import paired
 
 if TYPE_CHECKING:
@@ -148,7 +149,8 @@ def headroom_rows(data: SweepData) -> list[HeadroomRow]:
         out.append(row)
     if out:  # the spec's tasks that have no record yet (queued): listed so the table shows the whole plan
         listed = {r.task for r in out}
-        queued = dict.fromkeys(c.split("--")[0] for c in data.spec.get("cells", []) if c.split("--")[1] in METHODS)
+        asked = [p for p in map(cell_parts, data.spec.get("cells", [])) if p is not None]
+        queued = dict.fromkeys(task for task, model, _ in asked if model in METHODS)
         out += [HeadroomRow(t, None, verdict="not run yet") for t in queued if t not in listed]
         domains = (LOCOMOTION, ANTMAZE, METAWORLD)
         out.sort(key=lambda r: domains.index(get_task(r.task).domain))  # stable: spec order within a domain

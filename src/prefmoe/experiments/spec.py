@@ -199,6 +199,14 @@ def cell_id(config: PipelineConfig) -> str:
     return f"{config.task}--{config.model}--s{config.seed}--{digest(config.to_dict())}"
 
 
+def cell_parts(cell_id: str) -> tuple[str, str, int] | None:
+    """(task, model, seed) read back from a `cell_id`; None for a string not of that shape."""
+    parts = cell_id.split("--")
+    if len(parts) != 4 or not parts[2].startswith("s") or not parts[2][1:].isdigit():
+        return None
+    return parts[0], parts[1], int(parts[2][1:])
+
+
 def reward_id(config: PipelineConfig) -> str:
     """The id of the cell's pool and reward model: a hash of every field but the post-reward ones (readout, relabel
     stride, relabeling reward, policy steps, stage), so cells that differ only in those share one reward model."""

@@ -76,7 +76,7 @@ from prefmoe.experiments.pipeline import (
     run_pipeline,
 )
 from prefmoe.experiments.record_schema import result_problem, shown
-from prefmoe.experiments.spec import Cell, Spec, digest, reward_id
+from prefmoe.experiments.spec import Cell, Spec, cell_parts, digest, reward_id
 from prefmoe.run_folder import setting_diff
 from prefmoe.training.run import run_settings
 
@@ -573,6 +573,32 @@ def _cells_asked_before(path: Path) -> list[str]:
     except PrefMoEError:
         return []
     return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The tasks, models and seeds of the cells earlier calls into a sweep folder asked for, in first-asked order."""
+
+    tasks: list[str]
+    models: list[str]
+    seeds: list[int]
+
+
+def asked_selection(root: Path, spec_name: str) -> Selection | None:
+    """What earlier calls of the spec `spec_name` asked of the folder `root` (its spec.json); None for a folder no
+    call of that spec has written. A rerun that names no --tasks keeps these tasks (likewise models and seeds), so
+    it resumes the sweep instead of widening it to the whole spec."""
+    path = root / "spec.json"
+    try:
+        written = read_json(path) if path.exists() else None
+    except PrefMoEError:
+        return None
+    if written is None or written.get("name") != spec_name:
+        return None
+    parts = [p for p in map(cell_parts, _cells_asked_before(path)) if p is not None]
+    if not parts:
+        return None
+    return Selection(*(list(dict.fromkeys(column)) for column in zip(*parts, strict=True)))
 
 
 def reusable_record(cell: Cell, sources: Sequence[str | Path], locator: DataLocator | None = None
