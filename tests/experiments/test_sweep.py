@@ -283,22 +283,30 @@ def test_a_rerun_that_names_no_tasks_resumes_the_folder_s_cells_instead_of_widen
             "seeds": [0, 1]}
     path, out = tmp_path / "tiny.json", str(tmp_path / "sw")
     path.write_text(json.dumps(spec))
-    # the first call asks for one task and one seed; without data its cells are recorded as missing
-    run_spec_command(str(path), ["--out", out, "--tasks", "antmaze-medium-play", "--seeds", "0", "--quiet"])
+    # two calls ask for one cell each; without data the cells are recorded as missing
+    for argv in (["--tasks", "antmaze-medium-play", "--models", "mr", "--seeds", "0"],
+                 ["--tasks", "hopper-medium-replay", "--models", "pt", "--seeds", "1"]):
+        run_spec_command(str(path), ["--out", out, "--quiet", *argv])
     capsys.readouterr()
 
     def listed(*argv: str) -> tuple[list[str], str]:
         assert run_spec_command(str(path), ["--out", out, "--list", *argv]) == 0
         captured = capsys.readouterr()
-        return [line.split()[1].split("--s")[0] for line in captured.out.strip().splitlines()], captured.err
+        return [line.split()[1].rsplit("--", 1)[0] for line in captured.out.strip().splitlines()], captured.err
 
-    cells, err = listed()
-    assert cells == ["antmaze-medium-play--mr", "antmaze-medium-play--pt"]  # not the 8 cells of the spec
-    assert "--tasks antmaze-medium-play; --models mr pt; --seeds 0" in err
-    assert listed("--models", "mr")[0] == ["antmaze-medium-play--mr"]
-    cells, err = listed("--tasks", "hopper-medium-replay")  # a named axis replaces the folder's; seeds stay
-    assert cells == ["hopper-medium-replay--mr", "hopper-medium-replay--pt"] and "--tasks" not in err
-    assert len(listed("--tasks", "hopper-medium-replay", "--seeds", "0", "1")[0]) == 4
+    cells, err = listed()  # exactly the two cells, not the 8 of the spec nor the 8 of their axes' product
+    assert cells == ["antmaze-medium-play--mr--s0", "hopper-medium-replay--pt--s1"]
+    assert "resuming the 2 cells" in err
+    written = json.loads((tmp_path / "sw" / "spec.json").read_text())
+    write_json(tmp_path / "sw" / "spec.json", {**written, "cells": []})  # a list that predates some records
+    assert listed()[0] == cells  # the records in missing/ still count
+    cells, err = listed("--models", "mr")  # a named axis: the others take the folder's values
+    assert cells == ["antmaze-medium-play--mr--s0", "antmaze-medium-play--mr--s1", "hopper-medium-replay--mr--s0",
+                     "hopper-medium-replay--mr--s1"]
+    assert "--tasks antmaze-medium-play hopper-medium-replay; --seeds 0 1" in err
+    assert len(listed("--tasks", "hopper-medium-replay", "--seeds", "0")[0]) == 2
+    with pytest.raises(PrefMoEError, match="none of the 8 cells of these settings is among the folder's 2"):
+        run_spec_command(str(path), ["--out", out, "--list", "--set", "pairs=31"])
     path.write_text(json.dumps({**spec, "name": "other"}))  # another spec's call into the folder: its whole grid
     cells, err = listed()
     assert len(cells) == 8 and err == ""

@@ -56,13 +56,13 @@ def add_spec_arguments(p: argparse.ArgumentParser) -> None:
 
     choices = PipelineConfig.field_choices()
     p.add_argument("--preset", default="cpu", choices=choices["preset"], help="budget of every cell (default cpu)")
-    p.add_argument("--out", required=True, help="sweep folder (rerunning with the same folder resumes its cells: "
-                   "the tasks, models and seeds earlier calls asked for, unless named)")
+    p.add_argument("--out", required=True, help="sweep folder (rerunning with the same folder and no --tasks, "
+                   "--models or --seeds resumes exactly the cells it holds or earlier calls asked for)")
     p.add_argument("--backend", default="local", choices=("local", "ray"), help="run cells here one at a time, "
                    "or as Ray tasks (default local)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--tasks", nargs="+", default=None, help="keep only these tasks of the spec (default: the "
-                   "tasks earlier calls asked of --out, as its spec.json records them, else all the spec's)")
+                   "tasks of the cells --out holds or earlier calls asked for, else all the spec's)")
     p.add_argument("--seeds", nargs="+", type=int, default=None, help="run these seeds instead of the spec's "
                    "(default: as --tasks)")
     p.add_argument("--models", nargs="+", default=None, help="keep only these models of the spec (default: as "
@@ -160,7 +160,7 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
     from prefmoe.data.locate import DataLocator
     from prefmoe.errors import PrefMoEError
     from prefmoe.experiments.spec import load_spec, parse_assignment, resolve_cells
-    from prefmoe.experiments.sweep import SweepLayout, asked_selection, run_sweep
+    from prefmoe.experiments.sweep import SweepLayout, folder_selection, run_sweep
 
     spec = load_spec(target)
     from prefmoe.device import resolve_device
@@ -171,15 +171,25 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
         overrides["stage"] = args.stage
     overrides.update(dict(parse_assignment(a) for a in args.assignments))
     tasks, models, seeds = args.tasks, args.models, args.seeds
-    asked = asked_selection(Path(args.out), spec.name)
-    if asked is not None:  # a rerun resumes the folder's sweep: an axis not named keeps the earlier calls' values
-        kept = [f"--{axis} {' '.join(map(str, getattr(asked, axis)))}" for axis in ("tasks", "models", "seeds")
-                if getattr(args, axis) is None]
-        tasks, models, seeds = (tasks or asked.tasks), (models or asked.models), (seeds or asked.seeds)
-        if kept:
-            print(f"[sweep] {args.out}: as its earlier calls asked (spec.json): {'; '.join(kept)} (name them "
-                  "to choose others)", file=sys.stderr)
+    held = folder_selection(Path(args.out), spec.name)
+    if held is not None:  # a rerun resumes the folder's sweep: an axis not named takes the folder's values
+        tasks, models, seeds = (tasks or held.tasks), (models or held.models), (seeds or held.seeds)
     cells = resolve_cells(spec, overrides, tasks=tasks, seeds=seeds, models=models)
+    named = [axis for axis in ("tasks", "models", "seeds") if getattr(args, axis) is not None]
+    if held is not None and not named:
+        resolved = len(cells)
+        cells = [c for c in cells if c.cell_id in held.cells]
+        if not cells:
+            raise PrefMoEError(f"{args.out}: none of the {resolved} cells of these settings is among the folder's "
+                               f"{len(held.cells)} (a changed --preset, --stage or --set?); name --tasks, --models "
+                               "or --seeds to run them here")
+        print(f"[sweep] {args.out}: resuming the {len(cells)} cells it holds or earlier calls asked for "
+              "(results/, spec.json); name --tasks, --models or --seeds to choose others", file=sys.stderr)
+    elif held is not None:
+        kept = [f"--{axis} {' '.join(map(str, getattr(held, axis)))}" for axis in ("tasks", "models", "seeds")
+                if axis not in named]
+        if kept:
+            print(f"[sweep] {args.out}: as the folder's cells: {'; '.join(kept)}", file=sys.stderr)
     if not cells:
         raise PrefMoEError(f"{spec.source}: no cells left after --tasks/--models filters")
     until = None if args.until is None else parse_until(args.until)

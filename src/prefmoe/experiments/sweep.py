@@ -577,17 +577,20 @@ def _cells_asked_before(path: Path) -> list[str]:
 
 @dataclass(frozen=True)
 class Selection:
-    """The tasks, models and seeds of the cells earlier calls into a sweep folder asked for, in first-asked order."""
+    """The cells a sweep folder holds (a record in results/, failures/ or missing/) or earlier calls asked for (its
+    spec.json), with their tasks, models and seeds in first-seen order."""
 
+    cells: frozenset[str]
     tasks: list[str]
     models: list[str]
     seeds: list[int]
 
 
-def asked_selection(root: Path, spec_name: str) -> Selection | None:
-    """What earlier calls of the spec `spec_name` asked of the folder `root` (its spec.json); None for a folder no
-    call of that spec has written. A rerun that names no --tasks keeps these tasks (likewise models and seeds), so
-    it resumes the sweep instead of widening it to the whole spec."""
+def folder_selection(root: Path, spec_name: str) -> Selection | None:
+    """`Selection` of the folder `root` when earlier calls of the spec `spec_name` wrote it; None for a new folder
+    or one another spec wrote. A rerun that names no --tasks, --models or --seeds runs these cells again (the
+    finished ones are skipped), so it resumes the sweep instead of widening it to the whole spec; one that names
+    some of them takes the others' values from here."""
     path = root / "spec.json"
     try:
         written = read_json(path) if path.exists() else None
@@ -595,10 +598,13 @@ def asked_selection(root: Path, spec_name: str) -> Selection | None:
         return None
     if written is None or written.get("name") != spec_name:
         return None
-    parts = [p for p in map(cell_parts, _cells_asked_before(path)) if p is not None]
+    held = [f.stem for kind in (RESULTS, FAILURES, MISSING) for f in sorted((root / kind).glob("*.json"))]
+    ids = list(dict.fromkeys(_cells_asked_before(path) + held))
+    parts = {i: p for i, p in zip(ids, map(cell_parts, ids), strict=True) if p is not None}
     if not parts:
         return None
-    return Selection(*(list(dict.fromkeys(column)) for column in zip(*parts, strict=True)))
+    tasks, models, seeds = (list(dict.fromkeys(column)) for column in zip(*parts.values(), strict=True))
+    return Selection(frozenset(parts), tasks, models, seeds)
 
 
 def reusable_record(cell: Cell, sources: Sequence[str | Path], locator: DataLocator | None = None
