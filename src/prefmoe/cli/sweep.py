@@ -181,8 +181,8 @@ def run_spec(target: str, args: argparse.Namespace) -> int:
         cells = [c for c in cells if c.cell_id in held.cells]
         if not cells:
             raise PrefMoEError(f"{args.out}: none of the {resolved} cells of these settings is among the folder's "
-                               f"{len(held.cells)} (a changed --preset, --stage or --set?); name --tasks, --models "
-                               "or --seeds to run them here")
+                               f"{len(held.cells)} (another --preset, --stage, --threads, --device or --set?); "
+                               "name --tasks, --models or --seeds to run them here")
         print(f"[sweep] {args.out}: resuming the {len(cells)} cells it holds or earlier calls asked for "
               "(results/, spec.json); name --tasks, --models or --seeds to choose others", file=sys.stderr)
     elif held is not None:
