@@ -566,12 +566,17 @@ class Progress:
             self.bar.close()
 
 
-def _cells_asked_before(path: Path) -> list[str]:
-    """The cell ids an earlier call listed in the folder's spec.json ([] when there is none or it is unreadable)."""
+def _written_spec(path: Path) -> dict[str, Any] | None:
+    """The folder's spec.json as earlier calls wrote it; None when there is none or it is unreadable."""
     try:
-        cells = read_json(path).get("cells", []) if path.exists() else []  # read_json refuses a non-object
+        return read_json(path) if path.exists() else None  # read_json refuses a non-object
     except PrefMoEError:
-        return []
+        return None
+
+
+def _cells_asked_before(written: dict[str, Any] | None) -> list[str]:
+    """The cell ids earlier calls listed in a `_written_spec` ([] without one)."""
+    cells = [] if written is None else written.get("cells", [])
     return [c for c in cells if isinstance(c, str)] if isinstance(cells, list) else []
 
 
@@ -591,15 +596,11 @@ def folder_selection(root: Path, spec_name: str) -> Selection | None:
     or one another spec wrote. A rerun that names no --tasks, --models or --seeds runs these cells again (the
     finished ones are skipped), so it resumes the sweep instead of widening it to the whole spec; one that names
     some of them takes the others' values from here."""
-    path = root / "spec.json"
-    try:
-        written = read_json(path) if path.exists() else None
-    except PrefMoEError:
-        return None
+    written = _written_spec(root / "spec.json")
     if written is None or written.get("name") != spec_name:
         return None
     held = [f.stem for kind in (RESULTS, FAILURES, MISSING) for f in sorted((root / kind).glob("*.json"))]
-    ids = list(dict.fromkeys(_cells_asked_before(path) + held))
+    ids = list(dict.fromkeys(_cells_asked_before(written) + held))
     parts = {i: p for i, p in zip(ids, map(cell_parts, ids), strict=True) if p is not None}
     if not parts:
         return None
@@ -654,7 +655,8 @@ def run_sweep(spec: Spec, cells: list[Cell], out: str | Path, locator: DataLocat
     current = ignore.read_text() if ignore.exists() else None
     if current is None or (current != GITIGNORE and current.startswith(GITIGNORE.splitlines()[0])):
         write_text(ignore, GITIGNORE)
-    asked = list(dict.fromkeys(_cells_asked_before(layout.root / "spec.json") + [c.cell_id for c in cells]))
+    before = _cells_asked_before(_written_spec(layout.root / "spec.json"))
+    asked = list(dict.fromkeys(before + [c.cell_id for c in cells]))
     write_json(layout.root / "spec.json", {**spec.to_json(), "overrides": overrides or {}, "cells": asked})
     summary = SweepSummary(total=len(cells))
     todo: list[Cell] = []
